@@ -1,0 +1,67 @@
+<!-- Pendulum swing-up against a compliant wall (PI-REM paper, Sec. 3, Table 1, 500 N/m).
+
+  Real plant: uniform rod, m = 1 kg, l = 1 m, I = m l^2 / 12 about its midpoint,
+  hinge damping b = 0.01 N m s/rad, g = 9.81 m/s^2, torque motor |u| <= 25 N m.
+  theta = 0 hangs down; positive torque increases theta.
+
+  The wall stands just short of upright, its face at theta_w = 2.92 rad (0.22 rad before pi).
+  Its spring (500 N/m) acts along the contact normal at the point of contact, the pendulum's
+  tip at radius l, only while the tip presses into it: the fixed tendon 'wall_spring' measures
+  the tip's arc length l*theta (coef = l), and its dead-band spring length [-1e6, l*theta_w]
+  makes it exert -k (l theta - l theta_w) along the arc, i.e. a torque -k l^2 (theta - theta_w),
+  beyond the face and nothing before it. This is exact in MuJoCo (a passive force, no contact
+  solver softness), and stays stable at 500 N/m with the 0.5 ms RK4 timestep.
+  The approximate model (pirem.approx 'pendulum') leaves the wall out.
+-->
+<mujoco model="pendulum_wall_500">
+  <compiler angle="radian"/>
+  <option timestep="0.0005" integrator="RK4" gravity="0 0 -9.81"/>
+
+  <custom>
+    <text name="pirem.approx" data="pendulum"/>
+    <text name="pirem.unmodeled" data="wall_spring"/>
+    <text name="pirem.success" data="theta:0.2"/>
+    <numeric name="pirem.start" data="0 0"/>
+    <numeric name="pirem.goal" data="3.141592653589793 0"/>
+    <numeric name="pirem.ctrl_dt" data="0.0125"/>
+    <numeric name="pirem.horizon_s" data="2"/>
+    <numeric name="pirem.cost_width" data="1.0"/>
+    <numeric name="pirem.noise_std" data="0.01 0.01"/>
+  </custom>
+
+  <visual>
+    <global offwidth="1280" offheight="960"/>
+  </visual>
+
+  <asset>
+    <texture name="grid" type="2d" builtin="checker" rgb1=".2 .3 .4" rgb2=".1 .15 .2" width="300" height="300"/>
+    <material name="grid" texture="grid" texrepeat="8 8" reflectance=".1"/>
+  </asset>
+
+  <worldbody>
+    <light pos="0 -3 4" dir="0 1 -1"/>
+    <geom name="floor" type="plane" pos="0 0 -0.2" size="4 4 .1" material="grid" contype="0" conaffinity="0"/>
+    <camera name="side" pos="0 -4.2 1.5" xyaxes="1 0 0 0 0 1"/>
+    <geom name="support" type="cylinder" fromto="0 0.12 -0.2 0 0.12 1.5" size="0.03" rgba=".5 .5 .5 1" contype="0" conaffinity="0"/>
+    <!-- The wall: its face is the radial plane at theta_w = 2.92 rad; the box sits just beyond it. -->
+    <body name="wall" pos="0 0 1.5">
+      <geom name="wall" type="box" pos="-0.1365 0 0.7893" euler="0 -0.2216 0" size="0.04 0.15 0.3" rgba=".8 .5 .3 1" contype="0" conaffinity="0"/>
+    </body>
+    <body name="pole" pos="0 0 1.5">
+      <joint name="hinge" type="hinge" axis="0 1 0" damping="0.01"/>
+      <inertial pos="0 0 -0.5" mass="1" diaginertia="0.0833333333333 0.0833333333333 1e-6"/>
+      <geom name="pole" type="capsule" fromto="0 0 0 0 0 -1" size="0.03" rgba=".2 .6 .9 1" contype="0" conaffinity="0"/>
+      <site name="tip" pos="0 0 -1" size="0.04" rgba=".9 .9 .2 1"/>
+    </body>
+  </worldbody>
+
+  <tendon>
+    <fixed name="wall_spring" stiffness="500" springlength="-1000000 2.92">
+      <joint joint="hinge" coef="1"/>
+    </fixed>
+  </tendon>
+
+  <actuator>
+    <motor name="torque" joint="hinge" gear="1" ctrllimited="true" ctrlrange="-25 25"/>
+  </actuator>
+</mujoco>

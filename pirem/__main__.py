@@ -1,0 +1,4 @@
+from pirem.train import main
+import sys
+
+sys.exit(main())

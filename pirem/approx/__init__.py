@@ -1,0 +1,70 @@
+"""Analytic approximate models f^a of eq. (4), written in JAX.
+
+Each model is a continuous-time ODE ``xdot = dynamics(params, x, u)`` whose
+parameters are read from the plant's MJCF by element name (never retyped),
+discretised with a zero-order hold on u and RK4 substeps. Adding a model means
+adding a module here and one line to ``MODELS``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+
+
+@dataclass(frozen=True)
+class ApproxModel:
+    """An analytic approximate model.
+
+    name: registry name; state_names: names of x's coordinates, in order;
+    joints: for each generalized coordinate of x (positions first, then the
+    same order of velocities), the MuJoCo joint it is read from;
+    read_params: MjModel -> dict of floats; dynamics: (params, x, u) -> xdot.
+    """
+
+    name: str
+    state_names: tuple[str, ...]
+    joints: tuple[str, ...]
+    read_params: Callable
+    dynamics: Callable
+
+
+def rk4_step(dynamics, params, x, u, dt: float, n_sub: int):
+    """Integrate xdot = dynamics(params, x, u) over dt with n_sub RK4 steps, u held."""
+    h = dt / n_sub
+
+    def sub(x, _):
+        k1 = dynamics(params, x, u)
+        k2 = dynamics(params, x + 0.5 * h * k1, u)
+        k3 = dynamics(params, x + 0.5 * h * k2, u)
+        k4 = dynamics(params, x + h * k3, u)
+        return x + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4), None
+
+    x, _ = jax.lax.scan(sub, x, None, length=n_sub)
+    return x
+
+
+def open_loop(model: ApproxModel, params, x0, us, dt: float, n_sub: int):
+    """States (N+1, d) under a control sequence us (N,)."""
+
+    def step(x, u):
+        x_next = rk4_step(model.dynamics, params, x, u, dt, n_sub)
+        return x_next, x_next
+
+    _, xs = jax.lax.scan(step, x0, jnp.asarray(us))
+    return jnp.concatenate([x0[None], xs])
+
+
+def get(name: str) -> ApproxModel:
+    from pirem.approx import pendulum
+
+    models = {"pendulum": pendulum.MODEL}
+    if name not in models:
+        raise KeyError(name)
+    return models[name]
+
+
+def names() -> list[str]:
+    return ["pendulum"]

@@ -1,0 +1,68 @@
+"""Run settings: frozen dataclass defaults, then ``--set key=value`` overrides.
+
+The task itself (start, goal, dt, horizon, cost width, noise, u_max) lives in
+the plant's MJCF file; this holds what the learner does with it.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+from pirem.errors import UserError
+
+
+@dataclass(frozen=True)
+class Config:
+    seed: int = 0
+    max_rollouts: int = 10          # real rollouts, pi^a's first one included
+    n_basis: int = 30               # RBF policy centers (eq. 9)
+    # pi^a on the approximate model (Algorithm 1, line 1)
+    pia_restarts: int = 8           # random policies optimised at once (vmapped)
+    pia_iters: int = 600            # Adam steps
+    pia_lr: float = 0.03
+    pia_starts: int = 8             # start states averaged over, N(start, pia_start_std^2)
+    pia_start_std: float = 0.05
+    approx_max_substep_s: float = 0.02  # RK4 substep of the approximate model
+    # residual GP (line 6)
+    gp_steps: int = 100             # L-BFGS steps of evidence maximisation
+    gp_min_capacity: int = 64       # dataset capacity, doubled as data grows
+    # policy improvement (lines 7-10)
+    policy_iters: int = 300         # Adam steps per rollout
+    policy_lr: float = 0.01
+    # evaluation after success
+    eval_rollouts: int = 10
+    eval_start_std: float = 0.05
+    noise: bool = True              # measurement noise w on the real plant
+    progress: bool = True           # progress bars during long optimisations
+
+
+def _coerce(name: str, typ, text: str):
+    if typ is bool or typ == "bool":
+        if text.lower() in ("1", "true", "yes", "on"):
+            return True
+        if text.lower() in ("0", "false", "no", "off"):
+            return False
+        raise UserError(f"--set {name}={text}: expected true or false")
+    try:
+        return (int if typ in (int, "int") else float)(text)
+    except ValueError:
+        raise UserError(f"--set {name}={text}: expected a number") from None
+
+
+def with_overrides(cfg: Config, items: list[str]) -> Config:
+    """Apply ``key=value`` strings to a Config; unknown keys are a UserError."""
+    fields = {f.name: f.type for f in dataclasses.fields(Config)}
+    changes = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise UserError(f"--set {item}: expected key=value, e.g. --set policy_iters=500")
+        if key not in fields:
+            raise UserError(f"--set {key}: unknown setting; known: {', '.join(fields)}")
+        changes[key] = _coerce(key, fields[key], value)
+    cfg = dataclasses.replace(cfg, **changes)
+    for key in ("max_rollouts", "n_basis", "pia_restarts", "pia_iters", "pia_starts", "gp_steps",
+                "policy_iters", "gp_min_capacity"):
+        if getattr(cfg, key) < 1:
+            raise UserError(f"--set {key}={getattr(cfg, key)}: must be at least 1")
+    return cfg

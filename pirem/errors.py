@@ -1,0 +1,24 @@
+"""User-facing errors: one line, exit status 2, no traceback."""
+from __future__ import annotations
+
+import functools
+import sys
+
+
+class UserError(Exception):
+    """Bad input from the user (a file, a field, a flag). Its message is one line
+    that names the problem and, where there is one, the fix."""
+
+
+def exits_cleanly(main):
+    """Decorate a CLI entry point so a UserError prints one line and exits 2."""
+
+    @functools.wraps(main)
+    def wrapper(*args, **kwargs):
+        try:
+            return main(*args, **kwargs)
+        except UserError as err:
+            print(f"error: {err}", file=sys.stderr)
+            sys.exit(2)
+
+    return wrapper

@@ -1,0 +1,181 @@
+"""The jit boundaries of Algorithm 1: find pi^a, fit the residual model, improve the policy.
+
+Each phase is one compiled function whose shapes do not depend on how much
+data there is (the GP dataset has a fixed, doubling capacity), so a run
+compiles each phase once or a few times. Long optimisations run in compiled
+chunks with a progress bar between them.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import partial
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from tqdm.auto import tqdm
+
+from pirem import approx, gp, policy
+from pirem.cost import saturating_cost
+from pirem.predict import Nominal, expected_return
+from pirem.types import Gaussian, GPData, GPParams, GPPosterior, PolicyParams
+
+
+@dataclass(frozen=True)
+class ApproxSim:
+    """The approximate model, discretised: f^a(x, u) over one control period."""
+
+    model: approx.ApproxModel
+    params: dict
+    ctrl_dt: float
+    n_sub: int
+
+    def step(self, x, u):
+        return approx.rk4_step(self.model.dynamics, self.params, x, u, self.ctrl_dt, self.n_sub)
+
+    def __hash__(self):
+        return hash((self.model.name, tuple(sorted(self.params.items())), self.ctrl_dt, self.n_sub))
+
+    def __eq__(self, other):
+        return isinstance(other, ApproxSim) and hash(self) == hash(other)
+
+
+class Task(NamedTuple):
+    """What the optimisers need of the task, as arrays (a pytree, traced)."""
+
+    start: jnp.ndarray
+    goal: jnp.ndarray
+    width: jnp.ndarray
+    u_max: jnp.ndarray
+
+
+def closed_loop(sim: ApproxSim, params: PolicyParams, x0, horizon: int, u_max):
+    """Deterministic rollout of pi on the approximate model: xs (N+1, d), us (N,)."""
+
+    pi = policy.as_posterior(params)
+
+    def step(x, _):
+        u = policy.action(pi, x, u_max)
+        x_next = sim.step(x, u)
+        return x_next, (x_next, u)
+
+    _, (xs, us) = jax.lax.scan(step, x0, None, length=horizon)
+    return jnp.concatenate([x0[None], xs]), us
+
+
+# --- Algorithm 1, line 1: pi^a on the approximate model -------------------------------
+
+def _approx_return(params, sim, task, x0s, horizon):
+    """Mean over start states of sum_t c(x_t) on the approximate model (deterministic)."""
+
+    def one(x0):
+        xs, _ = closed_loop(sim, params, x0, horizon, task.u_max)
+        return jnp.sum(jax.vmap(saturating_cost, in_axes=(0, None, None))(xs, task.goal, task.width))
+
+    return jnp.mean(jax.vmap(one)(x0s))
+
+
+class OptState(NamedTuple):
+    params: PolicyParams
+    opt_state: optax.OptState
+    best_params: PolicyParams
+    best_value: jnp.ndarray
+
+
+def _adam(lr):
+    return optax.chain(optax.clip_by_global_norm(10.0), optax.adam(lr))
+
+
+def _chunk(loss, lr, n_steps, state: OptState, *args):
+    """n_steps of Adam on loss(params, *args), keeping the best parameters seen."""
+    opt = _adam(lr)
+
+    def step(s: OptState, _):
+        value, grad = jax.value_and_grad(loss)(s.params, *args)
+        finite = jnp.isfinite(value) & jnp.all(jnp.array([jnp.all(jnp.isfinite(g)) for g in jax.tree.leaves(grad)]))
+        better = finite & (value < s.best_value)
+        best_params = jax.tree.map(lambda a, b: jnp.where(better, a, b), s.params, s.best_params)
+        best_value = jnp.where(better, value, s.best_value)
+        grad = jax.tree.map(lambda g: jnp.where(finite, g, 0.0), grad)
+        updates, opt_state = opt.update(grad, s.opt_state, s.params)
+        params = optax.apply_updates(s.params, updates)
+        # A diverged step restarts from the best parameters so far.
+        params = jax.tree.map(lambda a, b: jnp.where(finite, a, b), params, s.best_params)
+        return OptState(params, opt_state, best_params, best_value), value
+
+    return jax.lax.scan(step, state, None, length=n_steps)
+
+
+def _run(chunk_fn, state, iters, chunk, desc, progress, *args):
+    values = []
+    bar = tqdm(total=iters, desc=desc, leave=False, disable=not progress, unit="it")
+    done = 0
+    while done < iters:
+        state, v = chunk_fn(state, *args)
+        values.append(np.asarray(v))
+        done += chunk
+        bar.update(chunk)
+        bar.set_postfix(J=f"{float(np.min(state.best_value)):.3f}")
+    bar.close()
+    return state, np.concatenate(values, axis=-1)
+
+
+@partial(jax.jit, static_argnames=("sim", "horizon", "n_steps", "lr"))
+def _pia_chunk(states, sim, task, x0s, horizon, n_steps, lr):
+    loss = lambda p: _approx_return(p, sim, task, x0s, horizon)  # noqa: E731
+    return jax.vmap(lambda s: _chunk(loss, lr, n_steps, s))(states)
+
+
+def find_initial_policy(sim: ApproxSim, task: Task, horizon: int, key, *, n_basis: int,
+                        restarts: int, iters: int, lr: float, n_starts: int,
+                        start_std, spread, chunk: int = 50, progress: bool = True):
+    """pi^a: gradient descent on the approximate model's return from ``restarts``
+    random policies at once (vmapped), averaged over ``n_starts`` start states
+    drawn from N(start, diag(start_std^2)). Returns the best policy and the
+    best return of every restart."""
+    k_init, k_x0 = jax.random.split(key)
+    keys = jax.random.split(k_init, restarts)
+    params0 = jax.vmap(lambda k: policy.init_params(k, task.start, spread, n_basis))(keys)
+    x0s = task.start + start_std * jax.random.normal(k_x0, (n_starts, task.start.shape[0]))
+    x0s = x0s.at[0].set(task.start)
+    opt_state0 = jax.vmap(_adam(lr).init)(params0)
+    states = OptState(params0, opt_state0, params0, jnp.full(restarts, jnp.inf, dtype=jnp.float64))
+    fn = lambda s: _pia_chunk(s, sim, task, x0s, horizon, chunk, lr)  # noqa: E731
+    states, _ = _run(fn, states, iters, chunk, "pi^a (approx. model)", progress)
+    best = int(jnp.argmin(states.best_value))
+    return jax.tree.map(lambda a: a[best], states.best_params), np.asarray(states.best_value)
+
+
+@partial(jax.jit, static_argnames=("sim", "horizon"))
+def nominal_trajectory(sim: ApproxSim, params: PolicyParams, task: Task, horizon: int) -> Nominal:
+    """(x^a_t, u^a_t) of pi^a on the approximate model from the start state."""
+    xs, us = closed_loop(sim, params, task.start, horizon, task.u_max)
+    return Nominal(xs, us)
+
+
+# --- Algorithm 1, line 6: the residual GP ----------------------------------------------
+
+def fit_model(data: GPData, steps: int) -> tuple[GPPosterior, GPParams, np.ndarray]:
+    """Evidence maximisation (eq. 8) for each output, then the posterior."""
+    params, nle = gp.fit(data, steps=steps)
+    return gp.posterior(data, params), params, np.asarray(nle)
+
+
+# --- Algorithm 1, lines 7-10: policy improvement ----------------------------------------
+
+@partial(jax.jit, static_argnames=("n_steps", "lr"))
+def _pirem_chunk(state, post, nominal, dx0, task, n_steps, lr):
+    loss = lambda p: expected_return(p, post, nominal, dx0, task.goal, task.width, task.u_max)  # noqa: E731
+    return _chunk(loss, lr, n_steps, state)
+
+
+def improve_policy(params: PolicyParams, post: GPPosterior, nominal: Nominal, dx0: Gaussian,
+                   task: Task, *, iters: int, lr: float, chunk: int = 50, progress: bool = True):
+    """Gradient-based minimisation of the PI-REM expected return (eqs. 11-12).
+    Returns the best parameters and the J history."""
+    state = OptState(params, _adam(lr).init(params), params, jnp.array(jnp.inf, dtype=jnp.float64))
+    fn = lambda s: _pirem_chunk(s, post, nominal, dx0, task, chunk, lr)  # noqa: E731
+    state, values = _run(fn, state, iters, chunk, "policy (PI-REM)", progress)
+    return state.best_params, values

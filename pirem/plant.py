@@ -1,0 +1,276 @@
+"""A plant is one MJCF file: the real system (stepped by MuJoCo) and its task.
+
+The task lives in the file's ``<custom>`` block, so the path alone is a
+complete experiment:
+
+=====================  ======================================================
+``pirem.approx``       text: name of the analytic approximate model
+``pirem.start``        numeric (d,): start state x_0
+``pirem.goal``         numeric (d,): goal state x_g
+``pirem.ctrl_dt``      numeric: control period dt in s
+``pirem.horizon_s``    numeric: rollout length T in s
+``pirem.cost_width``   numeric () or (d,): sigma_c of the saturating cost
+``pirem.noise_std``    numeric (d,): std of the Gaussian measurement noise w
+``pirem.success``      text: ``coord:tol ...``, e.g. ``theta:0.2``
+``pirem.unmodeled``    text (optional): names of tendons the approximate
+                       model leaves out (used by tests and diagnostics)
+=====================  ======================================================
+
+u_max is the actuator's ``ctrlrange``; the simulation timestep is the MJCF's
+``<option timestep>``; ``ctrl_dt`` must be a multiple of it.
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from typing import Callable, NamedTuple
+
+import mujoco
+import numpy as np
+
+from pirem import approx
+from pirem.errors import UserError
+
+REQUIRED_NUMERIC = ("start", "goal", "ctrl_dt", "horizon_s", "cost_width", "noise_std")
+
+
+class Task(NamedTuple):
+    approx: str
+    start: np.ndarray
+    goal: np.ndarray
+    ctrl_dt: float
+    horizon_s: float
+    cost_width: np.ndarray
+    noise_std: np.ndarray
+    success_tol: dict
+    u_max: float
+
+
+@dataclass(frozen=True)
+class Plant:
+    path: str
+    name: str
+    model: mujoco.MjModel = field(repr=False)
+    task: Task
+    approx: approx.ApproxModel = field(repr=False)
+    approx_params: dict = field(repr=False)
+    qpos_adr: np.ndarray = field(repr=False)
+    qvel_adr: np.ndarray = field(repr=False)
+
+    @property
+    def sim_dt(self) -> float:
+        return float(self.model.opt.timestep)
+
+    @property
+    def n_substeps(self) -> int:
+        return int(round(self.task.ctrl_dt / self.sim_dt))
+
+    @property
+    def horizon(self) -> int:
+        """Number of control steps N = T / dt."""
+        return int(round(self.task.horizon_s / self.task.ctrl_dt))
+
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        return self.approx.state_names
+
+
+def _custom(mj, path):
+    out = {}
+    for i in range(mj.ntext):
+        name = mujoco.mj_id2name(mj, mujoco.mjtObj.mjOBJ_TEXT, i)
+        adr, size = mj.text_adr[i], mj.text_size[i]
+        out[name] = bytes(mj.text_data[adr:adr + size - 1]).decode()
+    for i in range(mj.nnumeric):
+        name = mujoco.mj_id2name(mj, mujoco.mjtObj.mjOBJ_NUMERIC, i)
+        adr, size = mj.numeric_adr[i], mj.numeric_size[i]
+        out[name] = np.array(mj.numeric_data[adr:adr + size], dtype=np.float64)
+    return out
+
+
+def _parse_success(text, state_names, path):
+    tol = {}
+    for item in text.split():
+        coord, _, value = item.partition(":")
+        if coord not in state_names:
+            raise UserError(f"{path}: custom text 'pirem.success' names '{coord}', "
+                            f"which is not a state ({', '.join(state_names)})")
+        try:
+            tol[coord] = float(value)
+        except ValueError:
+            raise UserError(f"{path}: custom text 'pirem.success' item '{item}' is not "
+                            f"coord:tolerance, e.g. theta:0.2") from None
+    if not tol:
+        raise UserError(f"{path}: custom text 'pirem.success' is empty; add e.g. data=\"theta:0.2\"")
+    return tol
+
+
+def load(path: str) -> Plant:
+    """Load an MJCF plant and its task. Bad input raises UserError (one line)."""
+    if not os.path.isfile(path):
+        raise UserError(f"{path}: no such file; pass the path of an MJCF plant, e.g. models/pendulum_wall.xml")
+    try:
+        mj = mujoco.MjModel.from_xml_path(path)
+    except ValueError as err:
+        first = str(err).strip().splitlines()
+        raise UserError(f"{path}: not a valid MJCF model: {' '.join(first[:2])}") from None
+    custom = _custom(mj, path)
+    if "pirem.approx" not in custom:
+        raise UserError(f"{path}: no task: add <custom><text name=\"pirem.approx\" data=\"pendulum\"/> "
+                        f"and the other pirem.* fields (see pirem/plant.py)")
+    name = custom["pirem.approx"].strip()
+    try:
+        model = approx.get(name)
+    except KeyError:
+        raise UserError(f"{path}: custom text 'pirem.approx' names unknown approximate model "
+                        f"'{name}'; known: {', '.join(approx.names())}") from None
+    d = len(model.state_names)
+    vals = {}
+    for key in REQUIRED_NUMERIC:
+        full = f"pirem.{key}"
+        if full not in custom:
+            raise UserError(f"{path}: task field <numeric name=\"{full}\"> is missing; add it to <custom>")
+        v = custom[full]
+        if not np.all(np.isfinite(v)):
+            raise UserError(f"{path}: task field '{full}' has a non-finite value")
+        vals[key] = v
+    for key in ("start", "goal", "noise_std"):
+        if vals[key].shape != (d,):
+            raise UserError(f"{path}: task field 'pirem.{key}' has {vals[key].size} values; "
+                            f"the '{name}' state ({', '.join(model.state_names)}) needs {d}")
+    if vals["cost_width"].size not in (1, d) or np.any(vals["cost_width"] <= 0):
+        raise UserError(f"{path}: task field 'pirem.cost_width' must be 1 or {d} positive values")
+    for key in ("ctrl_dt", "horizon_s"):
+        if vals[key].size != 1 or vals[key][0] <= 0:
+            raise UserError(f"{path}: task field 'pirem.{key}' must be one positive number")
+    if np.any(vals["noise_std"] < 0):
+        raise UserError(f"{path}: task field 'pirem.noise_std' must be >= 0")
+    success = _parse_success(custom.get("pirem.success", ""), model.state_names, path)
+
+    if mj.nu != 1:
+        raise UserError(f"{path}: PI-REM here drives one actuator; the model has {mj.nu}")
+    if not mj.actuator_ctrllimited[0]:
+        aname = mujoco.mj_id2name(mj, mujoco.mjtObj.mjOBJ_ACTUATOR, 0)
+        raise UserError(f"{path}: actuator '{aname}' has no ctrlrange; add ctrlrange=\"-5 5\" (u_max)")
+    lo, hi = mj.actuator_ctrlrange[0]
+    if not np.isclose(-lo, hi) or hi <= 0:
+        raise UserError(f"{path}: actuator ctrlrange must be symmetric, -u_max to u_max; got {lo} {hi}")
+
+    ctrl_dt, horizon_s = float(vals["ctrl_dt"][0]), float(vals["horizon_s"][0])
+    n_sub = ctrl_dt / mj.opt.timestep
+    if abs(n_sub - round(n_sub)) > 1e-6 or round(n_sub) < 1:
+        raise UserError(f"{path}: pirem.ctrl_dt {ctrl_dt} is not a multiple of the timestep "
+                        f"{mj.opt.timestep}; change <option timestep> or pirem.ctrl_dt")
+    steps = horizon_s / ctrl_dt
+    if abs(steps - round(steps)) > 1e-6:
+        raise UserError(f"{path}: pirem.horizon_s {horizon_s} is not a multiple of pirem.ctrl_dt {ctrl_dt}")
+
+    qpos_adr, qvel_adr = [], []
+    for j in model.joints:
+        jid = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_JOINT, j)
+        if jid < 0:
+            raise UserError(f"{path}: approximate model '{name}' needs a joint named '{j}'")
+        qpos_adr.append(mj.jnt_qposadr[jid])
+        qvel_adr.append(mj.jnt_dofadr[jid])
+    try:
+        params = model.read_params(mj)
+    except KeyError as err:
+        raise UserError(f"{path}: approximate model '{name}' needs element {err}") from None
+
+    task = Task(name, vals["start"], vals["goal"], ctrl_dt, horizon_s,
+                vals["cost_width"].reshape(()) if vals["cost_width"].size == 1 else vals["cost_width"],
+                vals["noise_std"], success, float(hi))
+    return Plant(path, os.path.splitext(os.path.basename(path))[0], mj, task, model, params,
+                 np.array(qpos_adr), np.array(qvel_adr))
+
+
+def without_unmodeled(plant: Plant) -> mujoco.MjModel:
+    """A copy of the plant's MjModel with the tendons named in pirem.unmodeled
+    made inert (zero stiffness and damping): what the approximate model assumes."""
+    mj = plant.model.__copy__()
+    names = _custom(plant.model, plant.path).get("pirem.unmodeled", "").split()
+    for n in names:
+        tid = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_TENDON, n)
+        if tid < 0:
+            raise UserError(f"{plant.path}: pirem.unmodeled names '{n}', which is not a tendon")
+        mj.tendon_stiffness[tid] = 0.0
+        mj.tendon_damping[tid] = 0.0
+    return mj
+
+
+class Trajectory(NamedTuple):
+    """One real rollout. t: (N+1,), x_true / x_meas: (N+1, d), u: (N,),
+    qpos: (N * n_substeps + 1, nq) at every simulation step; status: 'ok' or why it ended."""
+
+    t: np.ndarray
+    x_true: np.ndarray
+    x_meas: np.ndarray
+    u: np.ndarray
+    qpos: np.ndarray
+    status: str
+
+
+def rollout(plant: Plant, policy: Callable[[np.ndarray], float], rng: np.random.Generator,
+            x0: np.ndarray | None = None, noise: bool = True, model: mujoco.MjModel | None = None,
+            limit: float = 1e3) -> Trajectory:
+    """Run ``policy`` (measured state -> control) on the MuJoCo plant for one horizon.
+
+    The controller sees x + w, w ~ N(0, diag(noise_std^2)) (the paper's w), and
+    holds u for ctrl_dt. A state that turns NaN or exceeds ``limit`` ends the
+    rollout early with the reason in ``status``; the arrays then stop there.
+    """
+    mj = plant.model if model is None else model
+    data = mujoco.MjData(mj)
+    d = len(plant.state_names)
+    k = d // 2
+    x0 = plant.task.start if x0 is None else x0
+    data.qpos[plant.qpos_adr] = x0[:k]
+    data.qvel[plant.qvel_adr] = x0[k:]
+    mujoco.mj_forward(mj, data)
+    sd = plant.task.noise_std if noise else np.zeros(d)
+    N, n_sub = plant.horizon, plant.n_substeps
+    x_true, x_meas, us, qpos = [], [], [], [data.qpos.copy()]
+    status = "ok"
+
+    def state():
+        return np.concatenate([data.qpos[plant.qpos_adr], data.qvel[plant.qvel_adr]])
+
+    for _ in range(N):
+        x = state()
+        x_true.append(x)
+        x_meas.append(x + sd * rng.standard_normal(d))
+        u = float(np.clip(policy(x_meas[-1]), -plant.task.u_max, plant.task.u_max))
+        us.append(u)
+        data.ctrl[0] = u
+        for _ in range(n_sub):
+            mujoco.mj_step(mj, data)
+            qpos.append(data.qpos.copy())
+        x = state()
+        if not np.all(np.isfinite(x)) or np.max(np.abs(x)) > limit:
+            status = f"state diverged at t={data.time:.3f}s ({'NaN' if not np.all(np.isfinite(x)) else 'beyond ' + str(limit)})"
+            break
+    if status == "ok":
+        x = state()
+        x_true.append(x)
+        x_meas.append(x + sd * rng.standard_normal(d))
+    n = len(x_true)
+    return Trajectory(np.arange(n) * plant.task.ctrl_dt, np.array(x_true), np.array(x_meas),
+                      np.array(us[: max(n - 1, 0)]), np.array(qpos), status)
+
+
+def succeeded(plant: Plant, traj: Trajectory) -> bool:
+    """The success rule: over the last 1 s (0.5 s for horizons of 2 s or less)
+    every coordinate named in pirem.success stays within its tolerance of the
+    goal (angles compared modulo 2 pi, so theta_g = pi and -pi are the same)."""
+    if traj.status != "ok":
+        return False
+    window = 0.5 if plant.task.horizon_s <= 2.0 + 1e-9 else 1.0
+    last = traj.t >= traj.t[-1] - window - 1e-9
+    for coord, tol in plant.task.success_tol.items():
+        i = plant.state_names.index(coord)
+        err = traj.x_true[last, i] - plant.task.goal[i]
+        if coord.startswith("theta"):
+            err = (err + np.pi) % (2 * np.pi) - np.pi
+        if np.any(np.abs(err) > tol):
+            return False
+    return True

@@ -1,0 +1,92 @@
+r"""Long-term prediction of the residual state and the expected return (Sec. 2.3).
+
+PI-REM propagates the residual :math:`\Delta x_t = x^r_t - x^a_t` around the
+nominal trajectory :math:`(x^a_t, u^a_t)` of :math:`\pi^a` on the approximate
+model (computed once, offline). At each step
+
+1. :math:`x^r_t \sim \mathcal N(x^a_t + \mu_t, \Sigma_t)`; the policy's moments give
+   :math:`u^r_t` and :math:`\mathrm{cov}(x^r_t, u^r_t)`, hence the joint Gaussian of
+   :math:`\Delta_t = (\Delta x_t, \Delta u_t)`, :math:`\Delta u_t = u^r_t - u^a_t`;
+2. the residual GP (eq. 7) is moment-matched at the input
+   :math:`(\tilde x^a_t, \Delta_t)` (the nominal part is deterministic), giving
+   :math:`\mu^\Delta, \Sigma^\Delta` and :math:`\mathrm{cov}(\Delta x_t, y_t)`;
+3. eq. (11): :math:`\mu_{t+1} = \mu_t + \mu^\Delta`,
+   :math:`\Sigma_{t+1} = \Sigma_t + \Sigma^\Delta + \mathrm{cov}(\Delta x_t, y_t) + \mathrm{cov}(y_t, \Delta x_t)`;
+4. eq. (12): the expected saturating cost of
+   :math:`x^r_{t+1} = x^a_{t+1} + \Delta x_{t+1}`, i.e. of :math:`\Delta x_{t+1}` against
+   the precomputed target :math:`\Delta x_{g,t+1} = x_g - x^a_{t+1}`.
+
+The horizon is a ``lax.scan``; everything is differentiable in the policy parameters.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from pirem import policy
+from pirem.cost import expected_saturating_cost
+from pirem.moments import gp_moments
+from pirem.types import Gaussian, GPPosterior, PolicyParams
+
+
+class Nominal(NamedTuple):
+    """The approximate model's trajectory under pi^a. xa: (N+1, d), ua: (N,)."""
+
+    xa: jnp.ndarray
+    ua: jnp.ndarray
+
+
+class Prediction(NamedTuple):
+    """Predicted residual Delta x_t, t = 0..N (mean (N+1, d), cov (N+1, d, d)),
+    expected cost per step (N+1,), predicted control mean/var (N,)."""
+
+    mean: jnp.ndarray
+    cov: jnp.ndarray
+    cost: jnp.ndarray
+    u_mean: jnp.ndarray
+    u_var: jnp.ndarray
+
+
+def residual_gp_input(xa, ua, dx, du):
+    """The GP input of eq. (7), z = (x^a, u^a, Delta x, Delta u). Works on (d,) or (N, d)."""
+    return jnp.concatenate([xa, ua[..., None], dx, du[..., None]], axis=-1)
+
+
+def propagate(params: PolicyParams, post: GPPosterior, nominal: Nominal, dx0: Gaussian,
+              goal, width, u_max) -> Prediction:
+    """Moment-matched long-term prediction of Delta x over the nominal horizon."""
+    d = dx0.mean.shape[0]
+    pi = policy.as_posterior(params)
+
+    def step(carry, inp):
+        mu, Sigma = carry
+        xa, ua, xa_next = inp
+        u_mean, u_var, c_xu = policy.action_moments(pi, xa + mu, Sigma, u_max)
+        joint = jnp.block([[Sigma, c_xu[:, None]], [c_xu[None, :], u_var[None, None]]])
+        z_mean = residual_gp_input(xa, ua, mu, u_mean - ua)
+        z_cov = jnp.zeros((2 * d + 2, 2 * d + 2)).at[d + 1:, d + 1:].set(joint)
+        y_mean, y_cov, io = gp_moments(post, z_mean, z_cov)
+        c_dx_y = io[d + 1: 2 * d + 1, :]
+        mu_next = mu + y_mean
+        Sigma_next = Sigma + y_cov + c_dx_y + c_dx_y.T
+        Sigma_next = 0.5 * (Sigma_next + Sigma_next.T)
+        cost = expected_saturating_cost(xa_next + mu_next, Sigma_next, goal, width)
+        return (mu_next, Sigma_next), (mu_next, Sigma_next, cost, u_mean, u_var)
+
+    xs = (nominal.xa[:-1], nominal.ua, nominal.xa[1:])
+    _, (mus, Sigmas, costs, u_mean, u_var) = jax.lax.scan(step, (dx0.mean, dx0.cov), xs)
+    c0 = expected_saturating_cost(nominal.xa[0] + dx0.mean, dx0.cov, goal, width)
+    return Prediction(
+        mean=jnp.concatenate([dx0.mean[None], mus]),
+        cov=jnp.concatenate([dx0.cov[None], Sigmas]),
+        cost=jnp.concatenate([c0[None], costs]),
+        u_mean=u_mean,
+        u_var=u_var,
+    )
+
+
+def expected_return(params, post, nominal, dx0, goal, width, u_max):
+    """J^pi(theta) = sum_{t=0}^N E[c(x_t)] (eq. 1) under the residual prediction."""
+    return jnp.sum(propagate(params, post, nominal, dx0, goal, width, u_max).cost)

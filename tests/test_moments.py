@@ -1,0 +1,157 @@
+"""Moment matching against Monte Carlo (>= 1e5 samples) and finite differences.
+
+Tolerances: the Monte Carlo standard error of each estimate is computed from
+the samples, and every analytic moment must lie within 4 standard errors (plus
+a 1e-9 floor): a false failure is a 6e-5 event per quantity.
+"""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from pirem import gp, policy
+from pirem.cost import expected_saturating_cost, saturating_cost
+from pirem.moments import gp_moments
+
+N_MC = 200_000
+
+
+def random_gp(key, n=25, D=3, E=2):
+    kx, ky, kl = jax.random.split(key, 3)
+    X = jax.random.normal(kx, (n, D))
+    Y = jnp.stack([jnp.sin(X @ jnp.arange(1.0, D + 1)), jnp.cos(X[:, 0]) * X[:, -1]], axis=1)[:, :E]
+    Y = Y + 0.05 * jax.random.normal(ky, Y.shape)
+    params = gp.GPParams(
+        log_lengthscale=jnp.log(0.6 + jax.random.uniform(kl, (E, D))),
+        log_signal_std=jnp.log(jnp.array([1.0, 0.7])[:E]),
+        log_noise_std=jnp.log(jnp.array([0.05, 0.1])[:E]),
+    )
+    data = gp.make_data(X, Y, capacity=32)  # 7 padding points exercise the mask
+    return data, gp.posterior(data, params)
+
+
+def random_gaussian(key, D, scale=0.3):
+    k1, k2 = jax.random.split(key)
+    A = scale * jax.random.normal(k2, (D, D))
+    return 0.3 * jax.random.normal(k1, (D,)), A @ A.T + 0.02 * jnp.eye(D)
+
+
+
+def within(analytic, samples_stat, stderr, k=4.0):
+    analytic, samples_stat, stderr = map(np.asarray, (analytic, samples_stat, stderr))
+    assert np.all(np.abs(analytic - samples_stat) <= k * stderr + 1e-9), (
+        f"analytic {analytic} vs MC {samples_stat} (stderr {stderr})")
+
+
+def mc_moments(f_samples, x_samples):
+    """Mean, covariance, cov(x, f) and their standard errors from samples."""
+    n = f_samples.shape[0]
+    fm, xm = f_samples.mean(0), x_samples.mean(0)
+    fc, xc = f_samples - fm, x_samples - xm
+    cov = fc.T @ fc / n
+    io = xc.T @ fc / n
+    se_mean = f_samples.std(0) / np.sqrt(n)
+    se_cov = np.std(fc[:, :, None] * fc[:, None, :], axis=0) / np.sqrt(n)
+    se_io = np.std(xc[:, :, None] * fc[:, None, :], axis=0) / np.sqrt(n)
+    return fm, cov, io, se_mean, se_cov, se_io
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_gp_moments_match_monte_carlo(seed):
+    key = jax.random.PRNGKey(seed)
+    data, post = random_gp(key)
+    m, S = random_gaussian(jax.random.PRNGKey(100 + seed), 3)
+    mean, cov, io = gp_moments(post, m, S)
+
+    xs = jax.random.multivariate_normal(jax.random.PRNGKey(7), m, S, (N_MC,))
+    mu, var = jax.vmap(lambda x: gp.predict(post, x))(xs)      # (N, E) each
+    # Sample f ~ GP posterior at each x (independent outputs): f = mu + sqrt(var) eps.
+    eps = jax.random.normal(jax.random.PRNGKey(8), mu.shape)
+    fs = np.asarray(mu + jnp.sqrt(jnp.maximum(var, 0.0)) * eps)
+    fm, fcov, fio, se_m, se_c, se_io = mc_moments(fs, np.asarray(xs))
+    within(mean, fm, se_m)
+    within(cov, fcov, se_c)
+    within(io, fio, se_io)
+
+
+def test_gp_moments_deterministic_dims_and_limit():
+    """With S -> 0 the moments reduce to the GP prediction at m (singular S allowed)."""
+    _, post = random_gp(jax.random.PRNGKey(3))
+    m = jnp.array([0.1, -0.2, 0.3])
+    mean, cov, io = gp_moments(post, m, 1e-12 * jnp.eye(3))
+    mu, var = gp.predict(post, m)
+    np.testing.assert_allclose(mean, mu, rtol=1e-6, atol=1e-8)
+    np.testing.assert_allclose(np.diag(cov), var, rtol=1e-5, atol=1e-7)
+    # One deterministic dimension: no input-output covariance along it.
+    S = jnp.diag(jnp.array([0.0, 0.1, 0.2]))
+    _, _, io = gp_moments(post, m, S)
+    np.testing.assert_allclose(io[0], 0.0, atol=1e-12)
+
+
+def test_policy_rbf_and_squash_moments_match_monte_carlo():
+    key = jax.random.PRNGKey(4)
+    params = policy.init_params(key, jnp.zeros(2), jnp.array([1.0, 2.0]), 15)
+    params = params._replace(targets=2.0 * params.targets / 0.1 * 0.3)
+    pi = policy.as_posterior(params)
+    m, S = jnp.array([0.2, -0.4]), jnp.array([[0.3, 0.05], [0.05, 0.6]])
+    xs = jax.random.multivariate_normal(jax.random.PRNGKey(9), m, S, (N_MC,))
+    # 1) The RBF output a(x): exact moments (deterministic GP mean).
+    a_mean, a_var, a_io = gp_moments(pi, m, S, latent=False)
+    a = np.asarray(jax.vmap(lambda x: gp.predict(pi, x)[0])(xs))
+    fm, fc, fio, se_m, se_c, se_io = mc_moments(a, np.asarray(xs))
+    within(a_mean, fm, se_m)
+    within(a_var, fc, se_c)
+    within(a_io, fio, se_io)
+    # 2) The squashing of a Gaussian a ~ N(mu, s): exact.
+    mu, s, u_max = 0.7, 0.9, 5.0
+    aa = mu + np.sqrt(s) * np.asarray(jax.random.normal(jax.random.PRNGKey(10), (N_MC,)))
+    u = np.asarray(policy.squash(jnp.asarray(aa), u_max))
+    mean_u, var_u, cov_au = policy.squash_moments(mu, s, u_max)
+    fm, fc, fio, se_m, se_c, se_io = mc_moments(u[:, None], aa[:, None])
+    within(mean_u, fm[0], se_m[0])
+    within(var_u, fc[0, 0], se_c[0, 0])
+    within(cov_au, fio[0, 0], se_io[0, 0])
+    assert np.all(np.abs(u) <= u_max + 1e-12)
+
+
+def test_expected_cost_matches_monte_carlo():
+    m, S = jnp.array([2.8, 0.5]), jnp.array([[0.2, 0.05], [0.05, 0.5]])
+    goal, width = jnp.array([np.pi, 0.0]), jnp.array([0.5, 1.5])
+    xs = jax.random.multivariate_normal(jax.random.PRNGKey(11), m, S, (N_MC,))
+    c = np.asarray(jax.vmap(saturating_cost, in_axes=(0, None, None))(xs, goal, width))
+    within(expected_saturating_cost(m, S, goal, width), c.mean(), c.std() / np.sqrt(N_MC))
+    # Scalar width and the deterministic limit.
+    np.testing.assert_allclose(expected_saturating_cost(m, 0.0 * S, goal, 1.0),
+                               saturating_cost(m, goal, 1.0), atol=1e-12)
+
+
+def _fd_check(f, x, eps=1e-6, rtol=1e-4, atol=1e-7):
+    g = jax.grad(f)(x)
+    flat = np.asarray(x).ravel()
+    fd = np.zeros_like(flat)
+    for i in range(flat.size):
+        e = np.zeros_like(flat)
+        e[i] = eps
+        fd[i] = (f(jnp.asarray((flat + e).reshape(np.shape(x)))) -
+                 f(jnp.asarray((flat - e).reshape(np.shape(x))))) / (2 * eps)
+    np.testing.assert_allclose(np.asarray(g).ravel(), fd, rtol=rtol, atol=atol)
+
+
+def test_gradients_match_finite_differences():
+    _, post = random_gp(jax.random.PRNGKey(5))
+    m0, S = random_gaussian(jax.random.PRNGKey(6), 3)
+
+    def f_gp(m):
+        mean, cov, io = gp_moments(post, m, S)
+        return jnp.sum(mean) + jnp.sum(cov) + jnp.sum(io)
+
+    _fd_check(f_gp, m0)
+    params = policy.init_params(jax.random.PRNGKey(12), jnp.zeros(2), jnp.array([1.0, 2.0]), 10)
+    m, S2 = jnp.array([0.1, 0.3]), jnp.array([[0.2, 0.0], [0.0, 0.3]])
+
+    def f_pol(targets):
+        mu, var, c = policy.action_moments(policy.as_posterior(params._replace(targets=targets)), m, S2, 5.0)
+        return mu + var + jnp.sum(c)
+
+    _fd_check(f_pol, params.targets)
+    _fd_check(lambda mm: expected_saturating_cost(mm, S2, jnp.array([np.pi, 0.0]), 1.0), m)

@@ -25,7 +25,7 @@
     <numeric name="pirem.goal" data="3.141592653589793 0"/>
     <numeric name="pirem.ctrl_dt" data="0.1"/>
     <numeric name="pirem.horizon_s" data="4"/>
-    <numeric name="pirem.cost_width" data="1.0"/>
+    <numeric name="pirem.cost_width" data="0.5"/>
     <numeric name="pirem.noise_std" data="0.01 0.01"/>
   </custom>
 
@@ -56,8 +56,8 @@
   </worldbody>
 
   <tendon>
-    <fixed name="wall_spring" stiffness="100" springlength="-1000000 2.92">
-      <joint joint="hinge" coef="1"/>
+    <fixed name="wall_spring" stiffness="100" springlength="-1000000 0.84">
+      <joint joint="hinge" coef="0.3"/>
     </fixed>
   </tendon>
 

@@ -18,7 +18,7 @@ class Config:
     n_basis: int = 30               # RBF policy centers (eq. 9)
     # pi^a on the approximate model (Algorithm 1, line 1)
     pia_restarts: int = 8           # random policies optimised at once (vmapped)
-    pia_iters: int = 600            # Adam steps
+    pia_iters: int = 250            # Adam steps per stage of the cost-width schedule
     pia_lr: float = 0.03
     pia_starts: int = 8             # start states averaged over, N(start, pia_start_std^2)
     pia_start_std: float = 0.05

@@ -87,9 +87,9 @@ def init_params(data: GPData, noise_floor: float = 1e-3) -> GPParams:
     std, noise std = signal std / 10 (E outputs share the input statistics)."""
     w = data.mask / jnp.maximum(jnp.sum(data.mask), 1.0)
     mx = w @ data.X
-    sx = jnp.sqrt(w @ (data.X - mx) ** 2) + 1e-3
+    sx = jnp.sqrt(w @ (data.X - mx[None, :]) ** 2) + 1e-3
     my = w @ data.Y
-    sy = jnp.sqrt(w @ (data.Y - my) ** 2) + noise_floor
+    sy = jnp.sqrt(w @ (data.Y - my[None, :]) ** 2) + noise_floor
     E = data.Y.shape[1]
     return GPParams(
         log_lengthscale=jnp.tile(jnp.log(sx), (E, 1)),

@@ -130,22 +130,32 @@ def _pia_chunk(states, sim, task, x0s, horizon, n_steps, lr):
 
 def find_initial_policy(sim: ApproxSim, task: Task, horizon: int, key, *, n_basis: int,
                         restarts: int, iters: int, lr: float, n_starts: int,
-                        start_std, spread, chunk: int = 50, progress: bool = True):
+                        start_std, spread, width_schedule=(4.0, 2.0, 1.0), chunk: int = 50,
+                        progress: bool = True):
     """pi^a: gradient descent on the approximate model's return from ``restarts``
     random policies at once (vmapped), averaged over ``n_starts`` start states
-    drawn from N(start, diag(start_std^2)). Returns the best policy and the
-    best return of every restart."""
+    drawn from N(start, diag(start_std^2)).
+
+    The cost width is annealed (continuation): the first ``iters`` steps use
+    ``width_schedule[0]`` times sigma_c, whose gradient reaches a random policy
+    far from the goal, then each narrower stage starts where the last one
+    ended, ending at the task's own sigma_c. Returns the best policy under the
+    task's cost and the final return of every restart."""
     k_init, k_x0 = jax.random.split(key)
     keys = jax.random.split(k_init, restarts)
-    params0 = jax.vmap(lambda k: policy.init_params(k, task.start, spread, n_basis))(keys)
-    x0s = task.start + start_std * jax.random.normal(k_x0, (n_starts, task.start.shape[0]))
+    params = jax.vmap(lambda k: policy.init_params(k, task.start, spread, n_basis))(keys)
+    x0s = task.start[None, :] + start_std * jax.random.normal(k_x0, (n_starts, task.start.shape[0]))
     x0s = x0s.at[0].set(task.start)
-    opt_state0 = jax.vmap(_adam(lr).init)(params0)
-    states = OptState(params0, opt_state0, params0, jnp.full(restarts, jnp.inf, dtype=jnp.float64))
-    fn = lambda s: _pia_chunk(s, sim, task, x0s, horizon, chunk, lr)  # noqa: E731
-    states, _ = _run(fn, states, iters, chunk, "pi^a (approx. model)", progress)
+    for i, factor in enumerate(width_schedule):
+        staged = task._replace(width=task.width * factor)
+        states = OptState(params, jax.vmap(_adam(lr).init)(params), params,
+                          jnp.full(restarts, jnp.inf, dtype=jnp.float64))
+        fn = lambda s: _pia_chunk(s, sim, staged, x0s, horizon, chunk, lr)  # noqa: E731
+        desc = f"pi^a stage {i + 1}/{len(width_schedule)} (width x{factor:g})"
+        states, _ = _run(fn, states, iters, chunk, desc, progress)
+        params = states.best_params
     best = int(jnp.argmin(states.best_value))
-    return jax.tree.map(lambda a: a[best], states.best_params), np.asarray(states.best_value)
+    return jax.tree.map(lambda a: a[best], params), np.asarray(states.best_value)
 
 
 @partial(jax.jit, static_argnames=("sim", "horizon"))

@@ -1,0 +1,61 @@
+"""GP: evidence maximisation, masking, jitter."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pirem import gp
+
+
+def test_evidence_maximisation_recovers_lengthscales():
+    """Data drawn from a GP prior with known SE-ARD hyperparameters: the fitted
+    lengthscales come back within 35% (150 points; the estimator's own spread at
+    this size is ~15%), an irrelevant input gets a long lengthscale, and the
+    noise std within 30%."""
+    rng = np.random.default_rng(0)
+    n, true_ls, sf, sn = 150, np.array([0.5, 1.5]), 1.0, 0.05
+    X = rng.uniform(-3, 3, (n, 3))
+    K = np.asarray(gp.gram(jnp.asarray(X[:, :2]), jnp.asarray(X[:, :2]), jnp.asarray(true_ls), sf**2))
+    f = np.linalg.cholesky(K + 1e-8 * np.eye(n)) @ rng.standard_normal(n)
+    y = f + sn * rng.standard_normal(n)
+    data = gp.make_data(X, y[:, None], capacity=160)
+    params, nle = gp.fit(data, steps=100)
+    ls = np.exp(np.asarray(params.log_lengthscale[0]))
+    np.testing.assert_allclose(ls[:2], true_ls, rtol=0.35)
+    assert ls[2] > 5 * true_ls.max()
+    np.testing.assert_allclose(np.exp(float(params.log_noise_std[0])), sn, rtol=0.3)
+    assert np.all(np.isfinite(np.asarray(nle)))
+
+
+def test_padding_changes_nothing():
+    """A masked dataset gives the same evidence and predictions as the unpadded one
+    (to 1e-5: the Cholesky jitter, sqrt(eps) times the mean diagonal, sees the
+    padding's unit diagonal, so the two differ by a jitter of ~1e-8)."""
+    rng = np.random.default_rng(1)
+    X, Y = rng.standard_normal((20, 2)), rng.standard_normal((20, 2))
+    small, big = gp.make_data(X, Y, 20), gp.make_data(X, Y, 64)
+    p = gp.init_params(small)
+    args = (p.log_lengthscale[0], p.log_signal_std[0], p.log_noise_std[0])
+    np.testing.assert_allclose(gp.neg_log_evidence_1d(small.X, small.Y[:, 0], small.mask, *args),
+                               gp.neg_log_evidence_1d(big.X, big.Y[:, 0], big.mask, *args), rtol=1e-5)
+    x = jnp.array([0.3, -0.1])
+    for a, b in zip(gp.predict(gp.posterior(small, p), x), gp.predict(gp.posterior(big, p), x)):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-9)
+
+
+def test_cholesky_jitter_escalates_instead_of_nan():
+    """Duplicate inputs with (almost) no noise make K singular: the jitter ladder
+    still yields a finite factor, finite evidence and a finite fit."""
+    x = np.linspace(0, 1, 10)[:, None]
+    X = np.concatenate([x, x])                      # every point twice
+    K = gp.gram(jnp.asarray(X), jnp.asarray(X), jnp.array([0.3]), 1.0)
+    assert not np.all(np.isfinite(np.asarray(jnp.linalg.cholesky(K - 1e-9 * jnp.eye(20)))))
+    L = gp.safe_cholesky(K - 1e-9 * jnp.eye(20))
+    assert np.all(np.isfinite(np.asarray(L)))
+    Y = np.sin(3 * X)
+    params, nle = gp.fit(gp.make_data(X, Y, 32), steps=30)
+    assert all(np.all(np.isfinite(np.asarray(leaf))) for leaf in jax.tree.leaves(params))
+    assert np.all(np.isfinite(np.asarray(nle)))
+
+
+def test_capacity_doubles():
+    assert [gp.capacity_for(n, 64) for n in (1, 64, 65, 200, 257)] == [64, 64, 128, 256, 512]

@@ -1,0 +1,98 @@
+"""The MJCF plants against the analytic approximate model, and the wall's effect."""
+import glob
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from pirem import approx, plant as plants
+
+MODELS = sorted(glob.glob("models/*.xml"))
+PENDULUMS = ["models/pendulum_wall.xml", "models/pendulum_wall_200.xml", "models/pendulum_wall_500.xml"]
+
+
+@pytest.mark.parametrize("path", MODELS)
+def test_every_model_loads_with_a_task_and_a_camera(path):
+    p = plants.load(path)
+    assert p.model.ncam >= 1
+    assert p.n_substeps >= 1 and p.horizon >= 10
+    assert p.task.u_max > 0
+
+
+@pytest.mark.parametrize("path", PENDULUMS)
+def test_plant_without_wall_follows_the_analytic_model(path):
+    """4 s of a fixed torque sequence (piecewise constant, held for ctrl_dt):
+    MuJoCo (RK4 at the MJCF timestep) and the analytic ODE (RK4, 4 ms substeps)
+    agree to |dtheta| < 1e-3 rad. Both integrate the same ODE accurately, so
+    what remains is modelling mismatch, which must be absent without the wall."""
+    p = plants.load(path)
+    mj = plants.without_unmodeled(p)
+    dt = p.task.ctrl_dt
+    n = int(round(4.0 / dt))
+    t = np.arange(n) * dt
+    us = 0.8 * p.task.u_max * np.sin(2.1 * t) * np.cos(0.7 * t)
+    it = iter(us)
+    traj = plants.rollout(p, lambda x: next(it), np.random.default_rng(0), noise=False, model=mj,
+                          x0=np.array([0.1, 0.0]))
+    traj_n = len(traj.u)
+    xa = approx.open_loop(p.approx, p.approx_params, jnp.array([0.1, 0.0]), jnp.asarray(us[:traj_n]),
+                          dt, max(1, int(round(dt / 0.004))))
+    # the torque sequence is 4 s long whatever the task horizon is: roll on past it
+    if traj_n < n:
+        pytest.skip("horizon shorter than 4 s is handled below")
+    err = np.abs(np.asarray(xa[:, 0]) - traj.x_true[:, 0])
+    assert err.max() < 1e-3, err.max()
+
+
+def test_short_horizon_plants_also_match_over_4s():
+    """Same check for the 2 s plant: step MuJoCo by hand for the full 4 s."""
+    import mujoco
+
+    p = plants.load("models/pendulum_wall_500.xml")
+    mj = plants.without_unmodeled(p)
+    data = mujoco.MjData(mj)
+    data.qpos[0] = 0.1
+    dt, n_sub = p.task.ctrl_dt, p.n_substeps
+    n = int(round(4.0 / dt))
+    us = 0.8 * p.task.u_max * np.sin(2.1 * np.arange(n) * dt)
+    thetas = [data.qpos[0]]
+    for u in us:
+        data.ctrl[0] = u
+        for _ in range(n_sub):
+            mujoco.mj_step(mj, data)
+        thetas.append(data.qpos[0])
+    xa = approx.open_loop(p.approx, p.approx_params, jnp.array([0.1, 0.0]), jnp.asarray(us), dt, 4)
+    assert np.max(np.abs(np.asarray(xa[:, 0]) - np.array(thetas))) < 1e-3
+
+
+@pytest.mark.parametrize("path", PENDULUMS)
+def test_wall_spring_is_one_sided_and_has_the_stated_stiffness(path):
+    """Beyond the wall face the torque is -k r^2 (theta - theta_w); before it, zero."""
+    import mujoco
+
+    p = plants.load(path)
+    data = mujoco.MjData(p.model)
+    tid = mujoco.mj_name2id(p.model, mujoco.mjtObj.mjOBJ_TENDON, "wall_spring")
+    k = p.model.tendon_stiffness[tid]
+    r = p.model.wrap_prm[p.model.tendon_adr[tid]]
+    theta_w = p.model.tendon_lengthspring[tid, 1] / r
+    for theta, expected in [(theta_w - 0.1, 0.0), (theta_w + 0.05, -k * r**2 * 0.05)]:
+        data.qpos[0], data.qvel[0] = theta, 0.0
+        mujoco.mj_forward(p.model, data)
+        np.testing.assert_allclose(data.qfrc_passive[0], expected, atol=1e-9)
+    assert k in (100.0, 200.0, 500.0)
+
+
+def test_success_rule_uses_the_last_second_and_wraps_angles():
+    p = plants.load("models/pendulum_wall.xml")
+    t = np.arange(41) * 0.1
+    x = np.zeros((41, 2))
+    x[:, 0] = -np.pi + 0.1                 # within 0.2 of +pi modulo 2 pi
+    tr = plants.Trajectory(t, x, x, np.zeros(40), np.zeros((1, 1)), "ok")
+    assert plants.succeeded(p, tr)
+    x2 = x.copy()
+    x2[35, 0] = 2.5                          # one excursion inside the last second
+    assert not plants.succeeded(p, tr._replace(x_true=x2))
+    x3 = x.copy()
+    x3[20, 0] = 0.0                          # before the last second: irrelevant
+    assert plants.succeeded(p, tr._replace(x_true=x3))

@@ -125,6 +125,9 @@ def run(plant: plants.Plant, cfg: Config, out: str | None, plots: bool = True) -
         src = "pi^a" if n == 1 else f"GP fit {learn_times['gp_fit_s']:.1f} s, policy opt {learn_times['policy_opt_s']:.1f} s"
         print(f"rollout {n}: real cost {cost:6.2f}  success {'yes' if success else 'no '}  "
               f"[{src}]" + ("" if traj.status == "ok" else f"  ({traj.status})"), flush=True)
+        if traj.status != "ok":
+            raise UserError(f"{plant.path}: the real plant's {traj.status} in rollout {n} "
+                            f"(recorded in {rundir.path}); check the MJCF's stiffness and timestep")
         if success:
             solved = True
             break

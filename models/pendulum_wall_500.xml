@@ -29,7 +29,7 @@
     <numeric name="pirem.goal" data="3.141592653589793 0"/>
     <numeric name="pirem.ctrl_dt" data="0.0125"/>
     <numeric name="pirem.horizon_s" data="2"/>
-    <numeric name="pirem.cost_width" data="0.5"/>
+    <numeric name="pirem.cost_width" data="0.35"/>
     <numeric name="pirem.noise_std" data="0.01 0.01"/>
   </custom>
 

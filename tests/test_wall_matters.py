@@ -1,0 +1,44 @@
+"""The wall must matter as in the paper: pi^a, found on the approximate model
+with the default settings, fails its first real rollout on every pendulum plant,
+and its real rollout leaves the analytic prediction only once it reaches the wall."""
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from pirem import learn, plant as plants
+from pirem.config import Config
+from pirem.train import policy_fn
+
+PENDULUMS = ["models/pendulum_wall.xml", "models/pendulum_wall_200.xml", "models/pendulum_wall_500.xml"]
+
+
+def find_pia(p, seed=0):
+    cfg = Config(progress=False)
+    n_sub = max(1, int(np.ceil(p.task.ctrl_dt / cfg.approx_max_substep_s - 1e-9)))
+    sim = learn.ApproxSim(p.approx, p.approx_params, p.task.ctrl_dt, n_sub)
+    task = learn.Task(jnp.asarray(p.task.start), jnp.asarray(p.task.goal),
+                      jnp.asarray(p.task.cost_width), jnp.asarray(p.task.u_max))
+    import jax
+    params, _ = learn.find_initial_policy(
+        sim, task, p.horizon, jax.random.PRNGKey(seed), n_basis=cfg.n_basis, restarts=cfg.pia_restarts,
+        iters=cfg.pia_iters, lr=cfg.pia_lr, n_starts=cfg.pia_starts, start_std=cfg.pia_start_std,
+        spread=jnp.array([np.pi, 4.0]), progress=False)
+    return params, learn.nominal_trajectory(sim, params, task, p.horizon)
+
+
+@pytest.mark.parametrize("path", PENDULUMS)
+def test_pia_succeeds_without_the_wall_and_fails_with_it(path):
+    p = plants.load(path)
+    params, nominal = find_pia(p)
+    act = policy_fn(params, p.task.u_max)
+    free = plants.rollout(p, act, np.random.default_rng(0), model=plants.without_unmodeled(p))
+    real = plants.rollout(p, act, np.random.default_rng(0))
+    assert plants.succeeded(p, free), "pi^a must solve the task on the plant without its wall"
+    assert not plants.succeeded(p, real), "pi^a's first real rollout must fail against the wall"
+    # The real rollout follows the analytic prediction until the rod reaches the wall face.
+    theta_w = 2.8
+    dtheta = np.abs(real.x_true[:, 0] - np.asarray(nominal.xa[:, 0]))
+    hit = int(np.argmax(real.x_true[:, 0] >= theta_w))
+    assert hit > 0
+    assert dtheta[:hit].max() < 0.05          # measurement noise on the controller's input only
+    assert dtheta[hit:].max() > 0.15          # the spring pushes it away from the prediction

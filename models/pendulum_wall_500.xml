@@ -5,7 +5,7 @@
   theta = 0 hangs down; positive torque increases theta.
 
   The wall: a compliant bumper beside the pivot whose face the rod touches at r = 0.3 m from
-  the hinge when theta = theta_w = 2.8 rad (0.34 rad before upright). Its spring (500 N/m) acts
+  the hinge when theta = theta_w = 2.6 rad (0.54 rad before upright). Its spring (500 N/m) acts
   along the contact normal at the point of contact, only while the rod presses into it: the
   fixed tendon 'wall_spring' measures the contact point's arc length r*theta (coef = r), and its
   dead-band spring length [-1e6, r*theta_w] makes it exert -k (r theta - r theta_w) along the
@@ -13,7 +13,7 @@
   and nothing before it. This is exact in MuJoCo (a passive force, not the contact solver's
   soft constraint) and stable at 500 N/m with the 0.5 ms RK4 timestep.
   Why there: the goal band |theta - pi| <= 0.2 lies inside the spring's range, so holding it
-  means compensating the spring (at theta = pi - 0.2 it pushes back with 6.37 N m on top of
+  means compensating the spring (at theta = pi - 0.2 it pushes back with 15.37 N m on top of
   gravity's 0.97 N m), as in the paper's "has to compensate for the external forces". The
   approximate model (pirem.approx 'pendulum') leaves the wall out, so pi^a stalls short of the band.
 -->
@@ -47,9 +47,9 @@
     <geom name="floor" type="plane" pos="0 0 -0.2" size="4 4 .1" material="grid" contype="0" conaffinity="0"/>
     <camera name="side" pos="0 -4.2 1.5" xyaxes="1 0 0 0 0 1"/>
     <geom name="support" type="cylinder" fromto="0 0.12 -0.2 0 0.12 1.5" size="0.03" rgba=".5 .5 .5 1" contype="0" conaffinity="0"/>
-    <!-- The bumper: its face is the radial plane at theta_w = 2.8 rad, touched at r = 0.3 m. -->
+    <!-- The bumper: its face is the radial plane at theta_w = 2.6 rad, touched at r = 0.3 m. -->
     <body name="wall" pos="0 0 1.5">
-      <geom name="wall" type="box" pos="-0.0722 0 0.2926" euler="0 -0.3416 0" size="0.03 0.1 0.15" rgba=".8 .5 .3 1" contype="0" conaffinity="0"/>
+      <geom name="wall" type="box" pos="-0.1289 0 0.2725" euler="0 -0.5416 0" size="0.03 0.1 0.15" rgba=".8 .5 .3 1" contype="0" conaffinity="0"/>
     </body>
     <body name="pole" pos="0 0 1.5">
       <joint name="hinge" type="hinge" axis="0 1 0" damping="0.01"/>
@@ -60,7 +60,7 @@
   </worldbody>
 
   <tendon>
-    <fixed name="wall_spring" stiffness="500" springlength="-1000000 0.84">
+    <fixed name="wall_spring" stiffness="500" springlength="-1000000 0.7800">
       <joint joint="hinge" coef="0.3"/>
     </fixed>
   </tendon>

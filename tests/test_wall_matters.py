@@ -36,7 +36,9 @@ def test_pia_succeeds_without_the_wall_and_fails_with_it(path):
     assert plants.succeeded(p, free), "pi^a must solve the task on the plant without its wall"
     assert not plants.succeeded(p, real), "pi^a's first real rollout must fail against the wall"
     # The real rollout follows the analytic prediction until the rod reaches the wall face.
-    theta_w = 2.8
+    import mujoco
+    tid = mujoco.mj_name2id(p.model, mujoco.mjtObj.mjOBJ_TENDON, "wall_spring")
+    theta_w = p.model.tendon_lengthspring[tid, 1] / p.model.wrap_prm[p.model.tendon_adr[tid]]
     dtheta = np.abs(real.x_true[:, 0] - np.asarray(nominal.xa[:, 0]))
     hit = int(np.argmax(real.x_true[:, 0] >= theta_w))
     assert hit > 0

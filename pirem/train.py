@@ -55,6 +55,30 @@ def _rms(a, b):
     return float(np.sqrt(np.mean((np.asarray(a) - np.asarray(b)) ** 2)))
 
 
+def approx_problem(plant: plants.Plant, cfg: Config):
+    """The discretised approximate model and the task as arrays."""
+    task = plant.task
+    n_sub = max(1, int(np.ceil(task.ctrl_dt / cfg.approx_max_substep_s - 1e-9)))
+    sim = learn.ApproxSim(plant.approx, plant.approx_params, task.ctrl_dt, n_sub)
+    jtask = learn.Task(jnp.asarray(task.start), jnp.asarray(task.goal),
+                       jnp.asarray(task.cost_width), jnp.asarray(task.u_max))
+    return sim, jtask
+
+
+def initial_policy(plant: plants.Plant, cfg: Config, sim, jtask, key):
+    """Algorithm 1, line 1: pi^a by gradient descent on the approximate model.
+    Random centers spread over the start-goal distance (>= 1) in positions and
+    >= 4 in velocities."""
+    d = len(plant.state_names)
+    spread = jnp.maximum(jnp.abs(jtask.goal - jtask.start), 1.0)
+    spread = spread.at[d // 2:].set(jnp.maximum(spread[d // 2:], 4.0))
+    pia, _ = learn.find_initial_policy(
+        sim, jtask, plant.horizon, key, n_basis=cfg.n_basis, restarts=cfg.pia_restarts,
+        iters=cfg.pia_iters, lr=cfg.pia_lr, n_starts=cfg.pia_starts, start_std=cfg.pia_start_std,
+        spread=spread, progress=cfg.progress)
+    return pia
+
+
 def parse_args(argv):
     p = argparse.ArgumentParser(prog="python -m pirem.train", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -80,21 +104,12 @@ def run(plant: plants.Plant, cfg: Config, out: str | None, plots: bool = True) -
         "code_version": runs.code_version(), "argv": sys.argv,
     })
     rng = np.random.default_rng(cfg.seed)
-    key = jax.random.PRNGKey(cfg.seed)
-    n_sub = max(1, int(np.ceil(task.ctrl_dt / cfg.approx_max_substep_s - 1e-9)))
-    sim = learn.ApproxSim(plant.approx, plant.approx_params, task.ctrl_dt, n_sub)
-    jtask = learn.Task(jnp.asarray(task.start), jnp.asarray(task.goal),
-                       jnp.asarray(task.cost_width), jnp.asarray(task.u_max))
+    sim, jtask = approx_problem(plant, cfg)
     d = len(plant.state_names)
-    spread = jnp.maximum(jnp.abs(jtask.goal - jtask.start), 1.0)
-    spread = spread.at[d // 2:].set(jnp.maximum(spread[d // 2:], 4.0))
 
     # Line 1: pi^a on the approximate model ("simulation time").
     t = time.perf_counter()
-    pia, _ = learn.find_initial_policy(
-        sim, jtask, plant.horizon, key, n_basis=cfg.n_basis, restarts=cfg.pia_restarts,
-        iters=cfg.pia_iters, lr=cfg.pia_lr, n_starts=cfg.pia_starts, start_std=cfg.pia_start_std,
-        spread=spread, progress=cfg.progress)
+    pia = initial_policy(plant, cfg, sim, jtask, jax.random.PRNGKey(cfg.seed))
     # Line 2: the nominal trajectory fixes the targets Delta x_g,t = x_g - x^a_t.
     nominal = jax.block_until_ready(learn.nominal_trajectory(sim, pia, jtask, plant.horizon))
     simulation_time = time.perf_counter() - t

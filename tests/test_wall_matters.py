@@ -1,28 +1,21 @@
 """The wall must matter as in the paper: pi^a, found on the approximate model
 with the default settings, fails its first real rollout on every pendulum plant,
 and its real rollout leaves the analytic prediction only once it reaches the wall."""
-import jax.numpy as jnp
+import jax
 import numpy as np
 import pytest
 
 from pirem import learn, plant as plants
 from pirem.config import Config
-from pirem.train import policy_fn
+from pirem.train import approx_problem, initial_policy, policy_fn
 
 PENDULUMS = ["models/pendulum_wall.xml", "models/pendulum_wall_200.xml", "models/pendulum_wall_500.xml"]
 
 
 def find_pia(p, seed=0):
     cfg = Config(progress=False)
-    n_sub = max(1, int(np.ceil(p.task.ctrl_dt / cfg.approx_max_substep_s - 1e-9)))
-    sim = learn.ApproxSim(p.approx, p.approx_params, p.task.ctrl_dt, n_sub)
-    task = learn.Task(jnp.asarray(p.task.start), jnp.asarray(p.task.goal),
-                      jnp.asarray(p.task.cost_width), jnp.asarray(p.task.u_max))
-    import jax
-    params, _ = learn.find_initial_policy(
-        sim, task, p.horizon, jax.random.PRNGKey(seed), n_basis=cfg.n_basis, restarts=cfg.pia_restarts,
-        iters=cfg.pia_iters, lr=cfg.pia_lr, n_starts=cfg.pia_starts, start_std=cfg.pia_start_std,
-        spread=jnp.array([np.pi, 4.0]), progress=False)
+    sim, task = approx_problem(p, cfg)
+    params = initial_policy(p, cfg, sim, task, jax.random.PRNGKey(seed))
     return params, learn.nominal_trajectory(sim, params, task, p.horizon)
 
 

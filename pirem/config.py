@@ -20,6 +20,7 @@ class Config:
     pia_restarts: int = 8           # random policies optimised at once (vmapped)
     pia_iters: int = 250            # Adam steps per stage of the cost-width schedule
     pia_lr: float = 0.03
+    pia_attempts: int = 3           # fresh batches of restarts while pi^a fails the approximate task
     pia_starts: int = 8             # start states averaged over, N(start, pia_start_std^2)
     pia_start_std: float = 0.05
     approx_max_substep_s: float = 0.02  # RK4 substep of the approximate model
@@ -62,7 +63,7 @@ def with_overrides(cfg: Config, items: list[str]) -> Config:
         changes[key] = _coerce(key, fields[key], value)
     cfg = dataclasses.replace(cfg, **changes)
     for key in ("max_rollouts", "n_basis", "pia_restarts", "pia_iters", "pia_starts", "gp_steps",
-                "policy_iters", "gp_min_capacity"):
+                "policy_iters", "gp_min_capacity", "pia_attempts"):
         if getattr(cfg, key) < 1:
             raise UserError(f"--set {key}={getattr(cfg, key)}: must be at least 1")
     return cfg

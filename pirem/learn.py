@@ -19,7 +19,7 @@ from tqdm.auto import tqdm
 
 from pirem import approx, gp, policy
 from pirem.cost import saturating_cost
-from pirem.predict import Nominal, expected_return
+from pirem.predict import Nominal, expected_return, expected_return_state
 from pirem.types import Gaussian, GPData, GPParams, GPPosterior, PolicyParams
 
 
@@ -181,11 +181,55 @@ def _pirem_chunk(state, post, nominal, dx0, task, n_steps, lr):
     return _chunk(loss, lr, n_steps, state)
 
 
+def _improve(chunk_fn, params, task: Task, n_terms: int, iters: int, lr: float, chunk: int,
+             desc: str, progress: bool, saturated_schedule=(4.0, 2.0, 1.0)):
+    """Adam on a model's expected return, keeping the best parameters.
+
+    When the first chunk finds the expected return saturated (every one of the
+    ``n_terms`` expected costs within 0.5 % of 1, so its gradient vanishes, as
+    for a random policy far from the goal), the optimisation restarts with the
+    cost width annealed through ``saturated_schedule`` times sigma_c, ``iters``
+    steps per stage, as in the search for pi^a. The rule is the same for every
+    method; a policy that already nears the goal (pi^a) never triggers it."""
+    def fresh(p):
+        return OptState(p, _adam(lr).init(p), p, jnp.array(jnp.inf, dtype=jnp.float64))
+
+    fn = lambda s, t=task: chunk_fn(s, t)  # noqa: E731
+    state, values = _run(fn, fresh(params), chunk, chunk, desc, progress)
+    if values[0] < 0.995 * n_terms:
+        if iters > chunk:
+            state, more = _run(fn, state, iters - chunk, chunk, desc, progress)
+            values = np.concatenate([values, more])
+        return state.best_params, values
+    p = params
+    history = [values]
+    for factor in saturated_schedule:
+        staged = task._replace(width=task.width * factor)
+        state, v = _run(lambda s, t=staged: chunk_fn(s, t), fresh(p), iters, chunk,
+                        f"{desc} (saturated: width x{factor:g})", progress)
+        p = state.best_params
+        history.append(v)
+    return p, np.concatenate(history)
+
+
 def improve_policy(params: PolicyParams, post: GPPosterior, nominal: Nominal, dx0: Gaussian,
                    task: Task, *, iters: int, lr: float, chunk: int = 50, progress: bool = True):
     """Gradient-based minimisation of the PI-REM expected return (eqs. 11-12).
     Returns the best parameters and the J history."""
-    state = OptState(params, _adam(lr).init(params), params, jnp.array(jnp.inf, dtype=jnp.float64))
-    fn = lambda s: _pirem_chunk(s, post, nominal, dx0, task, chunk, lr)  # noqa: E731
-    state, values = _run(fn, state, iters, chunk, "policy (PI-REM)", progress)
-    return state.best_params, values
+    fn = lambda s, t: _pirem_chunk(s, post, nominal, dx0, t, chunk, lr)  # noqa: E731
+    return _improve(fn, params, task, nominal.xa.shape[0], iters, lr, chunk, "policy (PI-REM)", progress)
+
+
+@partial(jax.jit, static_argnames=("horizon", "n_steps", "lr"))
+def _pilco_chunk(state, post, x0, task, horizon, n_steps, lr):
+    loss = lambda p: expected_return_state(p, post, x0, task.goal, task.width, task.u_max, horizon)  # noqa: E731
+    return _chunk(loss, lr, n_steps, state)
+
+
+def improve_policy_pilco(params: PolicyParams, post: GPPosterior, x0: Gaussian, task: Task,
+                         horizon: int, *, iters: int, lr: float, chunk: int = 50,
+                         progress: bool = True):
+    """The PILCO baseline's policy improvement: the same optimizer, chunks, best-keeping
+    and saturation rule as :func:`improve_policy`, on the full-dynamics GP's expected return."""
+    fn = lambda s, t: _pilco_chunk(s, post, x0, t, horizon, chunk, lr)  # noqa: E731
+    return _improve(fn, params, task, horizon + 1, iters, lr, chunk, "policy (PILCO)", progress)

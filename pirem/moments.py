@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax.scipy.linalg import cho_factor, cho_solve
 
 from pirem.types import GPPosterior
@@ -88,7 +89,8 @@ def gp_moments(post: GPPosterior, m, S, latent: bool = True):
     mean, io_cov = jax.vmap(_mean_terms, in_axes=(None, 0, 0, 0, None, None))(
         post.X, post.beta, post.lengthscale, post.signal_var, m, S)
     E = mean.shape[0]
-    idx = jnp.arange(E)
+    # E[f_a f_b] is symmetric in (a, b): compute the E (E + 1) / 2 pairs a <= b only.
+    ia, ib = np.triu_indices(E)
 
     def pair(a, b):
         return _second_moment(post.X, post.beta[a], post.beta[b], post.iK[a],
@@ -96,7 +98,8 @@ def gp_moments(post: GPPosterior, m, S, latent: bool = True):
                               post.signal_var[a], post.signal_var[b], m, S,
                               (a == b).astype(m.dtype), latent)
 
-    second = jax.vmap(lambda a: jax.vmap(lambda b: pair(a, b))(idx))(idx)
+    upper = jax.vmap(pair)(jnp.asarray(ia), jnp.asarray(ib))
+    second = jnp.zeros((E, E), dtype=upper.dtype).at[ia, ib].set(upper).at[ib, ia].set(upper)
     cov = second - jnp.outer(mean, mean)
     cov = 0.5 * (cov + cov.T)
     return mean, cov, io_cov.T

@@ -54,8 +54,21 @@ class Plant:
     task: Task
     approx: approx.ApproxModel = field(repr=False)
     approx_params: dict = field(repr=False)
-    qpos_adr: np.ndarray = field(repr=False)
-    qvel_adr: np.ndarray = field(repr=False)
+    pos_idx: np.ndarray = field(repr=False)   # state coordinates that are joint positions
+    pos_adr: np.ndarray = field(repr=False)   # ... and their qpos addresses
+    vel_idx: np.ndarray = field(repr=False)   # state coordinates that are joint velocities
+    vel_adr: np.ndarray = field(repr=False)   # ... and their qvel addresses
+
+    def state(self, data: mujoco.MjData) -> np.ndarray:
+        """The approximate model's state x read from MuJoCo's qpos / qvel."""
+        x = np.empty(len(self.state_names))
+        x[self.pos_idx] = data.qpos[self.pos_adr]
+        x[self.vel_idx] = data.qvel[self.vel_adr]
+        return x
+
+    def set_state(self, data: mujoco.MjData, x: np.ndarray) -> None:
+        data.qpos[self.pos_adr] = x[self.pos_idx]
+        data.qvel[self.vel_adr] = x[self.vel_idx]
 
     @property
     def sim_dt(self) -> float:
@@ -165,13 +178,19 @@ def load(path: str) -> Plant:
     if abs(steps - round(steps)) > 1e-6:
         raise UserError(f"{path}: pirem.horizon_s {horizon_s} is not a multiple of pirem.ctrl_dt {ctrl_dt}")
 
-    qpos_adr, qvel_adr = [], []
-    for j in model.joints:
+    pos_idx, pos_adr, vel_idx, vel_adr = [], [], [], []
+    for i, (j, kind) in enumerate(model.coords):
         jid = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_JOINT, j)
         if jid < 0:
             raise UserError(f"{path}: approximate model '{name}' needs a joint named '{j}'")
-        qpos_adr.append(mj.jnt_qposadr[jid])
-        qvel_adr.append(mj.jnt_dofadr[jid])
+        if int(mj.jnt_type[jid]) not in (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE)):
+            raise UserError(f"{path}: joint '{j}' must be a hinge or a slide for model '{name}'")
+        if kind == "pos":
+            pos_idx.append(i)
+            pos_adr.append(mj.jnt_qposadr[jid])
+        else:
+            vel_idx.append(i)
+            vel_adr.append(mj.jnt_dofadr[jid])
     try:
         params = model.read_params(mj)
     except KeyError as err:
@@ -181,7 +200,8 @@ def load(path: str) -> Plant:
                 vals["cost_width"].reshape(()) if vals["cost_width"].size == 1 else vals["cost_width"],
                 vals["noise_std"], success, float(hi))
     return Plant(path, os.path.splitext(os.path.basename(path))[0], mj, task, model, params,
-                 np.array(qpos_adr), np.array(qvel_adr))
+                 np.array(pos_idx, int), np.array(pos_adr, int), np.array(vel_idx, int),
+                 np.array(vel_adr, int))
 
 
 def without_unmodeled(plant: Plant) -> mujoco.MjModel:
@@ -222,10 +242,8 @@ def rollout(plant: Plant, policy: Callable[[np.ndarray], float], rng: np.random.
     mj = plant.model if model is None else model
     data = mujoco.MjData(mj)
     d = len(plant.state_names)
-    k = d // 2
     x0 = plant.task.start if x0 is None else x0
-    data.qpos[plant.qpos_adr] = x0[:k]
-    data.qvel[plant.qvel_adr] = x0[k:]
+    plant.set_state(data, np.asarray(x0, dtype=np.float64))
     mujoco.mj_forward(mj, data)
     sd = plant.task.noise_std if noise else np.zeros(d)
     N, n_sub = plant.horizon, plant.n_substeps
@@ -233,7 +251,7 @@ def rollout(plant: Plant, policy: Callable[[np.ndarray], float], rng: np.random.
     status = "ok"
 
     def state():
-        return np.concatenate([data.qpos[plant.qpos_adr], data.qvel[plant.qvel_adr]])
+        return plant.state(data)
 
     for _ in range(N):
         x = state()

@@ -14,34 +14,45 @@ from pirem.runs import load_metrics  # noqa: E402
 
 
 def residual_prediction(rollout_npz: str, out_png: str) -> None:
-    """Fig. 3a: predicted Delta x mean +- 2 sigma against the measured Delta x, and
-    the real, approximate and predicted states, for one rollout."""
+    """Fig. 3a: the real state against the approximate model's x^a and the learned
+    model's prediction (mean +- 2 sigma) made before the rollout; for PI-REM also
+    the residual Delta x = x^r - x^a, predicted against measured."""
     r = np.load(rollout_npz)
     names = [str(s) for s in r["state_names"]]
-    t, xa = r["t"], r["xa"][: len(r["t"])]
-    dx = r["x_meas"] - xa
-    has_pred = r["pred_mean"].size > 0
-    fig, axes = plt.subplots(2, len(names), figsize=(5 * len(names), 6.5), sharex=True, squeeze=False)
+    method = str(r["method"]) if "method" in r else "pirem"
+    t = r["t"]
+    n = len(t)
+    has_xa = r["xa"].size > 0
+    has_res = r["pred_mean"].size > 0
+    has_x = "pred_x_mean" in r and r["pred_x_mean"].size > 0
+    rows = 2 if has_xa and method == "pirem" else 1
+    fig, axes = plt.subplots(rows, len(names), figsize=(4.2 * len(names), 3.3 * rows + 0.5),
+                             sharex=True, squeeze=False)
+    label = {"pirem": "PI-REM prediction, $x^a + \\Delta x$"}.get(method, f"{method} prediction")
     for i, name in enumerate(names):
         ax = axes[0, i]
         ax.plot(t, r["x_true"][:, i], "k", label="real (MuJoCo)")
-        ax.plot(t, xa[:, i], "C0--", label="approximate model, $x^a$")
-        if has_pred:
-            m = xa[:, i] + r["pred_mean"][: len(t), i]
-            ax.plot(t, m, "C3", label="PI-REM prediction, $x^a + \\Delta x$")
+        if has_xa:
+            ax.plot(t, r["xa"][:n, i], "C0--", label="approximate model, $x^a$")
+        if has_x and r["pred_x_cov"].size > 0:
+            m = r["pred_x_mean"][:n, i]
+            s = 2 * np.sqrt(np.maximum(r["pred_x_cov"][:n, i, i], 0.0))
+            ax.plot(t, m, "C3", label=label)
+            ax.fill_between(t, m - s, m + s, color="C3", alpha=0.2)
         ax.set_ylabel(name)
-        ax.legend(fontsize=8)
-        ax = axes[1, i]
-        ax.plot(t, dx[:, i], "k.", ms=4, label="measured $\\Delta x$")
-        if has_pred:
-            m = r["pred_mean"][: len(t), i]
-            s = 2 * np.sqrt(np.maximum(r["pred_cov"][: len(t), i, i], 0.0))
-            ax.plot(t, m, "C3", label="predicted mean")
-            ax.fill_between(t, m - s, m + s, color="C3", alpha=0.25, label="$\\pm 2\\sigma$")
-        ax.set_ylabel(f"$\\Delta$ {name}")
-        ax.set_xlabel("t [s]")
-        ax.legend(fontsize=8)
-    fig.suptitle(f"{os.path.basename(rollout_npz)}: residual predicted before the rollout vs measured")
+        ax.legend(fontsize=7)
+        if rows == 2:
+            ax = axes[1, i]
+            ax.plot(t, r["x_meas"][:, i] - r["xa"][:n, i], "k.", ms=4, label="measured $\\Delta x$")
+            if has_res:
+                m = r["pred_mean"][:n, i]
+                s = 2 * np.sqrt(np.maximum(r["pred_cov"][:n, i, i], 0.0))
+                ax.plot(t, m, "C3", label="predicted mean")
+                ax.fill_between(t, m - s, m + s, color="C3", alpha=0.25, label="$\\pm 2\\sigma$")
+            ax.set_ylabel(f"$\\Delta$ {name}")
+            ax.legend(fontsize=7)
+        axes[-1, i].set_xlabel("t [s]")
+    fig.suptitle(f"{os.path.basename(rollout_npz)} ({method}): prediction made before the rollout vs measured")
     fig.tight_layout()
     fig.savefig(out_png, dpi=100)
     plt.close(fig)

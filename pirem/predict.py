@@ -90,3 +90,52 @@ def propagate(params: PolicyParams, post: GPPosterior, nominal: Nominal, dx0: Ga
 def expected_return(params, post, nominal, dx0, goal, width, u_max):
     """J^pi(theta) = sum_{t=0}^N E[c(x_t)] (eq. 1) under the residual prediction."""
     return jnp.sum(propagate(params, post, nominal, dx0, goal, width, u_max).cost)
+
+
+# --- The PILCO baseline: a GP of the full dynamics --------------------------------------
+
+def dynamics_gp_input(x, u):
+    """PILCO's GP input (x_t, u_t); its targets are x_{t+1} - x_t. Works on (d,) or (N, d)."""
+    return jnp.concatenate([x, jnp.asarray(u)[..., None]], axis=-1)
+
+
+def propagate_state(params: PolicyParams, post: GPPosterior, x0: Gaussian, goal, width, u_max,
+                    horizon: int) -> Prediction:
+    r"""PILCO's long-term prediction (Deisenroth & Rasmussen 2011): the state itself,
+    :math:`x_{t+1} = x_t + f(x_t, u_t)` with f a GP of the full dynamics,
+    :math:`\mu_{t+1} = \mu_t + \mu^f`,
+    :math:`\Sigma_{t+1} = \Sigma_t + \Sigma^f + \mathrm{cov}(x_t, f) + \mathrm{cov}(f, x_t)`.
+    Same moment matching, policy moments and expected cost as :func:`propagate`;
+    only the model differs (no approximate model, no nominal trajectory). ``mean``
+    and ``cov`` are those of the state x_t, t = 0..N."""
+    d = x0.mean.shape[0]
+    pi = policy.as_posterior(params)
+
+    def step(carry, _):
+        mu, Sigma = carry
+        u_mean, u_var, c_xu = policy.action_moments(pi, mu, Sigma, u_max)
+        z_mean = dynamics_gp_input(mu, u_mean)
+        z_cov = jnp.block([[Sigma, c_xu[:, None]], [c_xu[None, :], u_var[None, None]]])
+        y_mean, y_cov, io = gp_moments(post, z_mean, z_cov)
+        c_x_y = io[:d, :]
+        mu_next = mu + y_mean
+        Sigma_next = Sigma + y_cov + c_x_y + c_x_y.T
+        Sigma_next = 0.5 * (Sigma_next + Sigma_next.T)
+        cost = expected_saturating_cost(mu_next, Sigma_next, goal, width)
+        return (mu_next, Sigma_next), (mu_next, Sigma_next, cost, u_mean, u_var)
+
+    _, (mus, Sigmas, costs, u_mean, u_var) = jax.lax.scan(step, (x0.mean, x0.cov), None,
+                                                          length=horizon)
+    c0 = expected_saturating_cost(x0.mean, x0.cov, goal, width)
+    return Prediction(
+        mean=jnp.concatenate([x0.mean[None], mus]),
+        cov=jnp.concatenate([x0.cov[None], Sigmas]),
+        cost=jnp.concatenate([c0[None], costs]),
+        u_mean=u_mean,
+        u_var=u_var,
+    )
+
+
+def expected_return_state(params, post, x0, goal, width, u_max, horizon: int):
+    """PILCO's J^pi(theta) = sum_{t=0}^N E[c(x_t)] under :func:`propagate_state`."""
+    return jnp.sum(propagate_state(params, post, x0, goal, width, u_max, horizon).cost)

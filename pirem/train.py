@@ -23,8 +23,11 @@ from pirem import gp, learn, plant as plants, policy, runs
 from pirem.config import Config, with_overrides
 from pirem.cost import saturating_cost
 from pirem.errors import UserError, exits_cleanly
-from pirem.predict import Nominal, propagate, residual_gp_input
+from pirem.predict import Nominal, dynamics_gp_input, propagate, propagate_state, residual_gp_input
 from pirem.types import Gaussian
+
+
+METHODS = ("pirem", "pilco", "pilco+pia")
 
 
 def residual_data(traj: plants.Trajectory, nominal: Nominal):
@@ -36,6 +39,37 @@ def residual_data(traj: plants.Trajectory, nominal: Nominal):
     du = traj.u - ua[:n]
     X = np.asarray(residual_gp_input(xa[:n], ua[:n], dx[:n], du))
     return X, dx[1:] - dx[:-1]
+
+
+def dynamics_data(traj: plants.Trajectory):
+    """PILCO's training set from one real rollout: inputs (x_t, u_t), targets
+    x_{t+1} - x_t, t = 0..n-1, on the measured (noisy) states."""
+    n = traj.u.shape[0]
+    X = np.asarray(dynamics_gp_input(traj.x_meas[:n], traj.u))
+    return X, traj.x_meas[1:n + 1] - traj.x_meas[:n]
+
+
+def random_policy(rng: np.random.Generator, u_max: float):
+    """PILCO's first rollout: controls drawn uniformly from [-u_max, u_max] each step."""
+    return lambda x: float(rng.uniform(-u_max, u_max))
+
+
+def predicted_states(method: str, prediction, nominal):
+    """The real-state prediction (mean (N+1, d), cov) for the coming rollout, or None.
+    PI-REM: x^a + Delta x (before any data, the approximate model itself, x^a);
+    PILCO: the state prediction of the dynamics GP (none before the first data)."""
+    if method == "pirem":
+        if prediction is None:
+            return np.asarray(nominal.xa), None
+        return np.asarray(nominal.xa) + np.asarray(prediction.mean), np.asarray(prediction.cov)
+    if prediction is None:
+        return None, None
+    return np.asarray(prediction.mean), np.asarray(prediction.cov)
+
+
+def check_method(method: str) -> None:
+    if method not in METHODS:
+        raise UserError(f"--method {method}: unknown method; valid: {', '.join(METHODS)}")
 
 
 def real_cost(plant: plants.Plant, traj: plants.Trajectory) -> float:
@@ -65,24 +99,52 @@ def approx_problem(plant: plants.Plant, cfg: Config):
     return sim, jtask
 
 
+def policy_spread(plant: plants.Plant, jtask):
+    """Initial RBF center spread: the start-goal distance (>= 1) in positions, >= 4 in velocities."""
+    spread = jnp.maximum(jnp.abs(jtask.goal - jtask.start), 1.0)
+    return jnp.where(jnp.array(plant.approx.is_velocity), jnp.maximum(spread, 4.0), spread)
+
+
 def initial_policy(plant: plants.Plant, cfg: Config, sim, jtask, key):
     """Algorithm 1, line 1: pi^a by gradient descent on the approximate model.
     Random centers spread over the start-goal distance (>= 1) in positions and
-    >= 4 in velocities."""
-    d = len(plant.state_names)
-    spread = jnp.maximum(jnp.abs(jtask.goal - jtask.start), 1.0)
-    spread = spread.at[d // 2:].set(jnp.maximum(spread[d // 2:], 4.0))
-    pia, _ = learn.find_initial_policy(
-        sim, jtask, plant.horizon, key, n_basis=cfg.n_basis, restarts=cfg.pia_restarts,
-        iters=cfg.pia_iters, lr=cfg.pia_lr, n_starts=cfg.pia_starts, start_std=cfg.pia_start_std,
-        spread=spread, progress=cfg.progress)
-    return pia
+    >= 4 in velocities. pi^a is meant to solve the approximate task: when the
+    best of a batch of restarts does not (the success rule applied to its
+    trajectory on the approximate model), a fresh batch is tried, up to
+    ``cfg.pia_attempts`` batches; the best policy seen is returned either way."""
+    spread = policy_spread(plant, jtask)
+    best, best_value = None, np.inf
+    for attempt in range(cfg.pia_attempts):
+        k = key if attempt == 0 else jax.random.fold_in(key, attempt)
+        pia, values = learn.find_initial_policy(
+            sim, jtask, plant.horizon, k, n_basis=cfg.n_basis, restarts=cfg.pia_restarts,
+            iters=cfg.pia_iters, lr=cfg.pia_lr, n_starts=cfg.pia_starts, start_std=cfg.pia_start_std,
+            spread=spread, progress=cfg.progress)
+        if float(np.min(values)) < best_value:
+            best, best_value = pia, float(np.min(values))
+        nominal = learn.nominal_trajectory(sim, best, jtask, plant.horizon)
+        if solves_approximate_task(plant, nominal):
+            break
+        if attempt + 1 < cfg.pia_attempts:
+            print(f"pi^a batch {attempt + 1} does not solve the approximate task; trying "
+                  f"{cfg.pia_restarts} more restarts", flush=True)
+    return best
+
+
+def solves_approximate_task(plant: plants.Plant, nominal: Nominal) -> bool:
+    """The plant's success rule applied to pi^a's trajectory on the approximate model."""
+    xa = np.asarray(nominal.xa)
+    t = np.arange(len(xa)) * plant.task.ctrl_dt
+    return plants.succeeded(plant, plants.Trajectory(t, xa, xa, np.asarray(nominal.ua), xa[:1], "ok"))
 
 
 def parse_args(argv):
     p = argparse.ArgumentParser(prog="python -m pirem.train", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("plant", help="MJCF plant with its task, e.g. models/pendulum_wall.xml")
+    p.add_argument("--method", default="pirem", metavar="{" + ",".join(METHODS) + "}",
+                   help="pirem (default), or the baselines pilco / pilco+pia (PILCO from random "
+                        "controls / from pi^a)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--max-rollouts", type=int, default=None, help="real rollouts at most (pi^a's included)")
     p.add_argument("--out", default=None, help="run directory (default runs/<plant>-pirem-seed<N>-<time>)")
@@ -93,12 +155,18 @@ def parse_args(argv):
     return p.parse_args(argv)
 
 
-def run(plant: plants.Plant, cfg: Config, out: str | None, plots: bool = True) -> dict:
+def run(plant: plants.Plant, cfg: Config, out: str | None, plots: bool = True,
+        method: str = "pirem") -> dict:
+    """Algorithm 1 for ``method`` 'pirem'; the baselines 'pilco' (a GP of the full
+    dynamics, first rollout with random controls) and 'pilco+pia' (the same, first
+    rollout with pi^a) run through the same loop, optimizer, policy, cost, GP and
+    stopping rule, so that only the model of the real system differs."""
+    check_method(method)
     wall0 = time.perf_counter()
-    rundir = runs.RunDir.create(out, plant.name, "pirem", cfg.seed)
+    rundir = runs.RunDir.create(out, plant.name, method, cfg.seed)
     task = plant.task
     rundir.write_json("config.json", {
-        "plant": plant.path, "method": "pirem", "config": dataclasses.asdict(cfg),
+        "plant": plant.path, "method": method, "config": dataclasses.asdict(cfg),
         "task": task._asdict(), "approx_params": plant.approx_params,
         "sim_dt": plant.sim_dt, "n_substeps": plant.n_substeps, "horizon_steps": plant.horizon,
         "code_version": runs.code_version(), "argv": sys.argv,
@@ -106,38 +174,56 @@ def run(plant: plants.Plant, cfg: Config, out: str | None, plots: bool = True) -
     rng = np.random.default_rng(cfg.seed)
     sim, jtask = approx_problem(plant, cfg)
     d = len(plant.state_names)
+    residual = method == "pirem"
+    noise_cov = jnp.diag(jnp.asarray(task.noise_std) ** 2 + 1e-8)
 
-    # Line 1: pi^a on the approximate model ("simulation time").
-    t = time.perf_counter()
-    pia = initial_policy(plant, cfg, sim, jtask, jax.random.PRNGKey(cfg.seed))
-    # Line 2: the nominal trajectory fixes the targets Delta x_g,t = x_g - x^a_t.
-    nominal = jax.block_until_ready(learn.nominal_trajectory(sim, pia, jtask, plant.horizon))
-    simulation_time = time.perf_counter() - t
-    print(f"pi^a found on the approximate model '{plant.approx.name}' in {simulation_time:.1f} s")
+    nominal, simulation_time = None, 0.0
+    if method in ("pirem", "pilco+pia"):
+        # Line 1: pi^a on the approximate model ("simulation time").
+        t = time.perf_counter()
+        params = initial_policy(plant, cfg, sim, jtask, jax.random.PRNGKey(cfg.seed))
+        # Line 2: the nominal trajectory fixes the targets Delta x_g,t = x_g - x^a_t.
+        nominal = jax.block_until_ready(learn.nominal_trajectory(sim, params, jtask, plant.horizon))
+        simulation_time = time.perf_counter() - t
+        print(f"pi^a found on the approximate model '{plant.approx.name}' in {simulation_time:.1f} s")
+        first_policy = policy_fn(params, task.u_max)
+    else:
+        # PILCO: random controls in the first rollout; the policy search starts from a random RBF policy.
+        params = policy.init_params(jax.random.fold_in(jax.random.PRNGKey(cfg.seed), 1), jtask.start,
+                                    policy_spread(plant, jtask), cfg.n_basis)
+        first_policy = random_policy(np.random.default_rng([cfg.seed, 1]), task.u_max)
 
-    dx0 = Gaussian(jnp.zeros(d), jnp.diag(jnp.asarray(task.noise_std) ** 2 + 1e-8))
-    params, prediction, learn_times = pia, None, {"gp_fit_s": 0.0, "policy_opt_s": 0.0}
-    X_all, Y_all, metrics = np.zeros((0, 2 * d + 2)), np.zeros((0, d)), []
+    start = Gaussian(jnp.zeros(d), noise_cov) if residual else Gaussian(jtask.start, noise_cov)
+    prediction, learn_times = None, {"gp_fit_s": 0.0, "policy_opt_s": 0.0}
+    X_all, Y_all, metrics = None, None, []
     solved, learning_time = False, 0.0
     for n in range(1, cfg.max_rollouts + 1):
         # Line 4: apply pi^n to the real robot (the approximate model's run is the nominal).
-        traj = plants.rollout(plant, policy_fn(params, task.u_max), rng, noise=cfg.noise)
+        act = first_policy if n == 1 else policy_fn(params, task.u_max)
+        traj = plants.rollout(plant, act, rng, noise=cfg.noise)
         success = plants.succeeded(plant, traj)
         cost = real_cost(plant, traj)
-        xr_pred = np.asarray(nominal.xa) + (0.0 if prediction is None else np.asarray(prediction.mean))
+        x_pred, x_pred_cov = predicted_states(method, prediction, nominal)
         row = {"rollout": n, "real_cost": cost, "success": success, "status": traj.status,
                "predicted_J": None if prediction is None else float(jnp.sum(prediction.cost)),
-               "rms_prediction_error": _rms(traj.x_true, xr_pred[: len(traj.x_true)]),
-               "n_data": int(X_all.shape[0]), **learn_times}
+               "rms_prediction_error": None if x_pred is None else _rms(traj.x_true, x_pred[: len(traj.x_true)]),
+               "n_data": 0 if X_all is None else int(X_all.shape[0]), **learn_times}
+        empty = np.zeros((0,))
         rundir.write_npz(f"rollouts/rollout_{n:02d}.npz", t=traj.t, x_true=traj.x_true, x_meas=traj.x_meas,
-                         u=traj.u, qpos=traj.qpos, xa=nominal.xa, ua=nominal.ua,
-                         pred_mean=np.zeros((0,)) if prediction is None else prediction.mean,
-                         pred_cov=np.zeros((0,)) if prediction is None else prediction.cov,
-                         state_names=np.array(plant.state_names), status=traj.status)
+                         u=traj.u, qpos=traj.qpos,
+                         xa=empty if nominal is None else nominal.xa, ua=empty if nominal is None else nominal.ua,
+                         pred_mean=prediction.mean if residual and prediction is not None else empty,
+                         pred_cov=prediction.cov if residual and prediction is not None else empty,
+                         pred_x_mean=empty if x_pred is None else x_pred,
+                         pred_x_cov=empty if x_pred_cov is None else x_pred_cov,
+                         state_names=np.array(plant.state_names), status=traj.status, method=method)
         rundir.write_npz(f"policies/policy_{n:02d}.npz", **params._asdict())
         rundir.append_metrics(row)
         metrics.append(row)
-        src = "pi^a" if n == 1 else f"GP fit {learn_times['gp_fit_s']:.1f} s, policy opt {learn_times['policy_opt_s']:.1f} s"
+        if n == 1:
+            src = "random controls" if method == "pilco" else "pi^a"
+        else:
+            src = f"GP fit {learn_times['gp_fit_s']:.1f} s, policy opt {learn_times['policy_opt_s']:.1f} s"
         print(f"rollout {n}: real cost {cost:6.2f}  success {'yes' if success else 'no '}  "
               f"[{src}]" + ("" if traj.status == "ok" else f"  ({traj.status})"), flush=True)
         if traj.status != "ok":
@@ -148,20 +234,28 @@ def run(plant: plants.Plant, cfg: Config, out: str | None, plots: bool = True) -
             break
         if n == cfg.max_rollouts:
             break
-        # Line 5: X^d = X^r - X^a.
-        X, Y = residual_data(traj, nominal)
-        X_all, Y_all = np.concatenate([X_all, X]), np.concatenate([Y_all, Y])
-        # Line 6: the residual GP.
+        # Line 5: X^d = X^r - X^a (PI-REM), or (x_t, u_t) -> x_{t+1} - x_t (PILCO).
+        X, Y = residual_data(traj, nominal) if residual else dynamics_data(traj)
+        X_all = X if X_all is None else np.concatenate([X_all, X])
+        Y_all = Y if Y_all is None else np.concatenate([Y_all, Y])
+        # Line 6: the GP model.
         t = time.perf_counter()
         data = gp.make_data(X_all, Y_all, gp.capacity_for(len(X_all), cfg.gp_min_capacity))
         post, gp_params, _ = learn.fit_model(data, cfg.gp_steps)
         jax.block_until_ready(post)
         learn_times = {"gp_fit_s": time.perf_counter() - t}
-        # Lines 7-10: policy improvement on the residual model.
+        # Lines 7-10: policy improvement on the learned model.
         t = time.perf_counter()
-        params, _ = learn.improve_policy(params, post, nominal, dx0, jtask, iters=cfg.policy_iters,
-                                         lr=cfg.policy_lr, progress=cfg.progress)
-        prediction = propagate(params, post, nominal, dx0, jtask.goal, jtask.width, jtask.u_max)
+        if residual:
+            params, _ = learn.improve_policy(params, post, nominal, start, jtask, iters=cfg.policy_iters,
+                                             lr=cfg.policy_lr, progress=cfg.progress)
+            prediction = propagate(params, post, nominal, start, jtask.goal, jtask.width, jtask.u_max)
+        else:
+            params, _ = learn.improve_policy_pilco(params, post, start, jtask, plant.horizon,
+                                                   iters=cfg.policy_iters, lr=cfg.policy_lr,
+                                                   progress=cfg.progress)
+            prediction = propagate_state(params, post, start, jtask.goal, jtask.width, jtask.u_max,
+                                         plant.horizon)
         jax.block_until_ready(prediction)
         learn_times["policy_opt_s"] = time.perf_counter() - t
         learning_time += learn_times["gp_fit_s"] + learn_times["policy_opt_s"]
@@ -170,9 +264,9 @@ def run(plant: plants.Plant, cfg: Config, out: str | None, plots: bool = True) -
     summary = {
         "solved": solved, "rollouts": len(metrics), "real_experience_s": len(metrics) * task.horizon_s,
         "simulation_time_s": simulation_time, "learning_time_s": learning_time,
-        "wall_time_s": time.perf_counter() - wall0, "method": "pirem", "plant": plant.path,
+        "wall_time_s": time.perf_counter() - wall0, "method": method, "plant": plant.path,
         "seed": cfg.seed, "eval_success_rate": float(np.mean(evals)) if evals else None,
-        "final_real_cost": metrics[-1]["real_cost"],
+        "final_real_cost": metrics[-1]["real_cost"], "max_rollouts": cfg.max_rollouts,
     }
     rundir.write_npz("policies/final.npz", **params._asdict())
     if plots:
@@ -197,6 +291,7 @@ def evaluate(plant: plants.Plant, params, cfg: Config, rng) -> list[bool]:
 @exits_cleanly
 def main(argv=None):
     args = parse_args(argv)
+    check_method(args.method)
     plant = plants.load(args.plant)
     overrides = list(args.set) + [f"seed={args.seed}"]
     if args.max_rollouts is not None:
@@ -204,7 +299,7 @@ def main(argv=None):
     if args.quiet:
         overrides.append("progress=false")
     cfg = with_overrides(Config(), overrides)
-    s = run(plant, cfg, args.out, plots=not args.no_plots)
+    s = run(plant, cfg, args.out, plots=not args.no_plots, method=args.method)
     print(f"{'solved' if s['solved'] else 'NOT solved'} in {s['rollouts']} real rollouts "
           f"({s['real_experience_s']:.0f} s of experience); simulation {s['simulation_time_s']:.1f} s, "
           f"learning {s['learning_time_s']:.1f} s, wall {s['wall_time_s']:.1f} s"

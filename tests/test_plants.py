@@ -9,6 +9,7 @@ from pirem import approx, plant as plants
 
 MODELS = sorted(glob.glob("models/*.xml"))
 PENDULUMS = ["models/pendulum_wall.xml", "models/pendulum_wall_200.xml", "models/pendulum_wall_500.xml"]
+CARTPOLES = ["models/cartpole_spring.xml", "models/cartpole_spring_50.xml", "models/cartpole_spring_120.xml"]
 
 
 @pytest.mark.parametrize("path", MODELS)
@@ -94,3 +95,53 @@ def test_success_rule_uses_the_last_second_and_wraps_angles():
     x3 = x.copy()
     x3[20, 0] = 0.0                          # before the last second: irrelevant
     assert plants.succeeded(p, tr._replace(x_true=x3))
+
+
+@pytest.mark.parametrize("path", CARTPOLES)
+def test_cartpole_without_tether_follows_the_analytic_model(path):
+    """The seed's two cart-pole equations against MuJoCo with the spring taken out:
+    4 s of a fixed force sequence from [0.1, 0, 0.2, 0], every state coordinate
+    within 1e-4 (m, m/s, rad, rad/s). The MJCF's cart and pole are the paper's:
+    m_c = m_p = 0.5 kg, l = 0.5 m, b = 0.1 N s/m."""
+    p = plants.load(path)
+    assert p.state_names == ("p", "p_dot", "theta", "theta_dot")
+    assert p.approx_params["m_c"] == 0.5 and p.approx_params["m_p"] == 0.5
+    np.testing.assert_allclose([p.approx_params["l"], p.approx_params["b"]], [0.5, 0.1])
+    np.testing.assert_allclose(p.approx_params["I"], 0.5 * 0.5**2 / 12)
+    mj = plants.without_unmodeled(p)
+    dt = p.task.ctrl_dt
+    n = int(round(4.0 / dt))
+    t = np.arange(n) * dt
+    us = 0.8 * p.task.u_max * np.sin(2.1 * t) * np.cos(0.7 * t)
+    x0 = np.array([0.1, 0.0, 0.2, 0.0])
+    import mujoco
+    data = mujoco.MjData(mj)
+    p.set_state(data, x0)
+    xs = [p.state(data)]
+    for u in us:
+        data.ctrl[0] = u
+        for _ in range(p.n_substeps):
+            mujoco.mj_step(mj, data)
+        xs.append(p.state(data))
+    xa = approx.open_loop(p.approx, p.approx_params, jnp.asarray(x0), jnp.asarray(us), dt,
+                          max(1, int(round(dt / 0.004))))
+    err = np.abs(np.asarray(xa) - np.array(xs)).max(0)
+    assert np.all(err < 1e-4), err
+
+
+@pytest.mark.parametrize("path,k,u_max,dt,T", [(CARTPOLES[0], 25, 10, 0.1, 4), (CARTPOLES[1], 50, 15, 0.1, 4),
+                                               (CARTPOLES[2], 120, 15, 0.05, 2)])
+def test_cartpole_tether_is_a_linear_spring_relaxed_at_zero(path, k, u_max, dt, T):
+    """The tether pulls the cart with -k p along the rail, both ways, whatever the pole does;
+    the task is the paper's (Table 2)."""
+    import mujoco
+
+    p = plants.load(path)
+    data = mujoco.MjData(p.model)
+    for pos, theta in [(0.0, 0.0), (0.4, 1.0), (-0.7, 2.5), (1.2, -3.0)]:
+        p.set_state(data, np.array([pos, 0.0, theta, 0.0]))
+        mujoco.mj_forward(p.model, data)
+        np.testing.assert_allclose(data.qfrc_passive[p.vel_adr[0]], -k * pos, atol=1e-9)
+    assert (p.task.u_max, p.task.ctrl_dt, p.task.horizon_s) == (u_max, dt, T)
+    np.testing.assert_allclose(p.task.start, 0)
+    np.testing.assert_allclose(p.task.goal, [0, 0, np.pi, 0])

@@ -51,3 +51,71 @@ def test_prediction_covariances_stay_symmetric_positive():
     np.testing.assert_allclose(cov, np.swapaxes(cov, 1, 2), atol=1e-12)
     assert np.all(np.linalg.eigvalsh(cov) > -1e-12)
     assert np.all((np.asarray(pred.cost) >= 0) & (np.asarray(pred.cost) <= 1))
+
+
+# --- The PILCO baseline's prediction -----------------------------------------------------
+
+def _pilco_setup(n=40, d=3):
+    """A 3-output dynamics GP on inputs (x, u), x in R^3 (E = 3 exercises every
+    symmetric pair of the output covariance)."""
+    rng = np.random.default_rng(2)
+    X = rng.standard_normal((n, d + 1))
+    Y = 0.3 * np.stack([np.sin(X[:, 0] + X[:, 3]), np.cos(X[:, 1]) * X[:, 2], X[:, 0] * X[:, 1]], 1)
+    Y = Y + 0.02 * rng.standard_normal(Y.shape)
+    data = gp.make_data(X, Y, 48)
+    params = gp.init_params(data)
+    params = params._replace(log_noise_std=jnp.log(jnp.array([0.05, 0.1, 0.08])))
+    return gp.posterior(data, params)
+
+
+def test_pilco_step_matches_monte_carlo():
+    """One step x' = x + f(x, u) with u = 0 (zero policy targets, so u is exact)
+    and x ~ N(m, S): the moment-matched mean and covariance of x' are exact, so
+    2e5 samples of x and of the GP's predictive f must agree within 4 standard errors."""
+    from pirem.predict import propagate_state
+
+    post = _pilco_setup()
+    d = 3
+    m = jnp.array([0.2, -0.3, 0.4])
+    A = 0.35 * np.random.default_rng(3).standard_normal((d, d))
+    S = jnp.asarray(A @ A.T + 0.05 * np.eye(d))
+    params = policy.init_params(jax.random.PRNGKey(0), jnp.zeros(d), jnp.ones(d), 5)
+    params = params._replace(targets=jnp.zeros_like(params.targets))
+    pred = propagate_state(params, post, Gaussian(m, S), jnp.zeros(d), jnp.asarray(1.0), jnp.asarray(2.0), 1)
+
+    rng = np.random.default_rng(4)
+    xs = rng.multivariate_normal(np.asarray(m), np.asarray(S), size=200_000)
+    z = np.concatenate([xs, np.zeros((len(xs), 1))], 1)
+    mean_f, var_f = jax.vmap(lambda zz: gp.predict(post, zz))(jnp.asarray(z))
+    f = np.asarray(mean_f) + np.sqrt(np.maximum(np.asarray(var_f), 0)) * rng.standard_normal(mean_f.shape)
+    x1 = xs + f
+    n = len(x1)
+    mc_mean = x1.mean(0)
+    c = x1 - mc_mean
+    mc_cov = c.T @ c / n
+    se_mean = x1.std(0) / np.sqrt(n)
+    se_cov = np.std(c[:, :, None] * c[:, None, :], axis=0) / np.sqrt(n)
+    assert np.all(np.abs(np.asarray(pred.mean[1]) - mc_mean) <= 4 * se_mean + 1e-9)
+    assert np.all(np.abs(np.asarray(pred.cov[1]) - mc_cov) <= 4 * se_cov + 1e-9)
+
+
+def test_pilco_expected_return_gradient_matches_finite_differences():
+    """d J / d (policy targets) through 10 steps of PILCO's prediction, central
+    differences with step 1e-5: agreement to 1e-5 relative."""
+    from pirem.predict import expected_return_state
+
+    post = _pilco_setup()
+    d = 3
+    params = policy.init_params(jax.random.PRNGKey(5), jnp.zeros(d), jnp.ones(d), 6)
+    x0 = Gaussian(jnp.array([0.1, 0.0, -0.1]), 1e-3 * jnp.eye(d))
+    goal, width, u_max = jnp.array([1.0, 0.0, 0.5]), jnp.asarray(0.8), jnp.asarray(2.0)
+
+    def J(targets):
+        return expected_return_state(params._replace(targets=targets), post, x0, goal, width, u_max, 10)
+
+    g = jax.grad(J)(params.targets)
+    eps = 1e-5
+    for i in range(params.targets.shape[0]):
+        e = jnp.zeros_like(params.targets).at[i].set(eps)
+        fd = (J(params.targets + e) - J(params.targets - e)) / (2 * eps)
+        np.testing.assert_allclose(g[i], fd, rtol=1e-5, atol=1e-9)

@@ -1,6 +1,8 @@
-"""The wall must matter as in the paper: pi^a, found on the approximate model
-with the default settings, fails its first real rollout on every pendulum plant,
-and its real rollout leaves the analytic prediction only once it reaches the wall."""
+"""The unmodelled spring must matter as in the paper: pi^a, found on the
+approximate model with the default settings, solves the task without the
+spring and fails its first real rollout with it, on every plant; on the
+pendulums the real rollout leaves the analytic prediction only once it
+reaches the wall."""
 import jax
 import numpy as np
 import pytest
@@ -10,6 +12,7 @@ from pirem.config import Config
 from pirem.train import approx_problem, initial_policy, policy_fn
 
 PENDULUMS = ["models/pendulum_wall.xml", "models/pendulum_wall_200.xml", "models/pendulum_wall_500.xml"]
+CARTPOLES = ["models/cartpole_spring.xml", "models/cartpole_spring_50.xml", "models/cartpole_spring_120.xml"]
 
 
 def find_pia(p, seed=0):
@@ -37,3 +40,16 @@ def test_pia_succeeds_without_the_wall_and_fails_with_it(path):
     assert hit > 0
     assert dtheta[:hit].max() < 0.05          # measurement noise on the controller's input only
     assert dtheta[hit:].max() > 0.15          # the spring pushes it away from the prediction
+
+
+@pytest.mark.parametrize("path", CARTPOLES)
+def test_cartpole_pia_succeeds_without_the_tether_and_fails_with_it(path):
+    p = plants.load(path)
+    params, nominal = find_pia(p)
+    act = policy_fn(params, p.task.u_max)
+    free = plants.rollout(p, act, np.random.default_rng(0), model=plants.without_unmodeled(p))
+    real = plants.rollout(p, act, np.random.default_rng(0))
+    assert plants.succeeded(p, free), "pi^a must solve the task on the plant without its spring"
+    assert not plants.succeeded(p, real), "pi^a's first real rollout must fail with the spring"
+    # Until the cart has moved, the spring exerts nothing and the prediction holds.
+    assert np.abs(real.x_true[:2] - np.asarray(nominal.xa[:2])).max() < 0.05

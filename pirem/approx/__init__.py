@@ -19,16 +19,24 @@ class ApproxModel:
     """An analytic approximate model.
 
     name: registry name; state_names: names of x's coordinates, in order;
-    joints: for each generalized coordinate of x (positions first, then the
-    same order of velocities), the MuJoCo joint it is read from;
+    coords: for each coordinate of x, the MuJoCo joint it is read from and
+    whether it is that joint's position ("pos") or velocity ("vel");
     read_params: MjModel -> dict of floats; dynamics: (params, x, u) -> xdot.
     """
 
     name: str
     state_names: tuple[str, ...]
-    joints: tuple[str, ...]
+    coords: tuple[tuple[str, str], ...]
     read_params: Callable
     dynamics: Callable
+
+    @property
+    def joints(self) -> tuple[str, ...]:
+        return tuple(dict.fromkeys(j for j, _ in self.coords))
+
+    @property
+    def is_velocity(self) -> tuple[bool, ...]:
+        return tuple(kind == "vel" for _, kind in self.coords)
 
 
 def rk4_step(dynamics, params, x, u, dt: float, n_sub: int):
@@ -58,13 +66,17 @@ def open_loop(model: ApproxModel, params, x0, us, dt: float, n_sub: int):
 
 
 def get(name: str) -> ApproxModel:
-    from pirem.approx import pendulum
-
-    models = {"pendulum": pendulum.MODEL}
+    models = _models()
     if name not in models:
         raise KeyError(name)
     return models[name]
 
 
+def _models() -> dict:
+    from pirem.approx import cartpole, pendulum
+
+    return {"pendulum": pendulum.MODEL, "cartpole": cartpole.MODEL}
+
+
 def names() -> list[str]:
-    return ["pendulum"]
+    return list(_models())

@@ -19,10 +19,13 @@ from pirem.approx import ApproxModel
 JOINT = "hinge"
 
 
-def read_params(mj: mujoco.MjModel) -> dict:
-    jid = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_JOINT, JOINT)
+def rod_params(mj: mujoco.MjModel, joint: str) -> dict:
+    """m, l, I, b, g of the rigid body swung by hinge ``joint`` (l = twice the
+    distance of its centre of mass from the axis, I about the axis through the
+    centre of mass, b the joint damping, g the gravity's magnitude)."""
+    jid = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_JOINT, joint)
     if jid < 0:
-        raise KeyError(f"joint '{JOINT}'")
+        raise KeyError(f"joint '{joint}'")
     body = mj.jnt_bodyid[jid]
     axis = mj.jnt_axis[jid]
     rot = np.zeros(9)
@@ -40,6 +43,10 @@ def read_params(mj: mujoco.MjModel) -> dict:
     }
 
 
+def read_params(mj: mujoco.MjModel) -> dict:
+    return rod_params(mj, JOINT)
+
+
 def dynamics(p, x, u):
     """xdot for x = [theta, theta_dot], u: torque in Nm."""
     theta, theta_dot = x[0], x[1]
@@ -51,7 +58,7 @@ def dynamics(p, x, u):
 MODEL = ApproxModel(
     name="pendulum",
     state_names=("theta", "theta_dot"),
-    joints=(JOINT,),
+    coords=((JOINT, "pos"), (JOINT, "vel")),
     read_params=read_params,
     dynamics=dynamics,
 )

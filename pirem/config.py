@@ -27,6 +27,7 @@ class Config:
     # residual GP (line 6)
     gp_steps: int = 100             # L-BFGS steps of evidence maximisation
     gp_min_capacity: int = 64       # dataset capacity, doubled as data grows
+    gp_max_points: int = 128        # beyond this, the GP is fit to evenly spaced points of all data
     # policy improvement (lines 7-10)
     policy_iters: int = 300         # Adam steps per rollout
     policy_lr: float = 0.01
@@ -63,7 +64,7 @@ def with_overrides(cfg: Config, items: list[str]) -> Config:
         changes[key] = _coerce(key, fields[key], value)
     cfg = dataclasses.replace(cfg, **changes)
     for key in ("max_rollouts", "n_basis", "pia_restarts", "pia_iters", "pia_starts", "gp_steps",
-                "policy_iters", "gp_min_capacity", "pia_attempts"):
+                "policy_iters", "gp_min_capacity", "pia_attempts", "gp_max_points"):
         if getattr(cfg, key) < 1:
             raise UserError(f"--set {key}={getattr(cfg, key)}: must be at least 1")
     return cfg

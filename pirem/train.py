@@ -49,6 +49,20 @@ def dynamics_data(traj: plants.Trajectory):
     return X, traj.x_meas[1:n + 1] - traj.x_meas[:n]
 
 
+def gp_subset(X, Y, max_points: int):
+    """All the data, or ``max_points`` of it evenly spaced over every rollout so far.
+
+    The moment-matched prediction costs O(E^2 n^2 D) per step and its gradient
+    stores n x n matrices per step and output pair, so past a few hundred points
+    it dominates a run (3 s per J+grad at n = 160, H = 80 on this machine). The
+    same cap applies to every method; a sparse GP (issue 6) is the better fix."""
+    n = len(X)
+    if n <= max_points:
+        return X, Y
+    idx = np.unique(np.round(np.linspace(0, n - 1, max_points)).astype(int))
+    return X[idx], Y[idx]
+
+
 def random_policy(rng: np.random.Generator, u_max: float):
     """PILCO's first rollout: controls drawn uniformly from [-u_max, u_max] each step."""
     return lambda x: float(rng.uniform(-u_max, u_max))
@@ -207,7 +221,9 @@ def run(plant: plants.Plant, cfg: Config, out: str | None, plots: bool = True,
         row = {"rollout": n, "real_cost": cost, "success": success, "status": traj.status,
                "predicted_J": None if prediction is None else float(jnp.sum(prediction.cost)),
                "rms_prediction_error": None if x_pred is None else _rms(traj.x_true, x_pred[: len(traj.x_true)]),
-               "n_data": 0 if X_all is None else int(X_all.shape[0]), **learn_times}
+               "n_data": 0 if X_all is None else int(X_all.shape[0]),
+               "n_gp_points": 0 if X_all is None else min(int(X_all.shape[0]), cfg.gp_max_points),
+               **learn_times}
         empty = np.zeros((0,))
         rundir.write_npz(f"rollouts/rollout_{n:02d}.npz", t=traj.t, x_true=traj.x_true, x_meas=traj.x_meas,
                          u=traj.u, qpos=traj.qpos,
@@ -240,7 +256,8 @@ def run(plant: plants.Plant, cfg: Config, out: str | None, plots: bool = True,
         Y_all = Y if Y_all is None else np.concatenate([Y_all, Y])
         # Line 6: the GP model.
         t = time.perf_counter()
-        data = gp.make_data(X_all, Y_all, gp.capacity_for(len(X_all), cfg.gp_min_capacity))
+        X_fit, Y_fit = gp_subset(X_all, Y_all, cfg.gp_max_points)
+        data = gp.make_data(X_fit, Y_fit, gp.capacity_for(len(X_fit), cfg.gp_min_capacity))
         post, gp_params, _ = learn.fit_model(data, cfg.gp_steps)
         jax.block_until_ready(post)
         learn_times = {"gp_fit_s": time.perf_counter() - t}

@@ -91,3 +91,30 @@ def test_plant_that_returns_nan_is_one_line_and_exit_2(tmp_path):
     row = json.loads((out / "metrics.jsonl").read_text().splitlines()[0])
     assert row["status"].startswith("state diverged")
     assert not (out / "summary.json").exists()
+
+
+def test_unknown_method_is_one_line_listing_the_valid_ones(tmp_path):
+    r = run_cli("models/pendulum_wall.xml", "--method", "ddpg", "--out", str(tmp_path / "o"))
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "unknown method; valid: pirem, pilco, pilco+pia" in lines[0]
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("method", ["pilco", "pilco+pia"])
+def test_baseline_smoke_run(tmp_path, method):
+    """The baselines go through the same loop: their first rollout is random controls
+    (pilco) or pi^a (pilco+pia), then a full-dynamics GP with inputs (x, u)."""
+    out = tmp_path / "run"
+    r = run_cli("models/pendulum_wall.xml", "--method", method, "--max-rollouts", "2", "--out", str(out),
+                "--no-plots", *FAST)
+    assert r.returncode == 0, r.stderr[-2000:]
+    first = "random controls" if method == "pilco" else "pi^a"
+    assert f"rollout 1: " in r.stdout and f"[{first}]" in r.stdout
+    s = json.loads((out / "summary.json").read_text())
+    assert s["method"] == method
+    assert (s["simulation_time_s"] == 0.0) == (method == "pilco")
+    import numpy as np
+    if s["rollouts"] == 2:
+        r2 = np.load(out / "rollouts" / "rollout_02.npz")
+        assert r2["pred_x_mean"].shape == r2["x_true"].shape and r2["pred_mean"].size == 0

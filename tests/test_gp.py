@@ -59,3 +59,16 @@ def test_cholesky_jitter_escalates_instead_of_nan():
 
 def test_capacity_doubles():
     assert [gp.capacity_for(n, 64) for n in (1, 64, 65, 200, 257)] == [64, 64, 128, 256, 512]
+
+
+def test_gp_subset_caps_the_data_evenly_over_all_rollouts():
+    from pirem.train import gp_subset
+
+    X = np.arange(300.0)[:, None]
+    Y = 2 * X
+    Xs, Ys = gp_subset(X, Y, 128)
+    assert len(Xs) == 128 and Xs[0, 0] == 0 and Xs[-1, 0] == 299
+    np.testing.assert_array_equal(Ys, 2 * Xs)
+    assert np.max(np.diff(Xs[:, 0])) <= 3                    # no rollout left out
+    X2, _ = gp_subset(X[:100], Y[:100], 128)
+    assert len(X2) == 100                                    # under the cap: all of it

@@ -1,0 +1,88 @@
+"""The experiment grid: the CI smoke slice, resuming, a crash contained, Ray, bad input."""
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from pirem import experiments
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def run_exp(*args, timeout=600):
+    return subprocess.run([sys.executable, "-m", "pirem.experiments", *args], capture_output=True,
+                          text=True, timeout=timeout, cwd=ROOT)
+
+
+@pytest.fixture(scope="module")
+def smoke(tmp_path_factory):
+    out = tmp_path_factory.mktemp("grid") / "smoke"
+    r = run_exp("smoke", "--out", str(out), "--quiet")
+    return out, r
+
+
+def test_smoke_grid_runs_every_method_and_writes_tables_and_figures(smoke):
+    out, r = smoke
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "3 runs now (0 failed)" in r.stdout
+    for m in experiments.METHODS:
+        s = json.loads((out / "cells" / "pendulum_100" / m / "seed0" / "summary.json").read_text())
+        assert s["method"] == m and 1 <= s["rollouts"] <= 2
+    table = (out / "table1.md").read_text()
+    for label in ("PI-REM", "PILCO", "PILCO+π^a"):
+        assert f"| {label} | 100 |" in table
+    rows = (out / "table1.csv").read_text().splitlines()
+    assert len(rows) == 4 and rows[0].startswith("method,")
+    for fig in ("fig3b_rms_prediction_error.png", "fig4b_expected_return.png"):
+        assert (out / fig).stat().st_size > 5000
+    grid = json.loads((out / "grid.json").read_text())
+    assert {c["status"] for c in grid["cells"]} == {"done"}
+
+
+def test_a_finished_grid_is_never_redone(smoke):
+    out, _ = smoke
+    before = {p: p.stat().st_mtime for p in out.glob("cells/*/*/*/summary.json")}
+    r = run_exp("smoke", "--out", str(out), "--quiet", timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "0 runs now" in r.stdout and "3/3 cells finished" in r.stdout
+    assert {p: p.stat().st_mtime for p in out.glob("cells/*/*/*/summary.json")} == before
+
+
+def test_a_crashing_cell_is_recorded_and_the_others_still_run(tmp_path, monkeypatch):
+    """A cell whose plant file is missing exits 2; the grid records its error and goes on."""
+    monkeypatch.setitem(experiments.SETTINGS, "broken",
+                        experiments.Setting("broken", "models/no_such_plant.xml", 1, 0))
+    cells = [experiments.Cell("broken", "pirem", 0)]
+    recs = experiments.run_grid(cells, str(tmp_path), (), workers=1, progress=False)
+    assert recs[0]["status"] == "failed" and recs[0]["returncode"] == 2
+    assert "no such file" in recs[0]["error"]
+    failed = json.loads((tmp_path / "cells" / "broken" / "pirem" / "seed0" / "failed.json").read_text())
+    assert failed["error"] == recs[0]["error"]
+
+
+def test_grid_over_a_local_ray_instance(tmp_path):
+    pytest.importorskip("ray")
+    out = tmp_path / "ray"
+    r = run_exp("smoke", "--methods", "pirem", "--seeds", "1", "--out", str(out), "--ray", "local",
+                "--workers", "1", "--quiet")
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "1 runs now (0 failed)" in r.stdout
+    s = json.loads((out / "cells" / "pendulum_100" / "pirem" / "seed1" / "summary.json").read_text())
+    assert s["seed"] == 1
+
+
+@pytest.mark.parametrize("args,fragment", [
+    (["tables"], "unknown grid 'tables'; valid: paper, smoke"),
+    (["paper", "--methods", "pilco,ddpg"], "unknown method 'ddpg'; valid: pirem, pilco, pilco+pia"),
+    (["paper", "--settings", "pendulum_300"], "unknown setting 'pendulum_300'; valid: pendulum_100"),
+    (["paper", "--seeds", "a-b"], "--seeds a-b"),
+    (["paper", "--set", "policy_iter=3"], "unknown setting; known:"),
+])
+def test_bad_grid_input_is_one_line_and_exit_2(args, fragment, tmp_path):
+    r = run_exp(*args, "--out", str(tmp_path / "x"), timeout=60)
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and fragment in lines[0], r.stderr
+    assert not (tmp_path / "x" / "cells").exists()

@@ -22,28 +22,8 @@ def find_pia(p, seed=0):
     return params, learn.nominal_trajectory(sim, params, task, p.horizon)
 
 
-@pytest.mark.parametrize("path", PENDULUMS)
-def test_pia_succeeds_without_the_wall_and_fails_with_it(path):
-    p = plants.load(path)
-    params, nominal = find_pia(p)
-    act = policy_fn(params, p.task.u_max)
-    free = plants.rollout(p, act, np.random.default_rng(0), model=plants.without_unmodeled(p))
-    real = plants.rollout(p, act, np.random.default_rng(0))
-    assert plants.succeeded(p, free), "pi^a must solve the task on the plant without its wall"
-    assert not plants.succeeded(p, real), "pi^a's first real rollout must fail against the wall"
-    # The real rollout follows the analytic prediction until the rod reaches the wall face.
-    import mujoco
-    tid = mujoco.mj_name2id(p.model, mujoco.mjtObj.mjOBJ_TENDON, "wall_spring")
-    theta_w = p.model.tendon_lengthspring[tid, 1] / p.model.wrap_prm[p.model.tendon_adr[tid]]
-    dtheta = np.abs(real.x_true[:, 0] - np.asarray(nominal.xa[:, 0]))
-    hit = int(np.argmax(real.x_true[:, 0] >= theta_w))
-    assert hit > 0
-    assert dtheta[:hit].max() < 0.05          # measurement noise on the controller's input only
-    assert dtheta[hit:].max() > 0.15          # the spring pushes it away from the prediction
-
-
-@pytest.mark.parametrize("path", CARTPOLES)
-def test_cartpole_pia_succeeds_without_the_tether_and_fails_with_it(path):
+@pytest.mark.parametrize("path", PENDULUMS + CARTPOLES)
+def test_pia_succeeds_without_the_spring_and_fails_with_it(path):
     p = plants.load(path)
     params, nominal = find_pia(p)
     act = policy_fn(params, p.task.u_max)
@@ -51,5 +31,16 @@ def test_cartpole_pia_succeeds_without_the_tether_and_fails_with_it(path):
     real = plants.rollout(p, act, np.random.default_rng(0))
     assert plants.succeeded(p, free), "pi^a must solve the task on the plant without its spring"
     assert not plants.succeeded(p, real), "pi^a's first real rollout must fail with the spring"
-    # Until the cart has moved, the spring exerts nothing and the prediction holds.
-    assert np.abs(real.x_true[:2] - np.asarray(nominal.xa[:2])).max() < 0.05
+    if p.approx.name == "pendulum":
+        # The real rollout follows the analytic prediction until the rod reaches the wall face.
+        import mujoco
+        tid = mujoco.mj_name2id(p.model, mujoco.mjtObj.mjOBJ_TENDON, "wall_spring")
+        theta_w = p.model.tendon_lengthspring[tid, 1] / p.model.wrap_prm[p.model.tendon_adr[tid]]
+        dtheta = np.abs(real.x_true[:, 0] - np.asarray(nominal.xa[:, 0]))
+        hit = int(np.argmax(real.x_true[:, 0] >= theta_w))
+        assert hit > 0
+        assert dtheta[:hit].max() < 0.05          # measurement noise on the controller's input only
+        assert dtheta[hit:].max() > 0.15          # the spring pushes it away from the prediction
+    else:
+        # The tether is relaxed at p = 0: until the cart has moved, the prediction holds.
+        assert np.abs(real.x_true[:2] - np.asarray(nominal.xa[:2])).max() < 0.05

@@ -42,5 +42,9 @@ def test_pia_succeeds_without_the_spring_and_fails_with_it(path):
         assert dtheta[:hit].max() < 0.05          # measurement noise on the controller's input only
         assert dtheta[hit:].max() > 0.15          # the spring pushes it away from the prediction
     else:
-        # The tether is relaxed at p = 0: until the cart has moved, the prediction holds.
-        assert np.abs(real.x_true[:2] - np.asarray(nominal.xa[:2])).max() < 0.05
+        # The tether, not the measurement noise, takes the cart off the predicted path: the
+        # noisy rollout without it stays far closer to the approximate model's p(t).
+        dev_free = np.abs(free.x_true[:, 0] - np.asarray(nominal.xa[:, 0])).max()
+        dev_real = np.abs(real.x_true[:, 0] - np.asarray(nominal.xa[:, 0])).max()
+        print(f"max |p - p^a|: without tether {dev_free:.3f} m, with {dev_real:.3f} m")
+        assert dev_real > 0.2 and dev_real > 3 * dev_free

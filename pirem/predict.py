@@ -54,6 +54,29 @@ def residual_gp_input(xa, ua, dx, du):
     return jnp.concatenate([xa, ua[..., None], dx, du[..., None]], axis=-1)
 
 
+def _state_action_cov(Sigma, c_xu, u_var):
+    """cov of (x, u) from cov(x), cov(x, u) (d,) and var(u)."""
+    return jnp.block([[Sigma, c_xu[:, None]], [c_xu[None, :], u_var[None, None]]])
+
+
+def _add_increment(mu, Sigma, y_mean, y_cov, c_x_y):
+    """Eq. (11): moments of x + y from those of x, y and cov(x, y)."""
+    Sigma_next = Sigma + y_cov + c_x_y + c_x_y.T
+    return mu + y_mean, 0.5 * (Sigma_next + Sigma_next.T)
+
+
+def _prediction(start: Gaussian, c0, scanned) -> Prediction:
+    """Prepend t = 0 to the scanned (mean, cov, cost, u_mean, u_var) of t = 1..N."""
+    mus, Sigmas, costs, u_mean, u_var = scanned
+    return Prediction(
+        mean=jnp.concatenate([start.mean[None], mus]),
+        cov=jnp.concatenate([start.cov[None], Sigmas]),
+        cost=jnp.concatenate([c0[None], costs]),
+        u_mean=u_mean,
+        u_var=u_var,
+    )
+
+
 def propagate(params: PolicyParams, post: GPPosterior, nominal: Nominal, dx0: Gaussian,
               goal, width, u_max) -> Prediction:
     """Moment-matched long-term prediction of Delta x over the nominal horizon."""
@@ -64,27 +87,18 @@ def propagate(params: PolicyParams, post: GPPosterior, nominal: Nominal, dx0: Ga
         mu, Sigma = carry
         xa, ua, xa_next = inp
         u_mean, u_var, c_xu = policy.action_moments(pi, xa + mu, Sigma, u_max)
-        joint = jnp.block([[Sigma, c_xu[:, None]], [c_xu[None, :], u_var[None, None]]])
+        joint = _state_action_cov(Sigma, c_xu, u_var)
         z_mean = residual_gp_input(xa, ua, mu, u_mean - ua)
         z_cov = jnp.zeros((2 * d + 2, 2 * d + 2)).at[d + 1:, d + 1:].set(joint)
         y_mean, y_cov, io = gp_moments(post, z_mean, z_cov)
-        c_dx_y = io[d + 1: 2 * d + 1, :]
-        mu_next = mu + y_mean
-        Sigma_next = Sigma + y_cov + c_dx_y + c_dx_y.T
-        Sigma_next = 0.5 * (Sigma_next + Sigma_next.T)
+        mu_next, Sigma_next = _add_increment(mu, Sigma, y_mean, y_cov, io[d + 1: 2 * d + 1, :])
         cost = expected_saturating_cost(xa_next + mu_next, Sigma_next, goal, width)
         return (mu_next, Sigma_next), (mu_next, Sigma_next, cost, u_mean, u_var)
 
     xs = (nominal.xa[:-1], nominal.ua, nominal.xa[1:])
-    _, (mus, Sigmas, costs, u_mean, u_var) = jax.lax.scan(step, (dx0.mean, dx0.cov), xs)
+    _, scanned = jax.lax.scan(step, (dx0.mean, dx0.cov), xs)
     c0 = expected_saturating_cost(nominal.xa[0] + dx0.mean, dx0.cov, goal, width)
-    return Prediction(
-        mean=jnp.concatenate([dx0.mean[None], mus]),
-        cov=jnp.concatenate([dx0.cov[None], Sigmas]),
-        cost=jnp.concatenate([c0[None], costs]),
-        u_mean=u_mean,
-        u_var=u_var,
-    )
+    return _prediction(dx0, c0, scanned)
 
 
 def expected_return(params, post, nominal, dx0, goal, width, u_max):
@@ -115,25 +129,15 @@ def propagate_state(params: PolicyParams, post: GPPosterior, x0: Gaussian, goal,
         mu, Sigma = carry
         u_mean, u_var, c_xu = policy.action_moments(pi, mu, Sigma, u_max)
         z_mean = dynamics_gp_input(mu, u_mean)
-        z_cov = jnp.block([[Sigma, c_xu[:, None]], [c_xu[None, :], u_var[None, None]]])
+        z_cov = _state_action_cov(Sigma, c_xu, u_var)
         y_mean, y_cov, io = gp_moments(post, z_mean, z_cov)
-        c_x_y = io[:d, :]
-        mu_next = mu + y_mean
-        Sigma_next = Sigma + y_cov + c_x_y + c_x_y.T
-        Sigma_next = 0.5 * (Sigma_next + Sigma_next.T)
+        mu_next, Sigma_next = _add_increment(mu, Sigma, y_mean, y_cov, io[:d, :])
         cost = expected_saturating_cost(mu_next, Sigma_next, goal, width)
         return (mu_next, Sigma_next), (mu_next, Sigma_next, cost, u_mean, u_var)
 
-    _, (mus, Sigmas, costs, u_mean, u_var) = jax.lax.scan(step, (x0.mean, x0.cov), None,
-                                                          length=horizon)
+    _, scanned = jax.lax.scan(step, (x0.mean, x0.cov), None, length=horizon)
     c0 = expected_saturating_cost(x0.mean, x0.cov, goal, width)
-    return Prediction(
-        mean=jnp.concatenate([x0.mean[None], mus]),
-        cov=jnp.concatenate([x0.cov[None], Sigmas]),
-        cost=jnp.concatenate([c0[None], costs]),
-        u_mean=u_mean,
-        u_var=u_var,
-    )
+    return _prediction(x0, c0, scanned)
 
 
 def expected_return_state(params, post, x0, goal, width, u_max, horizon: int):

@@ -7,7 +7,7 @@
 
   The tether: a spatial tendon from a site on the wall (x = -2.27 m) to a site on the cart's left
   face, stiffness 120 N/m, rest length 2.15 m = its length at p = 0. The two sites stay on one
-  horizontal line, so it pulls the cart with exactly -120 N/m * p along the rail, both ways
+  horizontal line, 3.5 cm above the rail so the tether is drawn beside it rather than inside it, so it pulls the cart with exactly -120 N/m * p along the rail, both ways
   (a passive force, not a contact), and it is drawn in the scene. The approximate model
   (pirem.approx 'cartpole') leaves it out.
 -->
@@ -32,6 +32,7 @@
   </visual>
 
   <asset>
+    <texture name="sky" type="skybox" builtin="gradient" rgb1=".35 .45 .55" rgb2="0.02 0.02 0.04" width="256" height="256"/>
     <texture name="grid" type="2d" builtin="checker" rgb1=".2 .3 .4" rgb2=".1 .15 .2" width="300" height="300"/>
     <material name="grid" texture="grid" texrepeat="8 8" reflectance=".1"/>
   </asset>
@@ -43,13 +44,13 @@
     <geom name="rail" type="capsule" fromto="-2.3 0 1 2.3 0 1" size="0.012" rgba=".5 .5 .5 1" contype="0" conaffinity="0"/>
     <body name="wall" pos="-2.3 0 1">
       <geom name="wall" type="box" size="0.03 0.2 0.4" rgba=".8 .5 .3 1" contype="0" conaffinity="0"/>
-      <site name="anchor" pos="0.03 0 0" size="0.02"/>
+      <site name="anchor" pos="0.03 0 0.035" size="0.02"/>
     </body>
     <body name="cart" pos="0 0 1">
       <joint name="slider" type="slide" axis="1 0 0" damping="0.1"/>
       <inertial pos="0 0 0" mass="0.5" diaginertia="0.001 0.001 0.001"/>
       <geom name="cart" type="box" size="0.12 0.06 0.05" rgba=".3 .3 .8 1" contype="0" conaffinity="0"/>
-      <site name="hitch" pos="-0.12 0 0" size="0.02"/>
+      <site name="hitch" pos="-0.12 0 0.035" size="0.02"/>
       <body name="pole" pos="0 -0.07 0">
         <joint name="hinge" type="hinge" axis="0 -1 0"/>
         <inertial pos="0 0 -0.25" mass="0.5" diaginertia="0.0104166666667 0.0104166666667 1e-6"/>
@@ -60,7 +61,7 @@
   </worldbody>
 
   <tendon>
-    <spatial name="tether" stiffness="120" springlength="2.15" width="0.008" rgba=".9 .8 .2 1">
+    <spatial name="tether" stiffness="120" springlength="2.15" width="0.01" rgba=".9 .8 .2 1">
       <site site="anchor"/>
       <site site="hitch"/>
     </spatial>

@@ -38,6 +38,7 @@
   </visual>
 
   <asset>
+    <texture name="sky" type="skybox" builtin="gradient" rgb1=".35 .45 .55" rgb2="0.02 0.02 0.04" width="256" height="256"/>
     <texture name="grid" type="2d" builtin="checker" rgb1=".2 .3 .4" rgb2=".1 .15 .2" width="300" height="300"/>
     <material name="grid" texture="grid" texrepeat="8 8" reflectance=".1"/>
   </asset>
@@ -50,6 +51,10 @@
     <!-- The bumper: its face is the radial plane at theta_w = 2.6 rad, touched at r = 0.3 m. -->
     <body name="wall" pos="0 0 1.5">
       <geom name="wall" type="box" pos="-0.1289 0 0.2725" euler="0 -0.5416 0" size="0.03 0.1 0.15" rgba=".8 .5 .3 1" contype="0" conaffinity="0"/>
+      <!-- Drawn only (no mass, no contact): the bumper's spring and its mount. -->
+      <geom name="wall_spring_visual" type="capsule" fromto="-0.1032 0.04 0.2880 0.0425 0.04 0.3756" size="0.012" rgba=".9 .8 .2 1" contype="0" conaffinity="0" mass="0"/>
+      <geom name="wall_spring_visual2" type="capsule" fromto="-0.1032 -0.04 0.2880 0.0425 -0.04 0.3756" size="0.012" rgba=".9 .8 .2 1" contype="0" conaffinity="0" mass="0"/>
+      <geom name="wall_mount" type="box" pos="0.0553 0 0.3833" euler="0 -0.5416 0" size="0.015 0.1 0.15" rgba=".4 .4 .4 1" contype="0" conaffinity="0" mass="0"/>
     </body>
     <body name="pole" pos="0 0 1.5">
       <joint name="hinge" type="hinge" axis="0 1 0" damping="0.01"/>

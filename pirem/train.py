@@ -166,6 +166,9 @@ def parse_args(argv):
                    help="override a setting of pirem.config.Config, e.g. --set policy_iters=500")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--video", action="store_true",
+                   help="render the final rollout to render/<run-name>/rollout_NN.mp4 at the end "
+                        "(python -m pirem.render; the GL backend is checked before training)")
     return p.parse_args(argv)
 
 
@@ -316,12 +319,19 @@ def main(argv=None):
     if args.quiet:
         overrides.append("progress=false")
     cfg = with_overrides(Config(), overrides)
+    backend = None
+    if args.video:
+        from pirem import render   # no MuJoCo GL context here: the video is made in a subprocess
+
+        backend = render.find_gl_backend()
     s = run(plant, cfg, args.out, plots=not args.no_plots, method=args.method)
     print(f"{'solved' if s['solved'] else 'NOT solved'} in {s['rollouts']} real rollouts "
           f"({s['real_experience_s']:.0f} s of experience); simulation {s['simulation_time_s']:.1f} s, "
           f"learning {s['learning_time_s']:.1f} s, wall {s['wall_time_s']:.1f} s"
           + (f"; eval success {s['eval_success_rate']:.0%}" if s["eval_success_rate"] is not None else ""))
     print(f"run directory: {s['run_dir']}")
+    if backend is not None:
+        return render.render_in_subprocess(s["run_dir"], backend, ["--rollout", "last"])
     return 0
 
 

@@ -10,14 +10,17 @@ FAST = ["--set", "pia_iters=40", "--set", "pia_restarts=2", "--set", "pia_starts
         "--set", "policy_iters=20", "--set", "gp_steps=10", "--set", "eval_rollouts=2", "--quiet"]
 
 
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
 def run_cli(*args, timeout=300):
     return subprocess.run([sys.executable, "-m", "pirem.train", *args], capture_output=True, text=True,
-                          timeout=timeout, cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+                          timeout=timeout, cwd=ROOT)
 
 
 def test_smoke_run_writes_a_complete_run_directory(tmp_path):
-    out = tmp_path / "run"
-    r = run_cli("models/pendulum_wall.xml", "--max-rollouts", "2", "--out", str(out), *FAST)
+    out = tmp_path / "smoke-run-video"
+    r = run_cli("models/pendulum_wall.xml", "--max-rollouts", "2", "--out", str(out), "--video", *FAST)
     assert r.returncode == 0, r.stderr[-2000:]
     assert "rollout 1:" in r.stdout and "run directory:" in r.stdout
     summary = json.loads((out / "summary.json").read_text())
@@ -34,6 +37,14 @@ def test_smoke_run_writes_a_complete_run_directory(tmp_path):
     assert (out / "policies" / "final.npz").exists()
     assert (out / "plots" / "residual_prediction_last.png").stat().st_size > 1000
     assert (out / "plots" / "expected_return.png").stat().st_size > 1000
+    # --video: the final rollout rendered to render/<run-name>/rollout_NN.mp4
+    video = os.path.join(ROOT, "render", out.name, f"rollout_{summary['rollouts']:02d}.mp4")
+    try:
+        assert os.path.getsize(video) > 10_000 and f"wrote render/{out.name}/" in r.stdout
+    finally:
+        if os.path.exists(video):
+            os.remove(video)
+            os.rmdir(os.path.dirname(video))
 
 
 NO_TASK = """<mujoco><worldbody><body><joint name="hinge" type="hinge" axis="0 1 0"/>

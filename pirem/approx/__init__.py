@@ -22,6 +22,11 @@ class ApproxModel:
     coords: for each coordinate of x, the MuJoCo joint it is read from and
     whether it is that joint's position ("pos") or velocity ("vel");
     read_params: MjModel -> dict of floats; dynamics: (params, x, u) -> xdot.
+    forced: (params, x, u, Q) -> xdot with extra generalized forces Q, one per
+    joint in ``joints`` order (N m on a hinge, N on a slide), entering the
+    equations of motion where the joint's own forces do; ``dynamics`` is
+    ``forced`` with Q = 0. actuated: the joint u drives. seed_params: the
+    paper's constants, for recordings that come without an MJCF.
     """
 
     name: str
@@ -29,6 +34,17 @@ class ApproxModel:
     coords: tuple[tuple[str, str], ...]
     read_params: Callable
     dynamics: Callable
+    forced: Callable | None = None
+    actuated: str = ""
+    seed_params: dict | None = None
+    slide_joints: tuple[str, ...] = ()
+
+    def position_of(self, joint: str) -> str:
+        """The state coordinate that is ``joint``'s position (e.g. 'theta')."""
+        return self.state_names[self.coords.index((joint, "pos"))]
+
+    def velocity_of(self, joint: str) -> str:
+        return self.state_names[self.coords.index((joint, "vel"))]
 
     @property
     def joints(self) -> tuple[str, ...]:

@@ -47,8 +47,9 @@ def read_params(mj: mujoco.MjModel) -> dict:
     }
 
 
-def dynamics(p, x, u):
-    """xdot for x = [p, p_dot, theta, theta_dot], u: force on the cart in N."""
+def forced(p, x, u, Q):
+    """xdot for x = [p, p_dot, theta, theta_dot], u: force on the cart in N, Q: (2,) extra
+    generalized forces on (slider in N, hinge in N m)."""
     _, p_dot, theta, theta_dot = x[0], x[1], x[2], x[3]
     s, c = jnp.sin(theta), jnp.cos(theta)
     half = 0.5 * p["m_p"] * p["l"]
@@ -56,12 +57,21 @@ def dynamics(p, x, u):
     a11 = p["m_c"] + p["m_p"]
     a12 = half * c
     a22 = p["I"] + 0.25 * p["m_p"] * p["l"] ** 2
-    r1 = u - p["b"] * p_dot + half * theta_dot**2 * s
-    r2 = -half * p["g"] * s
+    r1 = u + Q[0] - p["b"] * p_dot + half * theta_dot**2 * s
+    r2 = Q[1] - half * p["g"] * s
     det = a11 * a22 - a12 * a12
     p_ddot = (a22 * r1 - a12 * r2) / det
     theta_ddot = (a11 * r2 - a12 * r1) / det
     return jnp.stack([p_dot, p_ddot, theta_dot, theta_ddot])
+
+
+def dynamics(p, x, u):
+    """xdot for x = [p, p_dot, theta, theta_dot], u: force on the cart in N."""
+    return forced(p, x, u, jnp.zeros(2, dtype=jnp.result_type(x)))
+
+
+# The paper's cart-pole (Sec. 3): m_c = m_p = 0.5 kg, l = 0.5 m uniform pole, b = 0.1 N s/m.
+SEED_PARAMS = {"m_c": 0.5, "m_p": 0.5, "l": 0.5, "I": 0.5 * 0.5**2 / 12.0, "b": 0.1, "g": 9.81}
 
 
 MODEL = ApproxModel(
@@ -70,4 +80,8 @@ MODEL = ApproxModel(
     coords=((SLIDER, "pos"), (SLIDER, "vel"), (HINGE, "pos"), (HINGE, "vel")),
     read_params=read_params,
     dynamics=dynamics,
+    forced=forced,
+    actuated=SLIDER,
+    seed_params=SEED_PARAMS,
+    slide_joints=(SLIDER,),
 )

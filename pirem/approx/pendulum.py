@@ -47,12 +47,21 @@ def read_params(mj: mujoco.MjModel) -> dict:
     return rod_params(mj, JOINT)
 
 
-def dynamics(p, x, u):
-    """xdot for x = [theta, theta_dot], u: torque in Nm."""
+def forced(p, x, u, Q):
+    """xdot for x = [theta, theta_dot], u: torque in Nm, Q: (1,) extra torque on the hinge in Nm."""
     theta, theta_dot = x[0], x[1]
     inertia = 0.25 * p["m"] * p["l"] ** 2 + p["I"]
-    theta_ddot = (u - p["b"] * theta_dot - 0.5 * p["m"] * p["g"] * p["l"] * jnp.sin(theta)) / inertia
-    return jnp.stack([theta_dot, theta_ddot])
+    torque = u + Q[0] - p["b"] * theta_dot - 0.5 * p["m"] * p["g"] * p["l"] * jnp.sin(theta)
+    return jnp.stack([theta_dot, torque / inertia])
+
+
+def dynamics(p, x, u):
+    """xdot for x = [theta, theta_dot], u: torque in Nm."""
+    return forced(p, x, u, jnp.zeros(1, dtype=jnp.result_type(x)))
+
+
+# The paper's pendulum (Sec. 3): a uniform rod, m = 1 kg, l = 1 m, b = 0.01 N m s/rad.
+SEED_PARAMS = {"m": 1.0, "l": 1.0, "I": 1.0 / 12.0, "b": 0.01, "g": 9.81}
 
 
 MODEL = ApproxModel(
@@ -61,4 +70,7 @@ MODEL = ApproxModel(
     coords=((JOINT, "pos"), (JOINT, "vel")),
     read_params=read_params,
     dynamics=dynamics,
+    forced=forced,
+    actuated=JOINT,
+    seed_params=SEED_PARAMS,
 )

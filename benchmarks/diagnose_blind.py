@@ -1,0 +1,130 @@
+"""The blind suite of ``pirem.diagnose``: ``python benchmarks/diagnose_blind.py [--draws 24] [--seed 2026]``.
+
+Each draw hides physics in a MuJoCo plant (``pirem.hidden``: kind, joint,
+magnitude, location at random), writes 8 training and 4 held-out recordings of
+10 s at 50 Hz from it, runs ``python -m pirem.diagnose`` on them in a fresh
+process that is told nothing about the draw, and then scores its report.json:
+the right effect and coordinate first, parameters within 25 %, and a held-out
+error drop of at least 2x (``pirem.hidden.score``). The draws mix one effect
+(most), no effect, two effects at once, and an effect barely excited in the
+training data. Prints each draw, the accuracy per category and overall, the
+coverage of the 95 % intervals, and the diagnosis times (median, max);
+writes runs/bench/diagnose_blind.json.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+
+from pirem import hidden
+
+
+def plan(n: int, rng: np.random.Generator):
+    """Categories for n draws: ~1/8 none, ~1/8 two effects, ~1/12 barely excited, the rest one."""
+    n_none = max(1, n // 8)
+    n_two = max(1, n // 8)
+    n_barely = max(1, n // 12)
+    cats = ["none"] * n_none + ["two"] * n_two + ["barely"] * n_barely
+    cats += ["one"] * (n - len(cats))
+    draws = []
+    for c in cats:
+        if c == "none":
+            draws.append(hidden.Draw(str(rng.choice(list(hidden.BASES))), ()))
+        elif c == "two":
+            draws.append(hidden.draw(rng, n_effects=2))
+        elif c == "barely":
+            draws.append(hidden.draw(rng, barely=True))
+        else:
+            draws.append(hidden.draw(rng))
+    return draws
+
+
+def run_one(i: int, d: hidden.Draw, seed: int, root: str) -> dict:
+    work = os.path.join(root, f"draw{i:02d}")
+    t0 = time.perf_counter()
+    train, test = hidden.write_recordings(d, work, seed)
+    out = os.path.join(work, "diagnosis")
+    t1 = time.perf_counter()
+    r = subprocess.run([sys.executable, "-m", "pirem.diagnose", "--approx", d.base, "--train", train,
+                        "--test", test, "--out", out, "--no-plots"], capture_output=True, text=True)
+    wall = time.perf_counter() - t1
+    if r.returncode != 0:
+        return {"i": i, "ok": False, "why": [f"diagnose failed: {r.stderr.strip()[-300:]}"],
+                "category": "error", "draw": d, "wall_s": wall}
+    with open(os.path.join(out, "report.json")) as f:
+        rep = json.load(f)
+    s = hidden.score(d, rep)
+    cov = hidden.coverage(d, rep)
+    return {"i": i, **s, "coverage": cov, "draw": d, "wall_s": wall, "record_s": t1 - t0,
+            "diagnose_s": rep["seconds"]["total"],
+            "found": [(e["effect"], e["coordinate"], e["params"]) for e in rep["effects"]],
+            "fit": rep["fit"]}
+
+
+def describe(d: hidden.Draw) -> str:
+    if not d.effects:
+        return f"{d.base}: nothing hidden"
+    parts = []
+    for h in d.effects:
+        ps = ", ".join(f"{k} {v:.3g}" if not isinstance(v, str) else f"{k} {v}" for k, v in h.params.items())
+        parts.append(f"{h.kind} on {h.joint} ({ps})")
+    return f"{d.base}{' [barely excited]' if d.barely else ''}: " + " + ".join(parts)
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser()
+    p.add_argument("--draws", type=int, default=24)
+    p.add_argument("--seed", type=int, default=2026, help="seed of the draws (the diagnosis never sees it)")
+    p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    p.add_argument("--keep", help="directory to keep recordings and reports in (default: a temporary one)")
+    args = p.parse_args(argv)
+    rng = np.random.default_rng(args.seed)
+    draws = plan(args.draws, rng)
+    root = args.keep or tempfile.mkdtemp(prefix="pirem-blind-")
+    t0 = time.perf_counter()
+    with ThreadPoolExecutor(args.workers) as pool:
+        futs = [pool.submit(run_one, i, d, args.seed * 1000 + i, root) for i, d in enumerate(draws)]
+        results = []
+        for f in futs:
+            r = f.result()
+            results.append(r)
+            mark = "ok  " if r["ok"] else "MISS"
+            print(f"{mark} draw {r['i']:2d} [{r['category']}] {describe(r['draw'])}", flush=True)
+            if r.get("found") is not None:
+                found = "; ".join(f"{k} on {c} {json.dumps(pp)}" for k, c, pp in r["found"]) or "nothing"
+                print(f"       found: {found}; held-out {r['fit']['before']:.3f} -> {r['fit']['after']:.3f}; "
+                      f"diagnosis {r['diagnose_s']:.1f} s (command {r['wall_s']:.1f} s)")
+            for w in r["why"]:
+                print(f"       why: {w}")
+    total = time.perf_counter() - t0
+    acc = float(np.mean([r["ok"] for r in results]))
+    cats = {}
+    for r in results:
+        cats.setdefault(r["category"], []).append(r["ok"])
+    hit = sum(r.get("coverage", (0, 0))[0] for r in results)
+    tot = sum(r.get("coverage", (0, 0))[1] for r in results)
+    times = [r["wall_s"] for r in results]
+    print(f"\naccuracy {acc:.0%} ({sum(r['ok'] for r in results)}/{len(results)}); " +
+          ", ".join(f"{c} {sum(v)}/{len(v)}" for c, v in sorted(cats.items())))
+    print(f"95% interval coverage over matched parameters: {hit}/{tot}" + (f" ({hit / tot:.0%})" if tot else ""))
+    print(f"diagnose command: median {statistics.median(times):.1f} s, max {max(times):.1f} s "
+          f"({args.workers} at a time on {os.cpu_count()} cores); suite {total:.0f} s")
+    os.makedirs(os.path.join("runs", "bench"), exist_ok=True)
+    with open(os.path.join("runs", "bench", "diagnose_blind.json"), "w") as f:
+        json.dump({"accuracy": acc, "categories": {c: [sum(v), len(v)] for c, v in cats.items()},
+                   "coverage": [hit, tot], "seed": args.seed, "draws": args.draws,
+                   "results": [{**{k: v for k, v in r.items() if k != "draw"}, "draw": describe(r["draw"])}
+                               for r in results]}, f, indent=2, default=str)
+
+
+if __name__ == "__main__":
+    main()

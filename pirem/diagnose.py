@@ -1,0 +1,699 @@
+r"""``python -m pirem.diagnose``: where do recordings and the approximate model differ, and why.
+
+    python -m pirem.diagnose --approx pendulum --train DIR --test DIR [--out DIR]
+
+1. **Residuals.** For every training transition k the approximate model, started
+   from the measured x_k under the recorded u_k, predicts x_{k+1}; the residual
+   r_k = x_{k+1} - f^a(x_k, u_k) is what it misses. Its sensitivity
+   G_k = d f^a / d Q to a constant extra generalized force Q on each joint over
+   the step (by forward-mode autodiff through the RK4 step) turns a candidate
+   force into a predicted residual: r_k ~ G_k Q(x_mid,k, u_k), with the force
+   evaluated at the midpoint of the measured states (so the measurement noise of
+   x_k and x_{k+1} does not correlate with the regressors).
+2. **Mismatch.** The velocity residuals, scaled by the noise level (a robust
+   estimate from the corrected model's residual), are smoothed over 5 samples;
+   where their mean square exceeds 9 (3 sigma) is a mismatch window.
+3. **Hypotheses.** Every effect of :mod:`pirem.effects` on every joint is fit by
+   linear least squares with its sign constraints (the unilateral spring's
+   position by a grid search and a bounded 1-D refinement); the score is the
+   gain in the Bayesian information criterion over the current model.
+   Effects are accepted greedily, best first, while the gain exceeds
+   ``BIC_MIN`` and the effect explains at least ``SHARE_MIN`` of the residual;
+   none is accepted when the approximate model already explains the data.
+4. **Uncertainty.** A bootstrap over training trajectories refits the accepted
+   set; the 2.5-97.5 % percentiles are the intervals.
+5. **Held-out fit.** On the --test recordings only: open-loop multi-step
+   predictions over ``HORIZON_S`` segments from each measured segment start,
+   under the recorded controls; the error is the RMS over segments, steps and
+   state coordinates of the error divided by the coordinate's std in the test
+   data (normalized multi-step RMSE), for the approximate model (``before``),
+   the corrected model (``after``), and the approximate model plus a residual
+   GP fit to the same training transitions (``residual_gp``).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from scipy.optimize import lsq_linear, minimize_scalar
+
+from pirem import approx, effects as fx, recordings
+from pirem.effects import Effect
+from pirem.errors import UserError, exits_cleanly
+
+BIC_MIN = 30.0          # accept an effect only above this information-criterion gain ...
+SHARE_MIN = 0.01        # ... and if it explains at least this share of the residual
+MAX_EFFECTS = 3
+GRID = 60               # grid points for the unilateral spring's position
+HORIZON_S = 1.0         # held-out multi-step prediction horizon
+SUBSTEP_S = 0.005       # RK4 substep of the approximate model
+WINDOW = 5              # samples averaged when locating mismatch
+Z2_MIN = 9.0            # mean squared noise-scaled residual that counts as mismatch
+EXCITED_CHI2 = 10.0     # chi^2 improvement that counts a trajectory as exciting an effect
+BOOTSTRAP = 100
+
+
+# --- the problem --------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Problem:
+    model: approx.ApproxModel
+    params: dict
+    source: str          # 'seed parameters' or the plant path
+
+    @property
+    def joints(self):
+        return self.model.joints
+
+    @property
+    def pos_idx(self):
+        return [self.model.state_names.index(self.model.position_of(j)) for j in self.joints]
+
+    @property
+    def vel_idx(self):
+        return [self.model.state_names.index(self.model.velocity_of(j)) for j in self.joints]
+
+    def is_slide(self, joint: str) -> bool:
+        return joint in self.model.slide_joints
+
+    def damping(self, joint: str) -> float:
+        return float(self.params.get("b", 0.0)) if joint == self.model.actuated else 0.0
+
+
+def resolve_approx(name: str) -> Problem:
+    """``--approx``: a model name (the paper's parameters) or an MJCF plant path (its model)."""
+    if name.endswith(".xml") or os.path.sep in name:
+        from pirem import plant as plants
+
+        p = plants.load(name)
+        return Problem(p.approx, p.approx_params, p.path)
+    try:
+        model = approx.get(name)
+    except KeyError:
+        raise UserError(f"--approx {name}: unknown approximate model; known: {', '.join(approx.names())}, "
+                        f"or the path of an MJCF plant") from None
+    return Problem(model, dict(model.seed_params), "seed parameters")
+
+
+def n_substeps(dt_max: float) -> int:
+    return max(1, int(np.ceil(dt_max / SUBSTEP_S - 1e-9)))
+
+
+def _effect_forces(prob: Problem, effs, x, u):
+    """Q (n_joints,) of a list of effects at state x, control u."""
+    Q = [jnp.zeros((), dtype=x.dtype) for _ in prob.joints]
+    for e in effs:
+        j = prob.joints.index(e.joint)
+        q, qd = x[prob.pos_idx[j]], x[prob.vel_idx[j]]
+        Q[j] = Q[j] + fx.force(e, q[None], qd[None], jnp.asarray(u)[None])[0]
+    return jnp.stack(Q)
+
+
+def step_fn(prob: Problem, n_sub: int, effs=()):
+    """x_{k+1} = step(x_k, u_k, Q, dt): RK4 of the approximate model with the given
+    effects and an extra constant generalized force Q."""
+    model, params = prob.model, prob.params
+
+    def step(x, u, Q, dt):
+        dyn = lambda p, x_, u_: model.forced(p, x_, u_, Q + _effect_forces(prob, effs, x_, u_))  # noqa: E731
+        return approx.rk4_step(dyn, params, x, u, dt, n_sub)
+
+    return step
+
+
+class Transitions(NamedTuple):
+    traj: np.ndarray   # (n,) index of the recording
+    t: np.ndarray      # (n,) s, start of the transition
+    dt: np.ndarray     # (n,)
+    x0: np.ndarray     # (n, d) measured x_k
+    xm: np.ndarray     # (n, d) (x_k + x_{k+1}) / 2
+    u: np.ndarray      # (n,)
+    r: np.ndarray      # (n, d) residual x_{k+1} - f^a(x_k, u_k)
+    G: np.ndarray      # (n, d, n_joints) d f^a / d Q
+
+
+def transitions(prob: Problem, recs) -> Transitions:
+    x0 = np.concatenate([r.x[:-1] for r in recs])
+    x1 = np.concatenate([r.x[1:] for r in recs])
+    u = np.concatenate([r.u[:-1] for r in recs])
+    dt = np.concatenate([np.diff(r.t) for r in recs])
+    step = step_fn(prob, n_substeps(dt.max()))
+    nj = len(prob.joints)
+
+    @jax.jit
+    def residual_and_sensitivity(x, u, dt):
+        def one(x, u, dt):
+            zero = jnp.zeros(nj, dtype=x.dtype)
+            pred = step(x, u, zero, dt)
+            G = jax.jacfwd(lambda Q: step(x, u, Q, dt))(zero)
+            return pred, G
+        return jax.vmap(one)(x, u, dt)
+
+    pred, G = residual_and_sensitivity(jnp.asarray(x0), jnp.asarray(u), jnp.asarray(dt))
+    traj = np.concatenate([np.full(len(r.t) - 1, i) for i, r in enumerate(recs)])
+    t = np.concatenate([r.t[:-1] for r in recs])
+    return Transitions(traj, t, dt, x0, 0.5 * (x0 + x1), u, x1 - np.asarray(pred), np.asarray(G))
+
+
+def one_step_residual(prob: Problem, tr: Transitions, effs) -> np.ndarray:
+    """x_{k+1} - f(x_k, u_k) of the approximate model with the effects (exact RK4, not linearized)."""
+    step = step_fn(prob, n_substeps(tr.dt.max()), tuple(effs))
+    zero = jnp.zeros(len(prob.joints))
+    pred = jax.jit(jax.vmap(lambda x, u, dt: step(x, u, zero, dt)))(
+        jnp.asarray(tr.x0), jnp.asarray(tr.u), jnp.asarray(tr.dt))
+    return (2.0 * tr.xm - tr.x0) - np.asarray(pred)
+
+
+# --- least squares over hypotheses ----------------------------------------------------------
+
+class Spec(NamedTuple):
+    kind: str
+    joint: str
+    nl: float | None = None
+    side: str | None = None
+
+    @property
+    def label(self):
+        side = f" ({self.side})" if self.side else ""
+        return f"{self.kind}{side} on {self.joint}"
+
+
+class Design:
+    """Whitened velocity residuals y and the columns of candidate effects."""
+
+    def __init__(self, prob: Problem, tr: Transitions, sigma: np.ndarray, rows: np.ndarray | None = None):
+        self.prob, self.tr = prob, tr
+        self.vel = prob.vel_idx
+        self.w = 1.0 / sigma                                   # (n_joints,) per velocity component
+        self.rows = np.arange(len(tr.t)) if rows is None else rows
+        self.y = (tr.r[self.rows][:, self.vel] * self.w).ravel()
+        self.N = self.y.size
+
+    def columns(self, spec: Spec) -> np.ndarray:
+        tr, prob, rows = self.tr, self.prob, self.rows
+        j = prob.joints.index(spec.joint)
+        q = tr.xm[rows, prob.pos_idx[j]]
+        qd = tr.xm[rows, prob.vel_idx[j]]
+        f = np.asarray(fx.features(spec.kind, q, qd, tr.u[rows], spec.nl, spec.side, xp=np))   # (n, p)
+        g = tr.G[rows][:, self.vel, j] * self.w                                                 # (n, nv)
+        return (g[:, :, None] * f[:, None, :]).reshape(self.N, f.shape[1])
+
+    def fit(self, specs: list[Spec]):
+        """Bounded linear least squares: coefficients per spec, RSS."""
+        if not specs:
+            return [], float(self.y @ self.y)
+        A = np.concatenate([self.columns(s) for s in specs], axis=1)
+        lb = np.concatenate([fx.lower_bounds(s.kind) for s in specs])
+        scale = np.maximum(np.sqrt((A ** 2).sum(axis=0)), 1e-12)
+        res = lsq_linear(A / scale, self.y, bounds=(lb * scale, np.full_like(lb, np.inf)), method="bvls")
+        coef = res.x / scale
+        resid = self.y - A @ coef
+        out, i = [], 0
+        for s in specs:
+            k = fx.n_coef(s.kind)
+            out.append(tuple(float(c) for c in coef[i:i + k]))
+            i += k
+        return out, float(resid @ resid)
+
+    def bic(self, rss: float, n_params: int) -> float:
+        return self.N * np.log(max(rss, 1e-300) / self.N) + n_params * np.log(self.N)
+
+
+def n_params(specs) -> int:
+    return sum(fx.n_coef(s.kind) + (s.nl is not None) for s in specs)
+
+
+def best_position(design: Design, fixed: list[Spec], kind: str, joint: str, side: str, lo=None, hi=None):
+    """The unilateral spring's position: grid over the visited range, then a bounded refinement."""
+    j = design.prob.joints.index(joint)
+    q = design.tr.xm[design.rows, design.prob.pos_idx[j]]
+    lo = np.quantile(q, 0.002) if lo is None else lo
+    hi = np.quantile(q, 0.998) if hi is None else hi
+    grid = np.linspace(lo, hi, GRID)
+    rss = np.array([design.fit(fixed + [Spec(kind, joint, g, side)])[1] for g in grid])
+    i = int(np.argmin(rss))
+    a, b = grid[max(i - 1, 0)], grid[min(i + 1, GRID - 1)]
+    res = minimize_scalar(lambda g: design.fit(fixed + [Spec(kind, joint, g, side)])[1], bounds=(a, b),
+                          method="bounded", options={"xatol": 1e-4 * max(hi - lo, 1e-9)})
+    return float(res.x) if res.fun <= rss[i] else float(grid[i])
+
+
+def candidates(prob: Problem) -> list[Spec]:
+    out = []
+    for j in prob.joints:
+        for kind in fx.KINDS:
+            if kind == "actuator_gain" and j != prob.model.actuated:
+                continue
+            if kind == "unilateral_spring":
+                out += [Spec(kind, j, 0.0, "above"), Spec(kind, j, 0.0, "below")]
+            else:
+                out.append(Spec(kind, j))
+    return out
+
+
+def select(design: Design, log=None):
+    """Greedy forward selection by BIC gain. Returns accepted specs (with nl), a table of every
+    hypothesis tried, and the per-effect evidence."""
+    prob = design.prob
+    chosen: list[Spec] = []
+    rss0 = design.fit([])[1]
+    _, rss_cur = rss0, rss0
+    bic_cur = design.bic(rss0, 0)
+    tried, evidence = [], []
+    for rnd in range(MAX_EFFECTS):
+        results = []
+        taken = {(s.kind, s.joint) for s in chosen}
+        for cand in candidates(prob):
+            if (cand.kind, cand.joint) in taken:
+                continue
+            if cand.nl is not None:
+                cand = cand._replace(nl=best_position(design, chosen, cand.kind, cand.joint, cand.side))
+            coefs, rss = design.fit(chosen + [cand])
+            gain = bic_cur - design.bic(rss, n_params(chosen + [cand]))
+            share = (rss_cur - rss) / rss0
+            e = Effect(cand.kind, cand.joint, coefs[-1], cand.nl, cand.side)
+            results.append((gain, share, cand, e, rss))
+            tried.append({"round": rnd + 1, "hypothesis": cand.label, "effect": cand.kind, "joint": cand.joint,
+                          "coordinate": prob.model.position_of(cand.joint), "params": fx.params(e),
+                          "bic_gain": float(gain), "share_explained": float(share)})
+        if not results:
+            break
+        gain, share, cand, e, rss = max(results, key=lambda r: r[0])
+        if log:
+            log(f"  round {rnd + 1}: best {cand.label}: BIC gain {gain:.1f}, explains {share:.1%}")
+        if gain < BIC_MIN or share < SHARE_MIN:
+            break
+        chosen.append(cand)
+        evidence.append({"bic_gain": float(gain), "share_explained": float(share)})
+        rss_cur, bic_cur = rss, design.bic(rss, n_params(chosen))
+    return chosen, tried, evidence, rss0
+
+
+def fitted(design: Design, specs: list[Spec]) -> list[Effect]:
+    coefs, _ = design.fit(specs)
+    return [Effect(s.kind, s.joint, c, s.nl, s.side) for s, c in zip(specs, coefs)]
+
+
+# --- uncertainty, excitation, mismatch ---------------------------------------------------------
+
+def bootstrap(prob, tr, sigma, specs, n_traj, rng, n_boot=BOOTSTRAP):
+    """Percentile intervals of every numeric parameter, resampling whole trajectories."""
+    if not specs:
+        return []
+    draws = []
+    full = Design(prob, tr, sigma)
+    for _ in range(n_boot):
+        pick = rng.integers(0, n_traj, n_traj)
+        rows = np.concatenate([np.flatnonzero(tr.traj == i) for i in pick])
+        d = Design(prob, tr, sigma, rows)
+        cur = list(specs)
+        for i, s in enumerate(cur):
+            if s.nl is not None:
+                j = prob.joints.index(s.joint)
+                q = tr.xm[:, prob.pos_idx[j]]
+                span = 0.1 * (np.quantile(q, 0.998) - np.quantile(q, 0.002))
+                others = cur[:i] + cur[i + 1:]
+                res = minimize_scalar(lambda g: d.fit(others + [s._replace(nl=g)])[1],
+                                      bounds=(s.nl - span, s.nl + span), method="bounded")
+                cur[i] = s._replace(nl=float(res.x))
+        draws.append([fx.params(e) for e in fitted(d, cur)])
+    del full
+    out = []
+    for i in range(len(specs)):
+        iv = {}
+        for key, v in draws[0][i].items():
+            if isinstance(v, str):
+                continue
+            vals = np.array([dr[i][key] for dr in draws], dtype=float)
+            iv[key] = [float(np.nanpercentile(vals, 2.5)), float(np.nanpercentile(vals, 97.5))]
+        out.append(iv)
+    return out
+
+
+def contribution(design: Design, e: Effect) -> np.ndarray:
+    spec = Spec(e.kind, e.joint, e.nl, e.side)
+    return design.columns(spec) @ np.asarray(e.coef)
+
+
+def excited_trajectories(design: Design, effs: list[Effect], e: Effect, n_traj: int) -> int:
+    """Trajectories whose fit improves by more than EXCITED_CHI2 (noise units) with the effect."""
+    res = design.y - sum((contribution(design, f) for f in effs), np.zeros(design.N))
+    s2 = res @ res / design.N
+    c = contribution(design, e)
+    row_traj = np.repeat(design.tr.traj[design.rows], len(design.vel))
+    count = 0
+    for i in range(n_traj):
+        m = row_traj == i
+        gain = ((res[m] + c[m]) @ (res[m] + c[m]) - res[m] @ res[m]) / s2
+        count += int(gain > EXCITED_CHI2)
+    return count
+
+
+def robust_sigma(a: np.ndarray) -> np.ndarray:
+    return np.maximum(1.4826 * np.median(np.abs(a - np.median(a, axis=0)), axis=0), 1e-9)
+
+
+def mismatch_windows(prob: Problem, tr: Transitions, resid_vel: np.ndarray, sigma: np.ndarray, names):
+    """Windows where the smoothed squared noise-scaled velocity residual exceeds Z2_MIN."""
+    out = []
+    kernel = np.ones(WINDOW) / WINDOW
+    for i, name in enumerate(names):
+        m = tr.traj == i
+        t, dt = tr.t[m], tr.dt[m]
+        for j, joint in enumerate(prob.joints):
+            z2 = (resid_vel[m, j] / sigma[j]) ** 2
+            e = np.convolve(z2, kernel, mode="same")
+            flag = e > Z2_MIN
+            if not flag.any():
+                continue
+            idx = np.flatnonzero(flag)
+            starts = [idx[0]]
+            ends = []
+            for a, b in zip(idx[:-1], idx[1:]):
+                if b - a > 2:
+                    ends.append(a)
+                    starts.append(b)
+            ends.append(idx[-1])
+            q = tr.xm[m, prob.pos_idx[j]]
+            for a, b in zip(starts, ends):
+                out.append({"trajectory": name, "t_start": float(t[a]), "t_end": float(t[b] + dt[b]),
+                            "coordinate": prob.model.position_of(joint),
+                            "region": [float(q[a:b + 1].min()), float(q[a:b + 1].max())],
+                            "peak_z2": float(e[a:b + 1].max())})
+    return sorted(out, key=lambda w: -w["peak_z2"])
+
+
+# --- held-out prediction ---------------------------------------------------------------------
+
+def segments(recs, horizon_s: float):
+    """Start indices and length H of open-loop segments in each recording."""
+    out = []
+    for i, r in enumerate(recs):
+        dt = np.median(np.diff(r.t))
+        H = max(2, int(round(horizon_s / dt)))
+        H = min(H, len(r.t) - 1)
+        for s in range(0, len(r.t) - H, max(1, H // 2)):
+            out.append((i, s, H))
+    return out
+
+
+def multistep_error(prob: Problem, recs, step_model, horizon_s=HORIZON_S) -> float:
+    """Normalized multi-step RMSE of ``step_model(x, u, dt) -> x_next`` on segments of the recordings."""
+    segs = segments(recs, horizon_s)
+    H = min(h for _, _, h in segs)
+    x0 = np.stack([recs[i].x[s] for i, s, _ in segs])
+    us = np.stack([recs[i].u[s:s + H] for i, s, _ in segs])
+    dts = np.stack([np.diff(recs[i].t[s:s + H + 1]) for i, s, _ in segs])
+    meas = np.stack([recs[i].x[s + 1:s + H + 1] for i, s, _ in segs])
+    std = np.maximum(np.concatenate([r.x for r in recs]).std(axis=0), 1e-9)
+
+    @jax.jit
+    def roll(x0, us, dts):
+        def one(x0, us, dts):
+            def body(x, ud):
+                xn = step_model(x, ud[0], ud[1])
+                return xn, xn
+            _, xs = jax.lax.scan(body, x0, jnp.stack([us, dts], axis=1))
+            return xs
+        return jax.vmap(one)(x0, us, dts)
+
+    pred = np.asarray(roll(jnp.asarray(x0), jnp.asarray(us), jnp.asarray(dts)))
+    err = (pred - meas) / std
+    err = np.where(np.isfinite(err), err, 1e3)
+    return float(np.sqrt(np.mean(np.minimum(err ** 2, 1e6))))
+
+
+def residual_gp(tr: Transitions, max_points=256, steps=60):
+    """A residual GP on (x_k, u_k) -> r_k, as PI-REM would learn it (no physics)."""
+    from pirem import gp, learn
+
+    X = np.concatenate([tr.x0, tr.u[:, None]], axis=1)
+    idx = np.unique(np.linspace(0, len(X) - 1, min(max_points, len(X))).round().astype(int))
+    data = gp.make_data(X[idx], tr.r[idx], gp.capacity_for(len(idx)))
+    post, _, _ = learn.fit_model(data, steps)
+    return post
+
+
+# --- the whole diagnosis ---------------------------------------------------------------------
+
+def diagnose(prob: Problem, train, test, seed: int = 0, log=print, with_gp: bool = True) -> dict:
+    t0 = time.perf_counter()
+    tr = transitions(prob, train)
+    names = [r.name for r in train]
+    sigma0 = robust_sigma(tr.r[:, prob.vel_idx])
+    design = Design(prob, tr, sigma0)
+    log(f"{len(train)} training recordings, {len(tr.t)} transitions; {len(test)} test recordings")
+    specs, tried, evidence, rss0 = select(design, log=log)
+    effs = fitted(design, specs)
+    # Noise level: the corrected model's one-step residual (robust).
+    resid_vel = one_step_residual(prob, tr, effs)[:, prob.vel_idx] if effs else tr.r[:, prob.vel_idx]
+    sigma = robust_sigma(resid_vel)
+    windows = mismatch_windows(prob, tr, tr.r[:, prob.vel_idx], sigma, names)
+    leftover = mismatch_windows(prob, tr, resid_vel, sigma, names)
+    intervals = bootstrap(prob, tr, sigma0, specs, len(train), np.random.default_rng(seed))
+    _, rss_final = design.fit(specs)
+    effects_out = []
+    for k, (s, e) in enumerate(zip(specs, effs)):
+        others = specs[:k] + specs[k + 1:]
+        drop = design.bic(design.fit(others)[1], n_params(others)) - design.bic(rss_final, n_params(specs))
+        effects_out.append({
+            "effect": e.kind, "coordinate": prob.model.position_of(e.joint), "joint": e.joint,
+            "params": fx.params(e), "units": fx.units(e.kind, prob.is_slide(e.joint)),
+            "interval_95": intervals[k], "excited_trajectories": excited_trajectories(design, effs, e, len(train)),
+            "of_trajectories": len(train),
+            "evidence": {**evidence[k], "bic_gain_drop_one": float(drop)},
+            "mjcf": fx.mjcf(e, prob.damping(e.joint)),
+        })
+    t_fit = time.perf_counter() - t0
+
+    dt_max = max(float(np.max(np.diff(r.t))) for r in test)
+    n_sub = n_substeps(dt_max)
+    zero = jnp.zeros(len(prob.joints))
+    base_step = step_fn(prob, n_sub)
+    corr_step = step_fn(prob, n_sub, tuple(effs))
+    fit = {"metric": f"normalized multi-step prediction RMSE: open-loop predictions over {HORIZON_S:g} s "
+                     f"segments of the test recordings under their recorded controls, error / std of each "
+                     f"state coordinate in the test data, RMS over segments, steps and coordinates",
+           "before": multistep_error(prob, test, lambda x, u, dt: base_step(x, u, zero, dt)),
+           "after": multistep_error(prob, test, lambda x, u, dt: corr_step(x, u, zero, dt))}
+    if with_gp:
+        from pirem import gp
+
+        post = residual_gp(tr)
+
+        def gp_step(x, u, dt):
+            mean, _ = gp.predict(post, jnp.concatenate([x, jnp.atleast_1d(u)]))
+            return base_step(x, u, zero, dt) + mean
+
+        fit["residual_gp"] = multistep_error(prob, test, gp_step)
+    fit["improvement"] = fit["before"] / max(fit["after"], 1e-12)
+    unexplained = []
+    if leftover:
+        unexplained = [{"windows": leftover[:20], "n_windows": len(leftover),
+                        "model": "residual GP (no named effect fits these)"}]
+    return {
+        "approx": prob.model.name, "approx_source": prob.source, "approx_params": prob.params,
+        "train": names, "test": [r.name for r in test], "n_transitions": int(len(tr.t)),
+        "noise_sigma": {prob.model.velocity_of(j): float(s) for j, s in zip(prob.joints, sigma)},
+        "effects": effects_out,
+        "mismatch": windows[:50], "n_mismatch_windows": len(windows),
+        "unexplained": unexplained,
+        "fit": fit,
+        "candidates": sorted(tried, key=lambda c: (c["round"], -c["bic_gain"])),
+        "criteria": {"bic_min": BIC_MIN, "share_min": SHARE_MIN, "window_samples": WINDOW, "z2_min": Z2_MIN},
+        "seconds": {"fit": t_fit, "total": time.perf_counter() - t0},
+        "_internal": {"tr": tr, "design": design, "effs": effs, "sigma": sigma, "resid_vel": resid_vel},
+    }
+
+
+# --- report -----------------------------------------------------------------------------------
+
+def summary_text(rep: dict) -> str:
+    lines = [f"approximate model '{rep['approx']}' ({rep['approx_source']}): "
+             f"{len(rep['train'])} training / {len(rep['test'])} test recordings, "
+             f"{rep['n_transitions']} training transitions"]
+    if rep["mismatch"]:
+        w = rep["mismatch"][0]
+        lines.append(f"mismatch: {rep['n_mismatch_windows']} windows beyond noise; strongest in {w['trajectory']} "
+                     f"{w['t_start']:.2f}-{w['t_end']:.2f} s on {w['coordinate']} "
+                     f"(in [{w['region'][0]:.3g}, {w['region'][1]:.3g}])")
+    else:
+        lines.append("mismatch: none beyond the noise")
+    if not rep["effects"]:
+        lines.append("effects: none (the approximate model explains the training data)")
+    for k, e in enumerate(rep["effects"], 1):
+        ps = []
+        for key, v in e["params"].items():
+            if isinstance(v, str):
+                ps.append(f"{key} {v}")
+            else:
+                iv = e["interval_95"].get(key)
+                unit = e["units"].get(key, "")
+                ps.append(f"{key} {v:.4g} {unit}" + (f" [{iv[0]:.4g}, {iv[1]:.4g}]" if iv else ""))
+        lines.append(f"effect {k}: {e['effect']} on {e['coordinate']}: {', '.join(ps)}; excited in "
+                     f"{e['excited_trajectories']}/{e['of_trajectories']} trajectories; BIC gain "
+                     f"{e['evidence']['bic_gain']:.0f}, explains {e['evidence']['share_explained']:.0%} of the residual")
+        lines.append(f"  MJCF: {e['mjcf']}")
+    if rep["unexplained"]:
+        lines.append(f"unexplained: {rep['unexplained'][0]['n_windows']} windows still beyond noise after the "
+                     f"correction (left to the residual GP)")
+    f = rep["fit"]
+    gp = f" ; residual GP only {f['residual_gp']:.3f}" if "residual_gp" in f else ""
+    lines.append(f"held-out {HORIZON_S:g} s prediction error (normalized RMSE): approximate {f['before']:.3f} -> "
+                 f"corrected {f['after']:.3f} ({f['improvement']:.1f}x){gp}")
+    return "\n".join(lines)
+
+
+def plots(rep: dict, prob: Problem, train, test, out: str) -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    it = rep["_internal"]
+    tr, design, effs, sigma = it["tr"], it["design"], it["effs"], it["sigma"]
+    files = []
+    # 1. residual over time, mismatch windows shaded
+    n_show = min(4, len(train))
+    nj = len(prob.joints)
+    fig, axes = plt.subplots(n_show, nj, figsize=(6 * nj, 2.2 * n_show + 0.6), squeeze=False, sharex=False)
+    for i in range(n_show):
+        m = tr.traj == i
+        for j, joint in enumerate(prob.joints):
+            ax = axes[i, j]
+            ax.plot(tr.t[m], tr.r[m, prob.vel_idx[j]] / sigma[j], "k", lw=0.7, label="approximate model")
+            ax.plot(tr.t[m], it["resid_vel"][m, j] / sigma[j], "C2", lw=0.7, label="corrected model")
+            for w in rep["mismatch"]:
+                if w["trajectory"] == train[i].name and w["coordinate"] == prob.model.position_of(joint):
+                    ax.axvspan(w["t_start"], w["t_end"], color="C3", alpha=0.2, lw=0)
+            ax.set_ylabel(f"{train[i].name}\n{prob.model.velocity_of(joint)} residual / sigma", fontsize=7)
+            if i == 0:
+                ax.legend(fontsize=7, loc="upper right")
+            ax.set_xlabel("t [s]")
+    fig.suptitle("One-step residual of the approximate model over time (shaded: mismatch beyond noise)")
+    fig.tight_layout()
+    files.append(os.path.join(out, "residual_over_time.png"))
+    fig.savefig(files[-1], dpi=90)
+    plt.close(fig)
+
+    # 2. per effect: the generalized force residual against its variable, with the fitted term
+    if effs:
+        fig, axes = plt.subplots(1, len(effs), figsize=(5.5 * len(effs), 4), squeeze=False)
+        for k, e in enumerate(effs):
+            ax = axes[0, k]
+            j = prob.joints.index(e.joint)
+            g = tr.G[:, prob.vel_idx, j] * design.w                      # (n, nv)
+            others = [f for f in effs if f is not e]
+            rest = design.y - sum((contribution(design, f) for f in others), np.zeros(design.N))
+            rest = rest.reshape(-1, len(prob.vel_idx))
+            Qhat = (g * rest).sum(1) / np.maximum((g * g).sum(1), 1e-12)   # per-sample force estimate
+            var = fx.natural_variable(e.kind)
+            xs = {"q": tr.xm[:, prob.pos_idx[j]], "qd": tr.xm[:, prob.vel_idx[j]], "u": tr.u}[var]
+            ax.plot(xs, Qhat, ".", ms=1.5, color="0.5", alpha=0.5, label="residual as a force")
+            grid = np.linspace(xs.min(), xs.max(), 400)
+            q = grid if var == "q" else np.zeros_like(grid)
+            qd = grid if var == "qd" else np.zeros_like(grid)
+            u = grid if var == "u" else np.zeros_like(grid)
+            ax.plot(grid, np.asarray(fx.force(e, q, qd, u, xp=np)), "C3", lw=2, label="fitted")
+            name = {"q": prob.model.position_of(e.joint), "qd": prob.model.velocity_of(e.joint), "u": "u"}[var]
+            ax.set_xlabel(name)
+            ax.set_ylabel(f"generalized force on {e.joint} [{'N' if prob.is_slide(e.joint) else 'N m'}]")
+            lo, hi = np.percentile(Qhat, [0.5, 99.5])
+            pad = 0.2 * (hi - lo + 1e-9)
+            ax.set_ylim(lo - pad, hi + pad)
+            ax.set_title(f"{e.kind} on {prob.model.position_of(e.joint)}", fontsize=9)
+            ax.legend(fontsize=7)
+        fig.tight_layout()
+        files.append(os.path.join(out, "effects.png"))
+        fig.savefig(files[-1], dpi=90)
+        plt.close(fig)
+
+    # 3. a held-out segment: measured, approximate, corrected
+    r = test[0]
+    dt = np.median(np.diff(r.t))
+    H = min(len(r.t) - 1, max(2, int(round(2 * HORIZON_S / dt))))
+    n_sub = n_substeps(float(np.max(np.diff(r.t))))
+    zero = jnp.zeros(len(prob.joints))
+    sims = {}
+    for label, step in (("approximate", step_fn(prob, n_sub)), ("corrected", step_fn(prob, n_sub, tuple(effs)))):
+        x = jnp.asarray(r.x[0])
+        xs = [np.asarray(x)]
+        f = jax.jit(lambda x, u, dt, step=step: step(x, u, zero, dt))
+        for k in range(H):
+            x = f(x, r.u[k], r.t[k + 1] - r.t[k])
+            xs.append(np.asarray(x))
+        sims[label] = np.array(xs)
+    d = len(prob.model.state_names)
+    fig, axes = plt.subplots(1, d, figsize=(4 * d, 3.2), squeeze=False)
+    for c, name in enumerate(prob.model.state_names):
+        ax = axes[0, c]
+        ax.plot(r.t[:H + 1], r.x[:H + 1, c], "k.", ms=3, label="measured (held out)")
+        ax.plot(r.t[:H + 1], sims["approximate"][:, c], "C0--", label="approximate model")
+        ax.plot(r.t[:H + 1], sims["corrected"][:, c], "C3", label="corrected model")
+        ax.set_xlabel("t [s]")
+        ax.set_ylabel(name)
+    axes[0, 0].legend(fontsize=7)
+    fig.suptitle(f"{r.name}: open-loop prediction from the first sample under the recorded controls")
+    fig.tight_layout()
+    files.append(os.path.join(out, "heldout_prediction.png"))
+    fig.savefig(files[-1], dpi=90)
+    plt.close(fig)
+    return files
+
+
+def parse_args(argv):
+    p = argparse.ArgumentParser(prog="python -m pirem.diagnose", description=__doc__.split("\n\n")[0],
+                                epilog="Recordings: CSV/.npz files with t, the state columns and u (see pirem/recordings.py).")
+    p.add_argument("--approx", required=True, help="approximate model name (pendulum, cartpole) or an MJCF plant path")
+    p.add_argument("--train", required=True, help="directory of recordings to fit")
+    p.add_argument("--test", required=True, help="directory of recordings used only to score")
+    p.add_argument("--out", help="output directory (default runs/diagnose-<time>); must not exist or be empty")
+    p.add_argument("--seed", type=int, default=0, help="bootstrap seed")
+    p.add_argument("--no-gp", action="store_true", help="skip the residual-GP comparison")
+    p.add_argument("--no-plots", action="store_true")
+    return p.parse_args(argv)
+
+
+@exits_cleanly
+def main(argv=None):
+    args = parse_args(argv)
+    prob = resolve_approx(args.approx)
+    names = prob.model.state_names
+    train = recordings.load_dir(args.train, names, "--train")
+    test = recordings.load_dir(args.test, names, "--test")
+    out = args.out or os.path.join("runs", f"diagnose-{time.strftime('%Y%m%d-%H%M%S')}")
+    if os.path.exists(out) and (not os.path.isdir(out) or os.listdir(out)):
+        raise UserError(f"--out {out}: exists and is not an empty directory; pass a new one")
+    rep = diagnose(prob, train, test, seed=args.seed, with_gp=not args.no_gp, log=print)
+    parent = os.path.dirname(os.path.abspath(out))
+    os.makedirs(parent, exist_ok=True)
+    tmp = tempfile.mkdtemp(prefix=".diagnose-", dir=parent)
+    try:
+        figs = [] if args.no_plots else plots(rep, prob, train, test, tmp)
+        public = {k: v for k, v in rep.items() if not k.startswith("_")}
+        public["plots"] = [os.path.basename(f) for f in figs]
+        with open(os.path.join(tmp, "report.json"), "w") as f:
+            json.dump(public, f, indent=2)
+        if os.path.isdir(out):
+            os.rmdir(out)
+        os.replace(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    print(summary_text(rep))
+    print(f"report: {os.path.join(out, 'report.json')} (+ {len(figs)} plots) in {rep['seconds']['total']:.1f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,134 @@
+r"""The physics an approximate model may leave out, as generalized forces on one joint.
+
+Each effect adds a force Q(q, q_dot, u) to the equation of motion of one joint
+(N m on a hinge, N on a slide; q in rad or m). Written as
+Q = sum_i theta_i * f_i(q, q_dot, u; nl) -- linear in the coefficients theta
+for a fixed nonlinear parameter nl (only the unilateral spring's position has
+one) -- so that fitting is linear least squares, with nl searched on a grid:
+
+=====================  ==========================================  ===================================
+effect                 Q                                           params
+=====================  ==========================================  ===================================
+spring                 -k (q - q0)                                 stiffness k > 0, rest_position q0
+unilateral_spring      -k (q - q_w) beyond q_w ("above": q > q_w;  stiffness k > 0, position q_w, side
+                       "below": q < q_w), 0 before it
+viscous_damping        -c q_dot                                    coefficient c > 0
+coulomb_friction       -F tanh(q_dot / eps), eps = 0.05             force F > 0
+quadratic_drag         -c q_dot |q_dot|                            coefficient c > 0
+actuator_gain          (g - 1) u  (delivered = g x commanded)      gain g > 0 (the actuated joint only)
+constant_force         F                                           force F
+=====================  ==========================================  ===================================
+
+``mjcf`` writes each as the change to make in an MJCF so a simulator has it too.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+import numpy as np
+
+COULOMB_EPS = 0.05   # rad/s or m/s: the velocity over which Coulomb friction's sign is smoothed
+KINDS = ("spring", "unilateral_spring", "viscous_damping", "coulomb_friction", "quadratic_drag",
+         "actuator_gain", "constant_force")
+
+
+class Effect(NamedTuple):
+    """One fitted effect: kind, the joint it acts on, its coefficients and nonlinear parameter."""
+
+    kind: str
+    joint: str
+    coef: tuple          # the linear coefficients theta
+    nl: float | None = None      # unilateral_spring: position q_w
+    side: str | None = None      # unilateral_spring: "above" | "below"
+
+
+def n_coef(kind: str) -> int:
+    return 2 if kind == "spring" else 1
+
+
+def lower_bounds(kind: str) -> list[float]:
+    """Sign constraints of the coefficients (physical effects only)."""
+    return {"spring": [0.0, -np.inf], "constant_force": [-np.inf], "actuator_gain": [-1.0]}.get(kind, [0.0])
+
+
+def features(kind: str, q, qd, u, nl=None, side=None, xp=jnp):
+    """(n, n_coef) features f_i of Q = sum_i theta_i f_i."""
+    one = xp.ones_like(q)
+    if kind == "spring":
+        return xp.stack([-q, one], axis=-1)
+    if kind == "unilateral_spring":
+        d = q - nl
+        f = -xp.maximum(d, 0.0) if side == "above" else -xp.minimum(d, 0.0)
+        return f[..., None]
+    if kind == "viscous_damping":
+        return (-qd)[..., None]
+    if kind == "coulomb_friction":
+        return (-xp.tanh(qd / COULOMB_EPS))[..., None]
+    if kind == "quadratic_drag":
+        return (-qd * xp.abs(qd))[..., None]
+    if kind == "actuator_gain":
+        return u[..., None] * one[..., None]
+    if kind == "constant_force":
+        return one[..., None]
+    raise KeyError(kind)
+
+
+def force(e: Effect, q, qd, u, xp=jnp):
+    """Q of one effect."""
+    f = features(e.kind, q, qd, u, e.nl, e.side, xp=xp)
+    return f @ xp.asarray(e.coef, dtype=f.dtype)
+
+
+def params(e: Effect) -> dict:
+    """The effect's physical parameters, in SI units."""
+    c = e.coef
+    if e.kind == "spring":
+        return {"stiffness": float(c[0]), "rest_position": float(c[1] / c[0]) if c[0] else float("nan")}
+    if e.kind == "unilateral_spring":
+        return {"stiffness": float(c[0]), "position": float(e.nl), "side": e.side}
+    if e.kind in ("viscous_damping", "quadratic_drag"):
+        return {"coefficient": float(c[0])}
+    if e.kind == "coulomb_friction":
+        return {"force": float(c[0])}
+    if e.kind == "actuator_gain":
+        return {"gain": float(1.0 + c[0])}
+    return {"force": float(c[0])}
+
+
+def units(kind: str, slide: bool) -> dict:
+    f, q = ("N", "m") if slide else ("N m", "rad")
+    return {"spring": {"stiffness": f"{f}/{q}", "rest_position": q},
+            "unilateral_spring": {"stiffness": f"{f}/{q}", "position": q},
+            "viscous_damping": {"coefficient": f"{f} s/{q}"},
+            "coulomb_friction": {"force": f},
+            "quadratic_drag": {"coefficient": f"{f} s^2/{q}^2"},
+            "actuator_gain": {"gain": "1"},
+            "constant_force": {"force": f}}[kind]
+
+
+def mjcf(e: Effect, joint_damping: float = 0.0) -> str:
+    """The same physics as an MJCF change."""
+    p, j = params(e), e.joint
+    if e.kind == "spring":
+        return f'<joint name="{j}" stiffness="{p["stiffness"]:.4g}" springref="{p["rest_position"]:.4g}"/>'
+    if e.kind == "unilateral_spring":
+        lo, hi = ("-1e6", f'{p["position"]:.4g}') if e.side == "above" else (f'{p["position"]:.4g}', "1e6")
+        return (f'<tendon><fixed name="{j}_stop" stiffness="{p["stiffness"]:.4g}" springlength="{lo} {hi}">'
+                f'<joint joint="{j}" coef="1"/></fixed></tendon>  (a spring acting only beyond {p["position"]:.4g})')
+    if e.kind == "viscous_damping":
+        return (f'<joint name="{j}" damping="{joint_damping + p["coefficient"]:.4g}"/>  '
+                f'(the model\'s {joint_damping:.4g} plus {p["coefficient"]:.4g})')
+    if e.kind == "coulomb_friction":
+        return f'<joint name="{j}" frictionloss="{p["force"]:.4g}"/>'
+    if e.kind == "quadratic_drag":
+        return (f"no MJCF attribute: add qfrc_applied[dof of '{j}'] = -{p['coefficient']:.4g} * qvel * |qvel| "
+                f"before each mj_step (or a passive-force plugin)")
+    if e.kind == "actuator_gain":
+        return f'<motor joint="{j}" gear="{p["gain"]:.4g}"/>  (multiply the actuator\'s gear by {p["gain"]:.4g})'
+    return f"no MJCF attribute: add qfrc_applied[dof of '{j}'] = {p['force']:.4g} (a constant generalized force)"
+
+
+def natural_variable(kind: str) -> str:
+    """What the effect's force is a function of, for plots: 'q', 'qd' or 'u'."""
+    return {"spring": "q", "unilateral_spring": "q", "actuator_gain": "u", "constant_force": "q"}.get(kind, "qd")

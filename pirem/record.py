@@ -1,0 +1,180 @@
+"""``python -m pirem.record PLANT.xml --out DIR``: recordings from a MuJoCo plant.
+
+Writes N trajectories as CSV recordings (``t``, the approximate model's state
+columns, ``u``; see :mod:`pirem.recordings`) for :mod:`pirem.diagnose`:
+
+- ``--policy random`` (default): random piecewise-constant excitation, u uniform
+  in [-a u_max, a u_max] (a = ``--amplitude``, default 0.4), each value held for 0.1-0.6 s, sampled every ``--dt`` s,
+  from start states perturbed around the plant's start (positions +-0.5 rad or
+  +-0.2 m, velocities N(0, 0.5^2)).
+- ``--policy RUN_DIR``: the final policy of a pirem.train run, closed loop on
+  the noisy measured state, at the plant's control period.
+
+States are read from MuJoCo's qpos/qvel (angles unwrapped) and written with
+Gaussian measurement noise of std ``--noise`` (default: the plant's
+pirem.noise_std).
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import sys
+import tempfile
+from typing import Callable
+
+import mujoco
+import numpy as np
+
+from pirem import plant as plants, recordings
+from pirem.errors import UserError, exits_cleanly
+
+
+AMPLITUDE = 0.4   # random excitation: fraction of u_max (at u_max the pendulum spins over the top for good)
+
+
+def excitation(rng: np.random.Generator, n: int, dt: float, u_max: float,
+               hold=(0.1, 0.6)) -> np.ndarray:
+    """Piecewise-constant random controls in [-u_max, u_max], (n,)."""
+    u = np.empty(n)
+    k = 0
+    while k < n:
+        m = max(1, int(round(rng.uniform(*hold) / dt)))
+        u[k:k + m] = rng.uniform(-u_max, u_max)
+        k += m
+    return u
+
+
+def random_start(plant: plants.Plant, rng: np.random.Generator) -> np.ndarray:
+    x0 = np.array(plant.task.start, dtype=float)
+    for i, (joint, kind) in enumerate(plant.approx.coords):
+        if kind == "pos":
+            x0[i] += rng.uniform(-1, 1) * (0.2 if joint in plant.approx.slide_joints else 0.5)
+        else:
+            x0[i] += 0.5 * rng.standard_normal()
+    return x0
+
+
+def simulate(plant: plants.Plant, x0, controls: np.ndarray | Callable, n: int, dt: float,
+             mj: mujoco.MjModel | None = None, applied: Callable | None = None,
+             noise_std=None, rng=None):
+    """Step MuJoCo for n samples of dt seconds. ``controls``: (n,) array or a function of
+    the measured state. ``applied(data) -> (nv,)`` sets qfrc_applied before every step
+    (for physics MJCF cannot express). Returns t (n+1,), x_true, x_meas (n+1, d), u (n+1,)."""
+    mj = plant.model if mj is None else mj
+    n_sub = dt / mj.opt.timestep
+    if abs(n_sub - round(n_sub)) > 1e-6 or round(n_sub) < 1:
+        raise UserError(f"{plant.path}: --dt {dt} is not a multiple of the timestep {mj.opt.timestep}")
+    n_sub = int(round(n_sub))
+    data = mujoco.MjData(mj)
+    plant.set_state(data, np.asarray(x0, dtype=float))
+    mujoco.mj_forward(mj, data)
+    d = len(plant.state_names)
+    sd = np.zeros(d) if noise_std is None else np.broadcast_to(np.asarray(noise_std, float), (d,))
+    rng = np.random.default_rng(0) if rng is None else rng
+    xs, xm, us = [plant.state(data)], [], []
+    xm.append(xs[0] + sd * rng.standard_normal(d))
+    u_max = plant.task.u_max
+    for k in range(n):
+        u = float(np.clip(controls[k] if not callable(controls) else controls(xm[-1]), -u_max, u_max))
+        us.append(u)
+        data.ctrl[0] = u
+        for _ in range(n_sub):
+            if applied is not None:
+                data.qfrc_applied[:] = applied(data)
+            mujoco.mj_step(mj, data)
+        x = plant.state(data)
+        if not np.all(np.isfinite(x)) or np.max(np.abs(x)) > 1e4:
+            raise UserError(f"{plant.path}: the simulation diverged at t = {data.time:.3f} s; "
+                            f"check the MJCF's stiffness and timestep")
+        xs.append(x)
+        xm.append(x + sd * rng.standard_normal(d))
+    us.append(0.0)
+    return np.arange(n + 1) * dt, np.array(xs), np.array(xm), np.array(us)
+
+
+def load_policy(run_dir: str, plant: plants.Plant):
+    import jax.numpy as jnp
+
+    from pirem.train import policy_fn
+    from pirem.types import PolicyParams
+
+    path = os.path.join(run_dir, "policies", "final.npz")
+    if not os.path.isfile(path):
+        raise UserError(f"--policy {run_dir}: no policies/final.npz; pass 'random' or a finished pirem.train run")
+    p = np.load(path)
+    return policy_fn(PolicyParams(**{f: jnp.asarray(p[f]) for f in PolicyParams._fields}), plant.task.u_max)
+
+
+def record(plant: plants.Plant, out: str, n: int = 8, seconds: float = 10.0, dt: float = 0.02,
+           noise=None, seed: int = 0, policy: str = "random", mj=None, applied=None,
+           amplitude=AMPLITUDE, prefix: str = "traj") -> list[str]:
+    """Write n recordings to the directory ``out`` (created; written complete or not at all).
+    ``amplitude``: a fraction of u_max, or one per trajectory."""
+    if n < 1 or seconds <= 0 or dt <= 0:
+        raise UserError("--n, --seconds and --dt must be positive")
+    amps = np.broadcast_to(np.asarray(amplitude, dtype=float), (n,))
+    if np.any(amps <= 0) or np.any(amps > 1):
+        raise UserError(f"--amplitude {amplitude}: must be in (0, 1], a fraction of u_max")
+    noise = plant.task.noise_std if noise is None else noise
+    act = None
+    if policy != "random":
+        act = load_policy(policy, plant)
+        dt = plant.task.ctrl_dt
+    steps = int(round(seconds / dt))
+    rng = np.random.default_rng(seed)
+    parent = os.path.dirname(os.path.abspath(out))
+    os.makedirs(parent, exist_ok=True)
+    tmp = tempfile.mkdtemp(prefix=".record-", dir=parent)
+    files = []
+    try:
+        for i in range(n):
+            x0 = random_start(plant, rng)
+            controls = act if act is not None else excitation(rng, steps, dt, amps[i] * plant.task.u_max)
+            t, _, xm, u = simulate(plant, x0, controls, steps, dt, mj=mj, applied=applied,
+                                   noise_std=noise, rng=rng)
+            name = f"{prefix}_{i:03d}.csv"
+            recordings.write_csv(os.path.join(tmp, name), t, xm, u, plant.state_names)
+            files.append(os.path.join(out, name))
+        if os.path.isdir(out):
+            for f in os.listdir(tmp):
+                os.replace(os.path.join(tmp, f), os.path.join(out, f))
+            os.rmdir(tmp)
+        else:
+            os.replace(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return files
+
+
+def parse_args(argv):
+    p = argparse.ArgumentParser(prog="python -m pirem.record", description=__doc__.split("\n\n")[0])
+    p.add_argument("plant", help="MJCF plant with its task, e.g. models/pendulum_wall.xml")
+    p.add_argument("--policy", default="random", help="'random' (default) or a pirem.train run directory")
+    p.add_argument("--n", type=int, default=8, help="number of trajectories (default 8)")
+    p.add_argument("--seconds", type=float, default=10.0, help="length of each (default 10 s)")
+    p.add_argument("--dt", type=float, default=0.02, help="sample period for random excitation (default 0.02 s)")
+    p.add_argument("--amplitude", type=float, default=AMPLITUDE,
+                   help=f"random excitation amplitude as a fraction of u_max (default {AMPLITUDE})")
+    p.add_argument("--noise", type=float, default=None, help="measurement noise std (default: the plant's)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True, help="output directory (must not hold recordings already)")
+    return p.parse_args(argv)
+
+
+@exits_cleanly
+def main(argv=None):
+    args = parse_args(argv)
+    plant = plants.load(args.plant)
+    if os.path.exists(args.out) and (not os.path.isdir(args.out) or os.listdir(args.out)):
+        raise UserError(f"--out {args.out}: exists and is not an empty directory; pass a new one")
+    files = record(plant, args.out, args.n, args.seconds, args.dt, args.noise, args.seed, args.policy,
+                   amplitude=args.amplitude)
+    print(f"wrote {len(files)} recordings of {args.seconds:g} s to {args.out} "
+          f"(columns t, {', '.join(plant.state_names)}, u)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,103 @@
+"""Recorded trajectories: CSV (or .npz) files of ``t``, the state columns and ``u``.
+
+A recording is one trajectory: ``t`` in s (strictly increasing), the approximate
+model's state columns (``theta,theta_dot`` for the pendulum, ``p,p_dot,theta,theta_dot``
+for the cart-pole; angles in rad, unwrapped, theta = 0 hanging down) and ``u``, the
+control applied from that row to the next (the last row's ``u`` is not used). A
+directory holds one recording per ``*.csv`` / ``*.npz`` file. Every problem is a
+UserError naming the file, the row or column, and the fix.
+"""
+from __future__ import annotations
+
+import csv
+import glob
+import os
+from typing import NamedTuple
+
+import numpy as np
+
+from pirem.errors import UserError
+
+
+class Recording(NamedTuple):
+    name: str            # file name
+    t: np.ndarray        # (T,) s
+    x: np.ndarray        # (T, d) measured state
+    u: np.ndarray        # (T,) control from row k to row k+1
+
+
+def _read_csv(path: str):
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    rows = [r for r in rows if r and any(c.strip() for c in r)]
+    if not rows:
+        raise UserError(f"{path}: empty file; a recording needs a header row (t, the state columns, u) and data")
+    header = [h.strip() for h in rows[0]]
+    cols = {h: [] for h in header}
+    for i, row in enumerate(rows[1:], start=2):
+        if len(row) != len(header):
+            raise UserError(f"{path}: row {i} has {len(row)} fields; the header has {len(header)}")
+        for h, v in zip(header, row):
+            try:
+                cols[h].append(float(v))
+            except ValueError:
+                raise UserError(f"{path}: row {i}, column '{h}': '{v.strip()}' is not a number") from None
+    return {h: np.array(v, dtype=np.float64) for h, v in cols.items()}, True
+
+
+def _read_npz(path: str):
+    try:
+        with np.load(path) as z:
+            return {k: np.asarray(z[k], dtype=np.float64).reshape(-1) for k in z.files}, False
+    except (ValueError, OSError) as err:
+        raise UserError(f"{path}: not a readable .npz file ({err})") from None
+
+
+def load(path: str, state_names: tuple[str, ...]) -> Recording:
+    """One recording, validated against the approximate model's state columns."""
+    cols, is_csv = _read_csv(path) if path.endswith(".csv") else _read_npz(path)
+    need = ("t", *state_names, "u")
+    missing = [c for c in need if c not in cols]
+    if missing:
+        raise UserError(f"{path}: missing column{'s' if len(missing) > 1 else ''} {', '.join(missing)}; "
+                        f"a recording for this model needs {', '.join(need)}")
+    n = len(cols["t"])
+    if any(len(cols[c]) != n for c in need):
+        raise UserError(f"{path}: columns {', '.join(need)} must all have the same length")
+    if n < 3:
+        raise UserError(f"{path}: {n} rows; a recording needs at least 3")
+    for c in need:
+        bad = np.flatnonzero(~np.isfinite(cols[c]))
+        if bad.size:
+            where = f"row {bad[0] + 2}" if is_csv else f"index {bad[0]}"
+            raise UserError(f"{path}: {where}, column '{c}': value {cols[c][bad[0]]} is not finite (NaN or inf); "
+                            f"remove or repair that sample")
+    dt = np.diff(cols["t"])
+    bad = np.flatnonzero(dt <= 0)
+    if bad.size:
+        where = f"row {bad[0] + 3}" if is_csv else f"index {bad[0] + 1}"
+        raise UserError(f"{path}: {where}: time t = {cols['t'][bad[0] + 1]} does not increase "
+                        f"(previous {cols['t'][bad[0]]}); t must be strictly increasing")
+    x = np.stack([cols[c] for c in state_names], axis=1)
+    return Recording(os.path.basename(path), cols["t"], x, cols["u"])
+
+
+def load_dir(path: str, state_names: tuple[str, ...], flag: str) -> list[Recording]:
+    """Every recording in a directory (sorted by name)."""
+    if not os.path.isdir(path):
+        raise UserError(f"{flag} {path}: no such directory; pass a directory of recordings (*.csv or *.npz)")
+    files = sorted(glob.glob(os.path.join(path, "*.csv")) + glob.glob(os.path.join(path, "*.npz")))
+    if not files:
+        raise UserError(f"{flag} {path}: no recordings (*.csv or *.npz files) in the directory")
+    return [load(f, state_names) for f in files]
+
+
+def write_csv(path: str, t: np.ndarray, x: np.ndarray, u: np.ndarray, state_names) -> None:
+    """Write one recording (atomically: a temporary name, then renamed)."""
+    tmp = path + ".tmp"
+    with open(tmp, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["t", *state_names, "u"])
+        for k in range(len(t)):
+            w.writerow([f"{t[k]:.6f}", *(f"{v:.9g}" for v in x[k]), f"{u[k]:.9g}"])
+    os.replace(tmp, path)

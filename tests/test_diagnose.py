@@ -1,0 +1,167 @@
+"""pirem.diagnose and pirem.record: the generalized-force models against MuJoCo, the residual's
+sensitivity against finite differences, blind diagnoses of concealed effects, and bad input."""
+import json
+import os
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from pirem import approx, diagnose, hidden, plant as plants, record, recordings
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def cli(module, *args, timeout=300):
+    return subprocess.run([sys.executable, "-m", module, *map(str, args)], capture_output=True, text=True,
+                          timeout=timeout, cwd=ROOT)
+
+
+@pytest.mark.parametrize("base,Q", [("pendulum", [0.7]), ("cartpole", [1.5, 0.0]), ("cartpole", [0.0, 0.08])])
+def test_generalized_force_enters_like_mujocos_qfrc_applied(base, Q):
+    """forced(x, u, Q) against MuJoCo with qfrc_applied = Q on the plant without its spring:
+    4 s under a control sequence, |dx| < 1e-4."""
+    p = hidden.base_plant(base)
+    mj, _ = hidden.apply(p, ())
+    Q = np.array(Q)
+    dt, n = 0.02, 200
+    us = 0.4 * p.task.u_max * np.sin(1.3 * np.arange(n) * dt)
+    qfrc = np.zeros(mj.nv)
+    for j, joint in enumerate(p.approx.joints):
+        qfrc[mj.jnt_dofadr[mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_JOINT, joint)]] = Q[j]
+    x0 = np.array(p.task.start, float) + 0.1
+    _, x_mj, _, _ = record.simulate(p, x0, us, n, dt, mj=mj, applied=lambda d: qfrc)
+    dyn = lambda prm, x, u: p.approx.forced(prm, x, u, jnp.asarray(Q))  # noqa: E731
+
+    def step(x, u):
+        x = approx.rk4_step(dyn, p.approx_params, x, u, dt, 8)
+        return x, x
+
+    _, xs = jax.lax.scan(step, jnp.asarray(x0), jnp.asarray(us))
+    assert np.max(np.abs(np.asarray(xs) - x_mj[1:])) < 1e-4
+
+
+def test_residual_sensitivity_matches_finite_differences():
+    prob = diagnose.resolve_approx("cartpole")
+    rng = np.random.default_rng(1)
+    t = np.arange(6) * 0.02
+    rec = recordings.Recording("r", t, rng.normal(size=(6, 4)), rng.normal(size=6))
+    tr = diagnose.transitions(prob, [rec])
+    step = diagnose.step_fn(prob, diagnose.n_substeps(0.02))
+    eps = 1e-6
+    for j in range(2):
+        dQ = np.zeros(2)
+        dQ[j] = eps
+        for k in range(5):
+            plus = np.asarray(step(jnp.asarray(rec.x[k]), rec.u[k], jnp.asarray(dQ), 0.02))
+            minus = np.asarray(step(jnp.asarray(rec.x[k]), rec.u[k], jnp.asarray(-dQ), 0.02))
+            np.testing.assert_allclose(tr.G[k, :, j], (plus - minus) / (2 * eps), rtol=1e-6, atol=1e-9)
+
+
+def run_blind(draw, tmp_path, seed, *extra):
+    train, test = hidden.write_recordings(draw, str(tmp_path / "rec"), seed)
+    out = tmp_path / "diag"
+    r = cli("pirem.diagnose", "--approx", draw.base, "--train", train, "--test", test, "--out", out, *extra)
+    assert r.returncode == 0, r.stderr[-2000:]
+    return json.loads((out / "report.json").read_text()), r.stdout, out
+
+
+def test_blind_unilateral_spring_is_named_located_and_fitted(tmp_path):
+    """The issue's example: a one-sided wall spring on the pendulum, drawn at random."""
+    d = hidden.draw(np.random.default_rng(11), base="pendulum", kind="unilateral_spring", joint="hinge")
+    rep, stdout, out = run_blind(d, tmp_path, 11)
+    s = hidden.score(d, rep)
+    assert s["ok"], s["why"]
+    e = rep["effects"][0]
+    assert e["excited_trajectories"] >= 4 and "springlength" in e["mjcf"]
+    assert rep["mismatch"] and all(w["coordinate"] == "theta" for w in rep["mismatch"])
+    # the mismatch windows lie beyond the spring's position
+    pos, side = e["params"]["position"], e["params"]["side"]
+    deepest = [w["region"][1] if side == "above" else w["region"][0] for w in rep["mismatch"][:5]]
+    assert all((q > pos) if side == "above" else (q < pos) for q in deepest)
+    assert rep["fit"]["residual_gp"] > rep["fit"]["after"]
+    assert {c["effect"] for c in rep["candidates"]} == set(hidden.RANGES[("pendulum", "hinge")])
+    for f in ("residual_over_time.png", "effects.png", "heldout_prediction.png"):
+        assert (out / f).stat().st_size > 5000
+    assert "effect 1: unilateral_spring on theta" in stdout
+
+
+def test_blind_no_effect_reports_nothing(tmp_path):
+    rep, stdout, _ = run_blind(hidden.Draw("cartpole", ()), tmp_path, 5, "--no-gp", "--no-plots")
+    assert rep["effects"] == [], rep["effects"]
+    assert "effects: none" in stdout
+    assert rep["fit"]["after"] == pytest.approx(rep["fit"]["before"])
+
+
+def test_blind_two_effects_at_once(tmp_path):
+    d = hidden.draw(np.random.default_rng(3), base="cartpole", n_effects=2)
+    rep, _, _ = run_blind(d, tmp_path, 3, "--no-gp", "--no-plots")
+    s = hidden.score(d, rep)
+    assert s["ok"], (d, s["why"])
+
+
+def test_barely_excited_effect_is_found_with_honest_uncertainty(tmp_path):
+    d = hidden.draw(np.random.default_rng(8), barely=True)
+    rep, _, _ = run_blind(d, tmp_path, 8, "--no-gp", "--no-plots")
+    s = hidden.score(d, rep)
+    assert s["ok"], (d, s["why"])
+    assert rep["effects"][0]["excited_trajectories"] <= 3
+
+
+def write_csv(path, header, rows):
+    path.write_text(",".join(header) + "\n" + "\n".join(",".join(map(str, r)) for r in rows) + "\n")
+
+
+GOOD = [[0.0, 0.1, 0.0, 0.0], [0.02, 0.1, 0.01, 0.5], [0.04, 0.1, 0.02, 0.5]]
+
+
+@pytest.mark.parametrize("case,expect", [
+    ("missing_column", "missing column theta_dot"),
+    ("time", "does not increase"),
+    ("nan", "row 3, column 'theta'"),
+    ("inf", "not finite"),
+    ("empty_dir", "no recordings"),
+    ("unknown_model", "unknown approximate model"),
+])
+def test_bad_recordings_are_one_line_exit_2_and_nothing_written(tmp_path, case, expect):
+    train, test = tmp_path / "train", tmp_path / "test"
+    train.mkdir()
+    test.mkdir()
+    write_csv(test / "ok.csv", ["t", "theta", "theta_dot", "u"], GOOD)
+    approx_name = "pendulum"
+    if case == "missing_column":
+        write_csv(train / "a.csv", ["t", "theta", "u"], [r[:2] + r[3:] for r in GOOD])
+    elif case == "time":
+        write_csv(train / "a.csv", ["t", "theta", "theta_dot", "u"], [GOOD[0], GOOD[2], GOOD[1]])
+    elif case == "nan":
+        write_csv(train / "a.csv", ["t", "theta", "theta_dot", "u"], [GOOD[0], [0.02, "nan", 0.0, 0.0], GOOD[2]])
+    elif case == "inf":
+        write_csv(train / "a.csv", ["t", "theta", "theta_dot", "u"], [GOOD[0], GOOD[1], [0.04, 0.0, "inf", 0.0]])
+    elif case == "unknown_model":
+        write_csv(train / "a.csv", ["t", "theta", "theta_dot", "u"], GOOD)
+        approx_name = "double_pendulum"
+    out = tmp_path / "out"
+    r = cli("pirem.diagnose", "--approx", approx_name, "--train", train, "--test", test, "--out", out)
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and expect in lines[0], r.stderr
+    if case not in ("empty_dir", "unknown_model"):
+        assert "a.csv" in lines[0]
+    assert not out.exists() and not list(tmp_path.glob(".diagnose-*"))
+
+
+def test_record_cli_writes_recordings_the_diagnosis_reads(tmp_path):
+    out = tmp_path / "rec"
+    r = cli("pirem.record", "models/cartpole_spring.xml", "--n", "2", "--seconds", "1", "--out", out)
+    assert r.returncode == 0, r.stderr
+    files = sorted(out.glob("*.csv"))
+    assert len(files) == 2
+    rec = recordings.load(str(files[0]), ("p", "p_dot", "theta", "theta_dot"))
+    assert rec.x.shape == (51, 4) and np.allclose(np.diff(rec.t), 0.02)
+    assert np.abs(rec.u).max() <= 0.4 * 10 + 1e-9
+    bad = cli("pirem.record", "models/nope.xml", "--out", tmp_path / "x")
+    assert bad.returncode == 2 and "no such file" in bad.stderr and not (tmp_path / "x").exists()

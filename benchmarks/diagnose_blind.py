@@ -51,7 +51,7 @@ def plan(n: int, rng: np.random.Generator):
 def run_one(i: int, d: hidden.Draw, seed: int, root: str) -> dict:
     work = os.path.join(root, f"draw{i:02d}")
     t0 = time.perf_counter()
-    train, test = hidden.write_recordings(d, work, seed)
+    train, test, d = hidden.write_recordings(d, work, seed)
     out = os.path.join(work, "diagnosis")
     t1 = time.perf_counter()
     r = subprocess.run([sys.executable, "-m", "pirem.diagnose", "--approx", d.base, "--train", train,

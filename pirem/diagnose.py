@@ -61,6 +61,7 @@ WINDOW = 5              # samples averaged when locating mismatch
 Z2_MIN = 9.0            # mean squared noise-scaled residual that counts as mismatch
 EXCITED_CHI2 = 10.0     # chi^2 improvement that counts a trajectory as exciting an effect
 BOOTSTRAP = 100
+PARAM_FLOORS = ("stiffness", "coefficient", "gain")
 
 
 # --- the problem --------------------------------------------------------------------------
@@ -237,12 +238,18 @@ def best_position(design: Design, fixed: list[Spec], kind: str, joint: str, side
     """The unilateral spring's position: grid over the visited range, then a bounded refinement."""
     j = design.prob.joints.index(joint)
     q = design.tr.xm[design.rows, design.prob.pos_idx[j]]
-    lo = np.quantile(q, 0.002) if lo is None else lo
-    hi = np.quantile(q, 0.998) if hi is None else hi
-    grid = np.linspace(lo, hi, GRID)
+    if lo is None:
+        # the visited range, plus knots just inside the most extreme samples on each side, so a
+        # spring touched by a few samples only (barely excited) is on the grid too
+        srt = np.sort(q)
+        lo, hi = srt[0], srt[-1]
+        edge = 0.5 * (srt[1:21] + srt[:20])
+        grid = np.unique(np.concatenate([np.linspace(lo, hi, GRID), edge, 0.5 * (srt[-21:-1] + srt[-20:])]))
+    else:
+        grid = np.linspace(lo, hi, GRID)
     rss = np.array([design.fit(fixed + [Spec(kind, joint, g, side)])[1] for g in grid])
     i = int(np.argmin(rss))
-    a, b = grid[max(i - 1, 0)], grid[min(i + 1, GRID - 1)]
+    a, b = grid[max(i - 1, 0)], grid[min(i + 1, len(grid) - 1)]
     res = minimize_scalar(lambda g: design.fit(fixed + [Spec(kind, joint, g, side)])[1], bounds=(a, b),
                           method="bounded", options={"xatol": 1e-4 * max(hi - lo, 1e-9)})
     return float(res.x) if res.fun <= rss[i] else float(grid[i])
@@ -302,6 +309,130 @@ def select(design: Design, log=None):
 def fitted(design: Design, specs: list[Spec]) -> list[Effect]:
     coefs, _ = design.fit(specs)
     return [Effect(s.kind, s.joint, c, s.nl, s.side) for s, c in zip(specs, coefs)]
+
+
+# --- exact refinement and the parameters' standard errors -------------------------------------
+
+def _pack(effs):
+    vec, lb = [], []
+    for e in effs:
+        vec += list(e.coef)
+        lb += fx.lower_bounds(e.kind)
+    for e in effs:
+        if e.nl is not None:
+            vec.append(e.nl)
+            lb.append(-np.inf)
+    return np.array(vec, float), np.array(lb, float)
+
+
+def _unpack(effs, vec):
+    out, i = [], 0
+    for e in effs:
+        k = fx.n_coef(e.kind)
+        out.append(e._replace(coef=tuple(vec[i + m] for m in range(k))))
+        i += k
+    for n, e in enumerate(out):
+        if e.nl is not None:
+            out[n] = e._replace(nl=vec[i])
+            i += 1
+    return out
+
+
+def long_run_factor(res: np.ndarray, traj: np.ndarray, max_lag: int = 5) -> float:
+    """1 + 2 sum of the residual's autocorrelations (lags 1..max_lag, within trajectories): how much
+    correlated noise inflates the variance of a least-squares estimate over white noise."""
+    num = np.zeros(max_lag)
+    den = 0.0
+    for i in np.unique(traj):
+        r = res[traj == i]
+        r = r - r.mean(axis=0)
+        den += float((r * r).sum())
+        for lag in range(1, max_lag + 1):
+            num[lag - 1] += float((r[lag:] * r[:-lag]).sum())
+    rho = num / max(den, 1e-300)
+    return float(max(1.0, 1.0 + 2.0 * rho.sum()))
+
+
+def refine(prob: Problem, tr: Transitions, effs: list[Effect], w: np.ndarray):
+    """Nonlinear least squares on the exact one-step residual of the corrected model (RK4, the
+    forces evaluated along the step rather than once at its midpoint), from the linear estimates.
+    Returns the refined effects and the covariance of the packed parameter vector, scaled by the
+    residual's variance and its long-run (autocorrelation) factor."""
+    if not effs:
+        return effs, None
+    vec0, lb = _pack(effs)
+    n_sub = n_substeps(tr.dt.max())
+    x0, u, dt = jnp.asarray(tr.x0), jnp.asarray(tr.u), jnp.asarray(tr.dt)
+    x1 = jnp.asarray(2.0 * tr.xm - tr.x0)
+    vel, wj = np.array(prob.vel_idx), jnp.asarray(w)
+    zero = jnp.zeros(len(prob.joints))
+
+    def residual(vec):
+        step = step_fn(prob, n_sub, tuple(_unpack(effs, vec)))
+        pred = jax.vmap(lambda x, u, dt: step(x, u, zero, dt))(x0, u, dt)
+        return ((x1 - pred)[:, vel] * wj).ravel()
+
+    f = jax.jit(residual)
+    jac = jax.jit(jax.jacfwd(residual))
+    scale = np.maximum(np.abs(vec0), 1e-6)
+    from scipy.optimize import least_squares
+
+    res = least_squares(lambda v: np.asarray(f(jnp.asarray(v * scale))),
+                        vec0 / scale, jac=lambda v: np.asarray(jac(jnp.asarray(v * scale))) * scale,
+                        bounds=(np.where(np.isfinite(lb), lb / scale, -np.inf), np.inf), method="trf",
+                        x_scale=1.0, max_nfev=30)
+    vec = res.x * scale
+    r = np.asarray(f(jnp.asarray(vec)))
+    J = np.asarray(jac(jnp.asarray(vec)))
+    s2 = float(r @ r) / max(r.size - vec.size, 1)
+    kappa = long_run_factor(r.reshape(-1, len(vel)), tr.traj)
+    try:
+        cov = kappa * s2 * np.linalg.inv(J.T @ J)
+    except np.linalg.LinAlgError:
+        cov = None
+    return _unpack(effs, [float(v) for v in vec]), cov
+
+
+def standard_intervals(effs, cov, z: float = 1.96):
+    """95 % intervals of the physical parameters from the covariance (delta method)."""
+    if cov is None:
+        return [{} for _ in effs]
+    vec, _ = _pack(effs)
+
+    def phys(v):
+        return [fx.params(e) for e in _unpack(effs, list(v))]
+
+    base = phys(vec)
+    out = []
+    for k, e in enumerate(effs):
+        iv = {}
+        for key, val in base[k].items():
+            if isinstance(val, str):
+                continue
+            g = np.zeros(vec.size)
+            for i in range(vec.size):
+                h = 1e-6 * max(abs(vec[i]), 1e-3)
+                vp = vec.copy()
+                vp[i] += h
+                g[i] = (phys(vp)[k][key] - val) / h
+            se = float(np.sqrt(max(g @ cov @ g, 0.0)))
+            iv[key] = [val - z * se, val + z * se]
+        out.append(iv)
+    return out
+
+
+def _union(a: dict, b: dict, shift: dict) -> dict:
+    out = {}
+    for key in set(a) | set(b):
+        lo, hi = [], []
+        if key in a:
+            lo.append(a[key][0] + shift.get(key, 0.0))
+            hi.append(a[key][1] + shift.get(key, 0.0))
+        if key in b:
+            lo.append(b[key][0])
+            hi.append(b[key][1])
+        out[key] = [float(min(lo)), float(max(hi))]
+    return out
 
 
 # --- uncertainty, excitation, mismatch ---------------------------------------------------------
@@ -433,8 +564,9 @@ def multistep_error(prob: Problem, recs, step_model, horizon_s=HORIZON_S) -> flo
     return float(np.sqrt(np.mean(np.minimum(err ** 2, 1e6))))
 
 
-def residual_gp(tr: Transitions, max_points=256, steps=60):
-    """A residual GP on (x_k, u_k) -> r_k, as PI-REM would learn it (no physics)."""
+def residual_gp(tr: Transitions, max_points=128, steps=50):
+    """A residual GP on (x_k, u_k) -> r_k, as PI-REM would learn it (no physics), on 128 evenly
+    spaced transitions (PI-REM's own default cap, gp_max_points)."""
     from pirem import gp, learn
 
     X = np.concatenate([tr.x0, tr.u[:, None]], axis=1)
@@ -454,13 +586,28 @@ def diagnose(prob: Problem, train, test, seed: int = 0, log=print, with_gp: bool
     design = Design(prob, tr, sigma0)
     log(f"{len(train)} training recordings, {len(tr.t)} transitions; {len(test)} test recordings")
     specs, tried, evidence, rss0 = select(design, log=log)
-    effs = fitted(design, specs)
+    effs_linear = fitted(design, specs)
+    effs, cov = refine(prob, tr, effs_linear, design.w)
+    specs = [Spec(e.kind, e.joint, e.nl, e.side) for e in effs]
     # Noise level: the corrected model's one-step residual (robust).
     resid_vel = one_step_residual(prob, tr, effs)[:, prob.vel_idx] if effs else tr.r[:, prob.vel_idx]
     sigma = robust_sigma(resid_vel)
     windows = mismatch_windows(prob, tr, tr.r[:, prob.vel_idx], sigma, names)
     leftover = mismatch_windows(prob, tr, resid_vel, sigma, names)
-    intervals = bootstrap(prob, tr, sigma0, specs, len(train), np.random.default_rng(seed))
+    # 95 % intervals: the union of the bootstrap over trajectories (shifted from the linear to the
+    # refined estimate) and the delta-method interval of the exact fit (autocorrelation-corrected).
+    boot = bootstrap(prob, tr, sigma0, [Spec(e.kind, e.joint, e.nl, e.side) for e in effs_linear],
+                     len(train), np.random.default_rng(seed))
+    std = standard_intervals(effs, cov)
+    intervals = []
+    for k, (el, e) in enumerate(zip(effs_linear, effs)):
+        lin, ref = fx.params(el), fx.params(e)
+        shift = {key: ref[key] - lin[key] for key in ref if not isinstance(ref[key], str)}
+        iv = _union(boot[k], std[k], shift)
+        for key in iv:      # physical bounds (a stiffness or a friction force is not negative)
+            if key in PARAM_FLOORS or (key == "force" and e.kind == "coulomb_friction"):
+                iv[key][0] = max(iv[key][0], 0.0)
+        intervals.append(iv)
     _, rss_final = design.fit(specs)
     effects_out = []
     for k, (s, e) in enumerate(zip(specs, effs)):

@@ -85,7 +85,7 @@ RANGES = {
 # through; barely excited: reached only by the training set's two full-amplitude trajectories.
 POSITIONS = {("pendulum", "hinge", False): (0.5, 1.2), ("pendulum", "hinge", True): (1.1, 1.5),
              ("cartpole", "slider", False): (0.2, 0.5), ("cartpole", "hinge", False): (0.5, 1.0)}
-TRAIN_AMPLITUDES = {False: 0.4, True: (0.12, 0.12, 0.12, 0.12, 0.12, 0.12, 0.4, 0.4)}
+TRAIN_AMPLITUDES = {False: 0.4, True: (0.12, 0.12, 0.12, 0.12, 0.12, 0.12, 0.4, 0.4)}   # 8 training trajectories
 
 
 def draw(rng: np.random.Generator, base: str | None = None, kind: str | None = None,
@@ -196,19 +196,50 @@ def _tendon_for(plant, mj, joint):
 # --- recordings of a draw, and scoring a report against it ----------------------------------
 
 def write_recordings(d: Draw, workdir: str, seed: int, n_train: int = 8, n_test: int = 4,
-                     seconds: float = 10.0, dt: float = 0.02) -> tuple[str, str]:
-    """Training and held-out recordings of the draw's plant (different seeds)."""
+                     seconds: float = 10.0, dt: float = 0.02) -> tuple[str, str, Draw]:
+    """Training and held-out recordings of the draw's plant (different seeds). Returns the
+    directories and the draw as recorded: a barely-excited spring is placed, from a pilot run
+    of the same training excitation without it, just inside the farthest swing of the two
+    full-amplitude training trajectories (so the training data touch it briefly), beyond
+    every small-amplitude one."""
     from pirem import record
 
     pl = base_plant(d.base)
-    mj, applied = apply(pl, d.effects)
     train, test = os.path.join(workdir, "train"), os.path.join(workdir, "test")
     amps = TRAIN_AMPLITUDES[d.barely]
+    if d.barely:
+        d = _place_barely(d, pl, os.path.join(workdir, "pilot"), seed, n_train, seconds, dt, amps)
+    mj, applied = apply(pl, d.effects)
     record.record(pl, train, n=n_train, seconds=seconds, dt=dt, seed=seed, mj=mj, applied=applied,
-                  amplitude=amps if np.ndim(amps) == 0 or len(amps) == n_train else amps[0])
+                  amplitude=amps)
     record.record(pl, test, n=n_test, seconds=seconds, dt=dt, seed=seed + 1_000_003, mj=mj, applied=applied,
                   amplitude=TRAIN_AMPLITUDES[False], prefix="test")
-    return train, test
+    return train, test, d
+
+
+def _place_barely(d, pl, pilot, seed, n_train, seconds, dt, amps) -> Draw:
+    import shutil
+
+    from pirem import record, recordings
+
+    mj, applied = apply(pl, ())
+    record.record(pl, pilot, n=n_train, seconds=seconds, dt=dt, seed=seed, mj=mj, applied=applied,
+                  amplitude=amps)
+    recs = recordings.load_dir(pilot, pl.state_names, "pilot")
+    shutil.rmtree(pilot)
+    rng = np.random.default_rng([seed, 7])
+    out = []
+    for h in d.effects:
+        i = pl.state_names.index(pl.approx.position_of(h.joint))
+        big = [r.x[:, i] for r, a in zip(recs, amps) if a >= max(amps)]
+        small = [r.x[:, i] for r, a in zip(recs, amps) if a < max(amps)]
+        if h.params["side"] == "above":
+            edge, inner = max(q.max() for q in big), max(q.max() for q in small)
+        else:
+            edge, inner = min(q.min() for q in big), min(q.min() for q in small)
+        pos = edge - rng.uniform(0.15, 0.35) * (edge - inner)
+        out.append(h._replace(params={**h.params, "position": float(pos)}))
+    return d._replace(effects=tuple(out))
 
 
 REL_TOL = 0.25

@@ -63,17 +63,17 @@ def test_residual_sensitivity_matches_finite_differences():
 
 
 def run_blind(draw, tmp_path, seed, *extra):
-    train, test = hidden.write_recordings(draw, str(tmp_path / "rec"), seed)
+    train, test, draw = hidden.write_recordings(draw, str(tmp_path / "rec"), seed)
     out = tmp_path / "diag"
     r = cli("pirem.diagnose", "--approx", draw.base, "--train", train, "--test", test, "--out", out, *extra)
     assert r.returncode == 0, r.stderr[-2000:]
-    return json.loads((out / "report.json").read_text()), r.stdout, out
+    return json.loads((out / "report.json").read_text()), r.stdout, out, draw
 
 
 def test_blind_unilateral_spring_is_named_located_and_fitted(tmp_path):
     """The issue's example: a one-sided wall spring on the pendulum, drawn at random."""
     d = hidden.draw(np.random.default_rng(11), base="pendulum", kind="unilateral_spring", joint="hinge")
-    rep, stdout, out = run_blind(d, tmp_path, 11)
+    rep, stdout, out, d = run_blind(d, tmp_path, 11)
     s = hidden.score(d, rep)
     assert s["ok"], s["why"]
     e = rep["effects"][0]
@@ -91,7 +91,7 @@ def test_blind_unilateral_spring_is_named_located_and_fitted(tmp_path):
 
 
 def test_blind_no_effect_reports_nothing(tmp_path):
-    rep, stdout, _ = run_blind(hidden.Draw("cartpole", ()), tmp_path, 5, "--no-gp", "--no-plots")
+    rep, stdout, _, _ = run_blind(hidden.Draw("cartpole", ()), tmp_path, 5, "--no-gp", "--no-plots")
     assert rep["effects"] == [], rep["effects"]
     assert "effects: none" in stdout
     assert rep["fit"]["after"] == pytest.approx(rep["fit"]["before"])
@@ -99,14 +99,14 @@ def test_blind_no_effect_reports_nothing(tmp_path):
 
 def test_blind_two_effects_at_once(tmp_path):
     d = hidden.draw(np.random.default_rng(3), base="cartpole", n_effects=2)
-    rep, _, _ = run_blind(d, tmp_path, 3, "--no-gp", "--no-plots")
+    rep, _, _, d = run_blind(d, tmp_path, 3, "--no-gp", "--no-plots")
     s = hidden.score(d, rep)
     assert s["ok"], (d, s["why"])
 
 
 def test_barely_excited_effect_is_found_with_honest_uncertainty(tmp_path):
     d = hidden.draw(np.random.default_rng(8), barely=True)
-    rep, _, _ = run_blind(d, tmp_path, 8, "--no-gp", "--no-plots")
+    rep, _, _, d = run_blind(d, tmp_path, 8, "--no-gp", "--no-plots")
     s = hidden.score(d, rep)
     assert s["ok"], (d, s["why"])
     assert rep["effects"][0]["excited_trajectories"] <= 3

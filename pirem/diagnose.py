@@ -576,6 +576,48 @@ def residual_gp(tr: Transitions, max_points=128, steps=50):
     return post
 
 
+def load_effects(path: str, model: approx.ApproxModel) -> list[Effect]:
+    """The accepted effects of a report.json, checked against the approximate model."""
+    if not os.path.isfile(path):
+        raise UserError(f"--approx-effects {path}: no such file; pass a report.json written by pirem.diagnose")
+    try:
+        with open(path) as f:
+            rep = json.load(f)
+        items = rep["effects"]
+    except (json.JSONDecodeError, KeyError, TypeError):
+        raise UserError(f"--approx-effects {path}: not a pirem.diagnose report (no 'effects' list)") from None
+    if rep.get("approx") not in (None, model.name):
+        raise UserError(f"--approx-effects {path}: the report is for approximate model '{rep.get('approx')}', "
+                        f"the plant's is '{model.name}'")
+    out = []
+    for k, e in enumerate(items):
+        joint = e.get("joint")
+        if joint not in model.joints:
+            raise UserError(f"--approx-effects {path}: effect {k + 1} acts on joint '{joint}', which model "
+                            f"'{model.name}' does not have ({', '.join(model.joints)})")
+        try:
+            out.append(fx.from_params(e.get("effect"), joint, e.get("params", {})))
+        except (KeyError, ValueError, TypeError) as err:
+            raise UserError(f"--approx-effects {path}: effect {k + 1} ('{e.get('effect')}') is malformed: "
+                            f"{err}") from None
+    return out
+
+
+def corrected_model(model: approx.ApproxModel, effs: list[Effect], tag: str) -> approx.ApproxModel:
+    """The approximate model with the effects' forces in its equations of motion."""
+    pos = [model.state_names.index(model.position_of(j)) for j in model.joints]
+    vel = [model.state_names.index(model.velocity_of(j)) for j in model.joints]
+
+    def forces(x, u):
+        Q = [jnp.zeros((), dtype=x.dtype) for _ in model.joints]
+        for e in effs:
+            j = model.joints.index(e.joint)
+            Q[j] = Q[j] + fx.force(e, x[pos[j]][None], x[vel[j]][None], jnp.asarray(u)[None])[0]
+        return jnp.stack(Q)
+
+    return approx.with_forces(model, f"{model.name}+{tag}", forces)
+
+
 # --- the whole diagnosis ---------------------------------------------------------------------
 
 def diagnose(prob: Problem, train, test, seed: int = 0, log=print, with_gp: bool = True) -> dict:
@@ -727,7 +769,7 @@ def plots(rep: dict, prob: Problem, train, test, out: str) -> list[str]:
             if i == 0:
                 ax.legend(fontsize=7, loc="upper right")
             ax.set_xlabel("t [s]")
-    fig.suptitle("One-step residual of the approximate model over time (shaded: mismatch beyond noise)")
+    fig.suptitle("One-step residual / noise (shaded: mismatch beyond noise)", fontsize=10)
     fig.tight_layout()
     files.append(os.path.join(out, "residual_over_time.png"))
     fig.savefig(files[-1], dpi=90)
@@ -747,15 +789,21 @@ def plots(rep: dict, prob: Problem, train, test, out: str) -> list[str]:
             var = fx.natural_variable(e.kind)
             xs = {"q": tr.xm[:, prob.pos_idx[j]], "qd": tr.xm[:, prob.vel_idx[j]], "u": tr.u}[var]
             ax.plot(xs, Qhat, ".", ms=1.5, color="0.5", alpha=0.5, label="residual as a force")
-            grid = np.linspace(xs.min(), xs.max(), 400)
+            x_lo, x_hi = np.percentile(xs, [1, 99])
+            if e.nl is not None:   # show the spring's location and what lies beyond it
+                x_lo, x_hi = min(x_lo, e.nl - 0.5), max(x_hi, e.nl + 0.5)
+            x_lo, x_hi = max(x_lo, xs.min()), min(x_hi, xs.max())
+            grid = np.linspace(x_lo, x_hi, 400)
             q = grid if var == "q" else np.zeros_like(grid)
             qd = grid if var == "qd" else np.zeros_like(grid)
             u = grid if var == "u" else np.zeros_like(grid)
             ax.plot(grid, np.asarray(fx.force(e, q, qd, u, xp=np)), "C3", lw=2, label="fitted")
             name = {"q": prob.model.position_of(e.joint), "qd": prob.model.velocity_of(e.joint), "u": "u"}[var]
             ax.set_xlabel(name)
+            ax.set_xlim(x_lo, x_hi)
             ax.set_ylabel(f"generalized force on {e.joint} [{'N' if prob.is_slide(e.joint) else 'N m'}]")
-            lo, hi = np.percentile(Qhat, [0.5, 99.5])
+            inside = (xs >= x_lo) & (xs <= x_hi)
+            lo, hi = np.percentile(Qhat[inside], [0.5, 99.5])
             pad = 0.2 * (hi - lo + 1e-9)
             ax.set_ylim(lo - pad, hi + pad)
             ax.set_title(f"{e.kind} on {prob.model.position_of(e.joint)}", fontsize=9)

@@ -96,6 +96,25 @@ def params(e: Effect) -> dict:
     return {"force": float(c[0])}
 
 
+def from_params(kind: str, joint: str, p: dict) -> Effect:
+    """The inverse of :func:`params` (e.g. an effect read back from report.json)."""
+    if kind == "spring":
+        return Effect(kind, joint, (float(p["stiffness"]), float(p["stiffness"]) * float(p["rest_position"])))
+    if kind == "unilateral_spring":
+        if p.get("side") not in ("above", "below"):
+            raise ValueError("unilateral_spring needs side 'above' or 'below'")
+        return Effect(kind, joint, (float(p["stiffness"]),), float(p["position"]), p["side"])
+    if kind in ("viscous_damping", "quadratic_drag"):
+        return Effect(kind, joint, (float(p["coefficient"]),))
+    if kind == "coulomb_friction":
+        return Effect(kind, joint, (float(p["force"]),))
+    if kind == "actuator_gain":
+        return Effect(kind, joint, (float(p["gain"]) - 1.0,))
+    if kind == "constant_force":
+        return Effect(kind, joint, (float(p["force"]),))
+    raise KeyError(kind)
+
+
 def units(kind: str, slide: bool) -> dict:
     f, q = ("N", "m") if slide else ("N m", "rad")
     return {"spring": {"stiffness": f"{f}/{q}", "rest_position": q},

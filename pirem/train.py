@@ -166,6 +166,9 @@ def parse_args(argv):
                    help="override a setting of pirem.config.Config, e.g. --set policy_iters=500")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--approx-effects", metavar="REPORT_JSON",
+                   help="add the effects of a pirem.diagnose report.json to the approximate model "
+                        "(pi^a and the nominal trajectory then come from the corrected model)")
     p.add_argument("--video", action="store_true",
                    help="render the final rollout to render/<run-name>/rollout_NN.mp4 at the end "
                         "(python -m pirem.render; the GL backend is checked before training)")
@@ -183,7 +186,7 @@ def run(plant: plants.Plant, cfg: Config, out: str | None, plots: bool = True,
     rundir = runs.RunDir.create(out, plant.name, method, cfg.seed)
     task = plant.task
     rundir.write_json("config.json", {
-        "plant": plant.path, "method": method, "config": dataclasses.asdict(cfg),
+        "plant": plant.path, "approx_model": plant.approx.name, "method": method, "config": dataclasses.asdict(cfg),
         "task": task._asdict(), "approx_params": plant.approx_params,
         "sim_dt": plant.sim_dt, "n_substeps": plant.n_substeps, "horizon_steps": plant.horizon,
         "code_version": runs.code_version(), "argv": sys.argv,
@@ -308,11 +311,27 @@ def evaluate(plant: plants.Plant, params, cfg: Config, rng) -> list[bool]:
     return out
 
 
+def with_approx_effects(plant: plants.Plant, report: str) -> plants.Plant:
+    """The plant with its approximate model corrected by the effects of a diagnosis report."""
+    import hashlib
+
+    from pirem import diagnose
+
+    effs = diagnose.load_effects(report, plant.approx)
+    with open(report, "rb") as f:
+        tag = "effects-" + hashlib.sha1(f.read()).hexdigest()[:10]
+    print(f"approximate model '{plant.approx.name}' + {len(effs)} effect(s) from {report}: "
+          + (", ".join(f"{e.kind} on {e.joint}" for e in effs) or "none"))
+    return dataclasses.replace(plant, approx=diagnose.corrected_model(plant.approx, effs, tag))
+
+
 @exits_cleanly
 def main(argv=None):
     args = parse_args(argv)
     check_method(args.method)
     plant = plants.load(args.plant)
+    if args.approx_effects:
+        plant = with_approx_effects(plant, args.approx_effects)
     overrides = list(args.set) + [f"seed={args.seed}"]
     if args.max_rollouts is not None:
         overrides.append(f"max_rollouts={args.max_rollouts}")

@@ -165,3 +165,36 @@ def test_record_cli_writes_recordings_the_diagnosis_reads(tmp_path):
     assert np.abs(rec.u).max() <= 0.4 * 10 + 1e-9
     bad = cli("pirem.record", "models/nope.xml", "--out", tmp_path / "x")
     assert bad.returncode == 2 and "no such file" in bad.stderr and not (tmp_path / "x").exists()
+
+
+def test_corrected_model_with_the_wall_follows_the_real_plant():
+    """The pendulum's wall written as the effect diagnose reports (unilateral spring of
+    k r^2 = 9 N m/rad beyond 2.8 rad) makes the analytic model follow MuJoCo's plant with
+    its wall (< 1e-3 rad over 4 s of a swing into it), where the plain model misses by > 0.1."""
+    from pirem.effects import from_params
+
+    p = plants.load(os.path.join(ROOT, "models/pendulum_wall.xml"))
+    wall = from_params("unilateral_spring", "hinge", {"stiffness": 9.0, "position": 2.8, "side": "above"})
+    model = diagnose.corrected_model(p.approx, [wall], "test-wall")
+    dt, n = 0.02, 200
+    us = np.where(np.arange(n) * dt < 2.0, 4.0, 0.0) * np.sign(np.sin(np.arange(n) * dt * 2.5) + 0.3)
+    x0 = np.array([0.0, 0.0])
+    _, x_mj, _, _ = record.simulate(p, x0, us, n, dt)
+    assert x_mj[:, 0].max() > 2.85          # it does press into the wall
+    for m, bound in ((model, 1e-3), (p.approx, None)):
+        xs = approx.open_loop(m, p.approx_params, jnp.asarray(x0), jnp.asarray(us), dt, 8)
+        err = np.max(np.abs(np.asarray(xs)[:, 0] - x_mj[:, 0]))
+        if bound is None:
+            assert err > 0.1
+        else:
+            assert err < bound, err
+
+
+def test_train_rejects_a_bad_effects_report(tmp_path):
+    bad = tmp_path / "report.json"
+    bad.write_text(json.dumps({"approx": "pendulum", "effects": [
+        {"effect": "spring", "joint": "slider", "params": {"stiffness": 1.0, "rest_position": 0.0}}]}))
+    for arg, expect in ((bad, "does not have"), (tmp_path / "none.json", "no such file")):
+        r = cli("pirem.train", "models/pendulum_wall.xml", "--approx-effects", arg, "--out", tmp_path / "run")
+        assert r.returncode == 2 and expect in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+        assert not (tmp_path / "run").exists()

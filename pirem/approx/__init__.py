@@ -81,6 +81,23 @@ def open_loop(model: ApproxModel, params, x0, us, dt: float, n_sub: int):
     return jnp.concatenate([x0[None], xs])
 
 
+def with_forces(model: ApproxModel, name: str, forces: Callable) -> ApproxModel:
+    """``model`` with extra generalized forces ``forces(x, u) -> Q`` (one per joint) in its
+    equations of motion: e.g. the effects that pirem.diagnose found. ``name`` must be unique
+    per force law (compiled code is cached by it)."""
+    if model.forced is None:
+        raise ValueError(f"approximate model '{model.name}' takes no generalized forces")
+
+    def forced(p, x, u, Q):
+        return model.forced(p, x, u, Q + forces(x, u))
+
+    def dynamics(p, x, u):
+        return forced(p, x, u, jnp.zeros(len(model.joints), dtype=jnp.result_type(x)))
+
+    return ApproxModel(name, model.state_names, model.coords, model.read_params, dynamics, forced,
+                       model.actuated, model.seed_params, model.slide_joints)
+
+
 def get(name: str) -> ApproxModel:
     models = _models()
     if name not in models:

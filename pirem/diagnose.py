@@ -790,8 +790,10 @@ def plots(rep: dict, prob: Problem, train, test, out: str) -> list[str]:
             xs = {"q": tr.xm[:, prob.pos_idx[j]], "qd": tr.xm[:, prob.vel_idx[j]], "u": tr.u}[var]
             ax.plot(xs, Qhat, ".", ms=1.5, color="0.5", alpha=0.5, label="residual as a force")
             x_lo, x_hi = np.percentile(xs, [1, 99])
-            if e.nl is not None:   # show the spring's location and what lies beyond it
-                x_lo, x_hi = min(x_lo, e.nl - 0.5), max(x_hi, e.nl + 0.5)
+            if e.nl is not None:   # the spring's location, what lies beyond it, as much before it
+                depth = max(xs.max() - e.nl, 0.0) if e.side == "above" else max(e.nl - xs.min(), 0.0)
+                width = max(0.5, 2.0 * depth)
+                x_lo, x_hi = (e.nl - width, e.nl + depth) if e.side == "above" else (e.nl - depth, e.nl + width)
             x_lo, x_hi = max(x_lo, xs.min()), min(x_hi, xs.max())
             grid = np.linspace(x_lo, x_hi, 400)
             q = grid if var == "q" else np.zeros_like(grid)
@@ -813,9 +815,16 @@ def plots(rep: dict, prob: Problem, train, test, out: str) -> list[str]:
         fig.savefig(files[-1], dpi=90)
         plt.close(fig)
 
-    # 3. a held-out segment: measured, approximate, corrected
-    r = test[0]
+    # 3. a held-out segment: measured, approximate, corrected; the one where the approximate
+    #    model's one-step residual is largest (the mismatch), from 1 s before it
+    tt = transitions(prob, test)
+    z = np.abs(tt.r[:, prob.vel_idx] / sigma).max(axis=1)
+    k = int(np.argmax(z))
+    r = test[int(tt.traj[k])]
     dt = np.median(np.diff(r.t))
+    k_local = int(np.searchsorted(r.t, tt.t[k]))
+    s0 = max(0, k_local - int(round(HORIZON_S / dt)))
+    r = recordings.Recording(r.name, r.t[s0:] - 0.0, r.x[s0:], r.u[s0:])
     H = min(len(r.t) - 1, max(2, int(round(2 * HORIZON_S / dt))))
     n_sub = n_substeps(float(np.max(np.diff(r.t))))
     zero = jnp.zeros(len(prob.joints))
@@ -838,7 +847,8 @@ def plots(rep: dict, prob: Problem, train, test, out: str) -> list[str]:
         ax.set_xlabel("t [s]")
         ax.set_ylabel(name)
     axes[0, 0].legend(fontsize=7)
-    fig.suptitle(f"{r.name}: open-loop prediction from the first sample under the recorded controls")
+    fig.suptitle(f"held out, {r.name} from t = {r.t[0]:.2f} s: open-loop prediction under the recorded controls",
+                 fontsize=10)
     fig.tight_layout()
     files.append(os.path.join(out, "heldout_prediction.png"))
     fig.savefig(files[-1], dpi=90)

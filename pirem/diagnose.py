@@ -693,7 +693,7 @@ def diagnose(prob: Problem, train, test, seed: int = 0, log=print, with_gp: bool
     return {
         "approx": prob.model.name, "approx_source": prob.source, "approx_params": prob.params,
         "train": names, "test": [r.name for r in test], "n_transitions": int(len(tr.t)),
-        "noise_sigma": {prob.model.velocity_of(j): float(s) for j, s in zip(prob.joints, sigma)},
+        "one_step_residual_sigma": {prob.model.velocity_of(j): float(s) for j, s in zip(prob.joints, sigma)},
         "effects": effects_out,
         "mismatch": windows[:50], "n_mismatch_windows": len(windows),
         "unexplained": unexplained,

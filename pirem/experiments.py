@@ -4,7 +4,9 @@ Runs a grid of plant settings x methods x seeds, each cell one
 ``python -m pirem.train`` process (so a crash is contained and recorded),
 in parallel over local processes or over a Ray cluster (``--ray ADDRESS``,
 ``--ray auto`` for a running cluster, ``--ray local`` to start one here).
-A cell whose ``summary.json`` exists is finished and is never redone, so an
+A cell whose ``summary.json`` exists is finished and is never redone; a cell that was
+killed mid-run is continued with ``pirem.train --resume`` (no completed rollout is
+repeated); a cell that failed is rerun from scratch. So an
 interrupted grid resumes where it stopped; a failed cell is retried.
 Results, under ``--out`` (default ``runs/paper``):
 
@@ -127,14 +129,18 @@ def cell_command(cell: Cell, out: str, overrides) -> list[str]:
 def run_cell(cell: Cell, out: str, overrides, cwd: str) -> dict:
     """Run one cell as its own process; record its outcome in the cell's directory."""
     d = os.path.join(cwd, cell.dir(out)) if not os.path.isabs(out) else cell.dir(out)
-    if os.path.exists(d):
-        shutil.rmtree(d)                      # an unfinished or failed attempt: start clean
+    cmd = cell_command(cell, out, overrides)
+    interrupted = os.path.isfile(os.path.join(d, "config.json")) and not os.path.isfile(os.path.join(d, "failed.json"))
+    if interrupted:
+        # killed mid-run (no summary.json, no recorded failure): continue it, repeating no rollout
+        cmd = [sys.executable, "-m", "pirem.train", "--resume", cell.dir(out), "--quiet", "--no-plots"]
+    elif os.path.exists(d):
+        shutil.rmtree(d)                      # a failed attempt or an empty directory: start clean
     t0 = time.perf_counter()
-    proc = subprocess.run(cell_command(cell, out, overrides), cwd=cwd, capture_output=True, text=True,
-                          )
+    proc = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True)
     seconds = time.perf_counter() - t0
     os.makedirs(d, exist_ok=True)
-    with open(os.path.join(d, "stdout.log"), "w") as f:
+    with open(os.path.join(d, "stdout.log"), "a") as f:
         f.write(proc.stdout + proc.stderr)
     if proc.returncode == 0 and os.path.exists(os.path.join(d, "summary.json")):
         return {"cell": cell._asdict(), "status": "done", "seconds": seconds}

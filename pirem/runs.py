@@ -29,11 +29,11 @@ def code_version() -> dict:
     return out
 
 
-def _jsonable(obj):
+def jsonable(obj):
     if isinstance(obj, dict):
-        return {k: _jsonable(v) for k, v in obj.items()}
+        return {k: jsonable(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
+        return [jsonable(v) for v in obj]
     if isinstance(obj, np.ndarray):
         return obj.tolist()
     if isinstance(obj, (np.floating, np.integer, np.bool_)):
@@ -65,13 +65,13 @@ class RunDir:
     def write_json(self, name: str, obj) -> None:
         tmp = self.file(name + ".tmp")
         with open(tmp, "w") as f:
-            json.dump(_jsonable(obj), f, indent=2)
+            json.dump(jsonable(obj), f, indent=2)
             f.write("\n")
         os.replace(tmp, self.file(name))
 
     def append_metrics(self, row: dict) -> None:
         with open(self.file("metrics.jsonl"), "a") as f:
-            f.write(json.dumps(_jsonable(row)) + "\n")
+            f.write(json.dumps(jsonable(row)) + "\n")
             f.flush()
             os.fsync(f.fileno())
 
@@ -79,6 +79,52 @@ class RunDir:
         tmp = self.file(name + ".tmp.npz")
         np.savez(tmp, **{k: np.asarray(v) for k, v in arrays.items()})
         os.replace(tmp, self.file(name))
+
+
+    def rewrite_metrics(self, rows: list[dict]) -> None:
+        """metrics.jsonl from the rows stored in the completed rollouts (atomically)."""
+        tmp = self.file("metrics.jsonl.tmp")
+        with open(tmp, "w") as f:
+            for row in rows:
+                f.write(json.dumps(jsonable(row)) + "\n")
+        os.replace(tmp, self.file("metrics.jsonl"))
+
+
+def load_policy(path: str, n: int):
+    """The policy parameters of rollout n (policies/policy_NN.npz)."""
+    import jax.numpy as jnp
+
+    from pirem.types import PolicyParams
+
+    with np.load(os.path.join(path, "policies", f"policy_{n:02d}.npz")) as z:
+        return PolicyParams(**{f: jnp.asarray(z[f]) for f in PolicyParams._fields})
+
+
+def completed_rollouts(path: str) -> list[dict]:
+    """The rollouts a (possibly killed) run completed, in order: each file is the commit point of
+    one rollout, written atomically, with the metrics row and the generator state after it.
+    Leftover temporary files of an interrupted write are removed."""
+    from pirem.plant import Trajectory
+
+    for sub in ("", "rollouts", "policies"):
+        d = os.path.join(path, sub)
+        for f in os.listdir(d) if os.path.isdir(d) else []:
+            if ".tmp" in f:
+                os.remove(os.path.join(d, f))
+    out = []
+    n = 1
+    while True:
+        f = os.path.join(path, "rollouts", f"rollout_{n:02d}.npz")
+        if not os.path.isfile(f) or not os.path.isfile(os.path.join(path, "policies", f"policy_{n:02d}.npz")):
+            break
+        with np.load(f) as z:
+            if "meta" not in z.files:
+                raise UserError(f"{f}: written by an older pirem without resume data; start a new run")
+            meta = json.loads(str(z["meta"]))
+            traj = Trajectory(z["t"], z["x_true"], z["x_meas"], z["u"], z["qpos"], str(z["status"]))
+        out.append({"traj": traj, **meta})
+        n += 1
+    return out
 
 
 def load_metrics(path: str) -> list[dict]:

@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
+import os
 import sys
 import time
 
@@ -155,7 +157,10 @@ def solves_approximate_task(plant: plants.Plant, nominal: Nominal) -> bool:
 def parse_args(argv):
     p = argparse.ArgumentParser(prog="python -m pirem.train", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("plant", help="MJCF plant with its task, e.g. models/pendulum_wall.xml")
+    p.add_argument("plant", nargs="?", help="MJCF plant with its task, e.g. models/pendulum_wall.xml")
+    p.add_argument("--resume", metavar="RUN_DIR",
+                   help="continue a killed run from its completed rollouts (its plant, method and "
+                        "settings come from its config.json)")
     p.add_argument("--method", default="pirem", metavar="{" + ",".join(METHODS) + "}",
                    help="pirem (default), or the baselines pilco / pilco+pia (PILCO from random "
                         "controls / from pi^a)")
@@ -176,21 +181,33 @@ def parse_args(argv):
 
 
 def run(plant: plants.Plant, cfg: Config, out: str | None, plots: bool = True,
-        method: str = "pirem") -> dict:
+        method: str = "pirem", resume: str | None = None) -> dict:
     """Algorithm 1 for ``method`` 'pirem'; the baselines 'pilco' (a GP of the full
     dynamics, first rollout with random controls) and 'pilco+pia' (the same, first
     rollout with pi^a) run through the same loop, optimizer, policy, cost, GP and
-    stopping rule, so that only the model of the real system differs."""
+    stopping rule, so that only the model of the real system differs.
+
+    Crash safety: the policy of rollout n is written before the rollout, and the
+    rollout (with the generator state after it and its metrics row) atomically after
+    it; ``summary.json`` is written last. ``resume`` (a run directory) continues a
+    killed run from its completed rollouts: nothing completed is repeated, and since
+    every step is deterministic given the seed, the result is the uninterrupted run's."""
     check_method(method)
     wall0 = time.perf_counter()
-    rundir = runs.RunDir.create(out, plant.name, method, cfg.seed)
     task = plant.task
-    rundir.write_json("config.json", {
-        "plant": plant.path, "approx_model": plant.approx.name, "method": method, "config": dataclasses.asdict(cfg),
-        "task": task._asdict(), "approx_params": plant.approx_params,
-        "sim_dt": plant.sim_dt, "n_substeps": plant.n_substeps, "horizon_steps": plant.horizon,
-        "code_version": runs.code_version(), "argv": sys.argv,
-    })
+    if resume is None:
+        rundir = runs.RunDir.create(out, plant.name, method, cfg.seed)
+        rundir.write_json("config.json", {
+            "plant": plant.path, "approx_model": plant.approx.name, "method": method,
+            "config": dataclasses.asdict(cfg), "task": task._asdict(), "approx_params": plant.approx_params,
+            "sim_dt": plant.sim_dt, "n_substeps": plant.n_substeps, "horizon_steps": plant.horizon,
+            "code_version": runs.code_version(), "argv": sys.argv,
+        })
+        done = []
+    else:
+        rundir = runs.RunDir(resume)
+        done = runs.completed_rollouts(resume)
+        rundir.rewrite_metrics([d["row"] for d in done])
     rng = np.random.default_rng(cfg.seed)
     sim, jtask = approx_problem(plant, cfg)
     d = len(plant.state_names)
@@ -199,13 +216,19 @@ def run(plant: plants.Plant, cfg: Config, out: str | None, plots: bool = True,
 
     nominal, simulation_time = None, 0.0
     if method in ("pirem", "pilco+pia"):
-        # Line 1: pi^a on the approximate model ("simulation time").
         t = time.perf_counter()
-        params = initial_policy(plant, cfg, sim, jtask, jax.random.PRNGKey(cfg.seed))
+        if done:
+            # pi^a is the policy of the first rollout, on disk; its nominal is recomputed (deterministic).
+            params = runs.load_policy(resume, 1)
+            simulation_time = done[0]["simulation_time_s"]
+        else:
+            # Line 1: pi^a on the approximate model ("simulation time").
+            params = initial_policy(plant, cfg, sim, jtask, jax.random.PRNGKey(cfg.seed))
         # Line 2: the nominal trajectory fixes the targets Delta x_g,t = x_g - x^a_t.
         nominal = jax.block_until_ready(learn.nominal_trajectory(sim, params, jtask, plant.horizon))
-        simulation_time = time.perf_counter() - t
-        print(f"pi^a found on the approximate model '{plant.approx.name}' in {simulation_time:.1f} s")
+        if not done:
+            simulation_time = time.perf_counter() - t
+            print(f"pi^a found on the approximate model '{plant.approx.name}' in {simulation_time:.1f} s")
         first_policy = policy_fn(params, task.u_max)
     else:
         # PILCO: random controls in the first rollout; the policy search starts from a random RBF policy.
@@ -214,10 +237,62 @@ def run(plant: plants.Plant, cfg: Config, out: str | None, plots: bool = True,
         first_policy = random_policy(np.random.default_rng([cfg.seed, 1]), task.u_max)
 
     start = Gaussian(jnp.zeros(d), noise_cov) if residual else Gaussian(jtask.start, noise_cov)
-    prediction, learn_times = None, {"gp_fit_s": 0.0, "policy_opt_s": 0.0}
-    X_all, Y_all, metrics = None, None, []
-    solved, learning_time = False, 0.0
-    for n in range(1, cfg.max_rollouts + 1):
+    state = {"prediction": None, "learn_times": {"gp_fit_s": 0.0, "policy_opt_s": 0.0},
+             "X": None, "Y": None, "params": params, "learning_time": 0.0}
+
+    def learn_from(traj):
+        """Lines 5-10 after a real rollout: the data, the GP, the improved policy and its prediction."""
+        # Line 5: X^d = X^r - X^a (PI-REM), or (x_t, u_t) -> x_{t+1} - x_t (PILCO).
+        X, Y = residual_data(traj, nominal) if residual else dynamics_data(traj)
+        state["X"] = X if state["X"] is None else np.concatenate([state["X"], X])
+        state["Y"] = Y if state["Y"] is None else np.concatenate([state["Y"], Y])
+        # Line 6: the GP model.
+        t = time.perf_counter()
+        X_fit, Y_fit = gp_subset(state["X"], state["Y"], cfg.gp_max_points)
+        data = gp.make_data(X_fit, Y_fit, gp.capacity_for(len(X_fit), cfg.gp_min_capacity))
+        post, _, _ = learn.fit_model(data, cfg.gp_steps)
+        jax.block_until_ready(post)
+        times = {"gp_fit_s": time.perf_counter() - t}
+        # Lines 7-10: policy improvement on the learned model.
+        t = time.perf_counter()
+        p = state["params"]
+        if residual:
+            p, _ = learn.improve_policy(p, post, nominal, start, jtask, iters=cfg.policy_iters,
+                                        lr=cfg.policy_lr, progress=cfg.progress)
+            pred = propagate(p, post, nominal, start, jtask.goal, jtask.width, jtask.u_max)
+        else:
+            p, _ = learn.improve_policy_pilco(p, post, start, jtask, plant.horizon, iters=cfg.policy_iters,
+                                              lr=cfg.policy_lr, progress=cfg.progress)
+            pred = propagate_state(p, post, start, jtask.goal, jtask.width, jtask.u_max, plant.horizon)
+        jax.block_until_ready(pred)
+        times["policy_opt_s"] = time.perf_counter() - t
+        state.update(params=p, prediction=pred, learn_times=times,
+                     learning_time=state["learning_time"] + times["gp_fit_s"] + times["policy_opt_s"])
+
+    metrics, solved = [d_["row"] for d_ in done], False
+    if done:
+        # Rebuild the state after the last completed rollout: its data, then (unless it ended the
+        # run) the learning step it was followed by, which the kill interrupted or which is redone.
+        state["learning_time"] = sum(r.get("gp_fit_s", 0.0) + r.get("policy_opt_s", 0.0) for r in metrics[1:])
+        for k, d_ in enumerate(done):
+            state["params"] = runs.load_policy(resume, k + 1) if k > 0 else params
+            if k < len(done) - 1:
+                X, Y = residual_data(d_["traj"], nominal) if residual else dynamics_data(d_["traj"])
+                state["X"] = X if state["X"] is None else np.concatenate([state["X"], X])
+                state["Y"] = Y if state["Y"] is None else np.concatenate([state["Y"], Y])
+        rng.bit_generator.state = done[-1]["rng_state"]
+        last = metrics[-1]
+        solved = bool(last["success"])
+        print(f"resuming {rundir.path}: {len(done)} real rollout(s) completed"
+              + ("; the last one solved the task" if solved else ""), flush=True)
+        if not solved and len(done) < cfg.max_rollouts:
+            learn_from(done[-1]["traj"])
+    for n in range(len(done) + 1, cfg.max_rollouts + 1):
+        if solved:
+            break
+        params, prediction, learn_times = state["params"], state["prediction"], state["learn_times"]
+        X_all = state["X"]
+        rundir.write_npz(f"policies/policy_{n:02d}.npz", **params._asdict())   # before the rollout
         # Line 4: apply pi^n to the real robot (the approximate model's run is the nominal).
         act = first_policy if n == 1 else policy_fn(params, task.u_max)
         traj = plants.rollout(plant, act, rng, noise=cfg.noise)
@@ -231,6 +306,7 @@ def run(plant: plants.Plant, cfg: Config, out: str | None, plots: bool = True,
                "n_gp_points": 0 if X_all is None else min(int(X_all.shape[0]), cfg.gp_max_points),
                **learn_times}
         empty = np.zeros((0,))
+        meta = {"row": row, "rng_state": rng.bit_generator.state, "simulation_time_s": simulation_time}
         rundir.write_npz(f"rollouts/rollout_{n:02d}.npz", t=traj.t, x_true=traj.x_true, x_meas=traj.x_meas,
                          u=traj.u, qpos=traj.qpos,
                          xa=empty if nominal is None else nominal.xa, ua=empty if nominal is None else nominal.ua,
@@ -238,8 +314,8 @@ def run(plant: plants.Plant, cfg: Config, out: str | None, plots: bool = True,
                          pred_cov=prediction.cov if residual and prediction is not None else empty,
                          pred_x_mean=empty if x_pred is None else x_pred,
                          pred_x_cov=empty if x_pred_cov is None else x_pred_cov,
-                         state_names=np.array(plant.state_names), status=traj.status, method=method)
-        rundir.write_npz(f"policies/policy_{n:02d}.npz", **params._asdict())
+                         state_names=np.array(plant.state_names), status=traj.status, method=method,
+                         meta=json.dumps(runs.jsonable(meta)))
         rundir.append_metrics(row)
         metrics.append(row)
         if n == 1:
@@ -256,40 +332,17 @@ def run(plant: plants.Plant, cfg: Config, out: str | None, plots: bool = True,
             break
         if n == cfg.max_rollouts:
             break
-        # Line 5: X^d = X^r - X^a (PI-REM), or (x_t, u_t) -> x_{t+1} - x_t (PILCO).
-        X, Y = residual_data(traj, nominal) if residual else dynamics_data(traj)
-        X_all = X if X_all is None else np.concatenate([X_all, X])
-        Y_all = Y if Y_all is None else np.concatenate([Y_all, Y])
-        # Line 6: the GP model.
-        t = time.perf_counter()
-        X_fit, Y_fit = gp_subset(X_all, Y_all, cfg.gp_max_points)
-        data = gp.make_data(X_fit, Y_fit, gp.capacity_for(len(X_fit), cfg.gp_min_capacity))
-        post, gp_params, _ = learn.fit_model(data, cfg.gp_steps)
-        jax.block_until_ready(post)
-        learn_times = {"gp_fit_s": time.perf_counter() - t}
-        # Lines 7-10: policy improvement on the learned model.
-        t = time.perf_counter()
-        if residual:
-            params, _ = learn.improve_policy(params, post, nominal, start, jtask, iters=cfg.policy_iters,
-                                             lr=cfg.policy_lr, progress=cfg.progress)
-            prediction = propagate(params, post, nominal, start, jtask.goal, jtask.width, jtask.u_max)
-        else:
-            params, _ = learn.improve_policy_pilco(params, post, start, jtask, plant.horizon,
-                                                   iters=cfg.policy_iters, lr=cfg.policy_lr,
-                                                   progress=cfg.progress)
-            prediction = propagate_state(params, post, start, jtask.goal, jtask.width, jtask.u_max,
-                                         plant.horizon)
-        jax.block_until_ready(prediction)
-        learn_times["policy_opt_s"] = time.perf_counter() - t
-        learning_time += learn_times["gp_fit_s"] + learn_times["policy_opt_s"]
+        learn_from(traj)
 
+    params = state["params"]
     evals = evaluate(plant, params, cfg, rng) if solved else []
     summary = {
         "solved": solved, "rollouts": len(metrics), "real_experience_s": len(metrics) * task.horizon_s,
-        "simulation_time_s": simulation_time, "learning_time_s": learning_time,
+        "simulation_time_s": simulation_time, "learning_time_s": state["learning_time"],
         "wall_time_s": time.perf_counter() - wall0, "method": method, "plant": plant.path,
         "seed": cfg.seed, "eval_success_rate": float(np.mean(evals)) if evals else None,
         "final_real_cost": metrics[-1]["real_cost"], "max_rollouts": cfg.max_rollouts,
+        "resumed": resume is not None,
     }
     rundir.write_npz("policies/final.npz", **params._asdict())
     if plots:
@@ -311,6 +364,30 @@ def evaluate(plant: plants.Plant, params, cfg: Config, rng) -> list[bool]:
     return out
 
 
+def resume_main(args) -> int:
+    """--resume RUN_DIR: the run's own plant, method and settings, from its config.json."""
+    d = args.resume
+    cfg_file = os.path.join(d, "config.json")
+    if not os.path.isfile(cfg_file):
+        raise UserError(f"--resume {d}: not a run directory (no config.json)")
+    if os.path.isfile(os.path.join(d, "summary.json")):
+        raise UserError(f"--resume {d}: the run is finished (summary.json exists); nothing to resume")
+    with open(cfg_file) as f:
+        conf = json.load(f)
+    plant = plants.load(conf["plant"])
+    if conf.get("approx_model", plant.approx.name) != plant.approx.name:
+        raise UserError(f"--resume {d}: the run used approximate model '{conf['approx_model']}'; "
+                        f"resuming runs made with --approx-effects is not supported")
+    known = {f.name for f in dataclasses.fields(Config)}
+    cfg = Config(**{k: v for k, v in conf["config"].items() if k in known})
+    if args.quiet:
+        cfg = dataclasses.replace(cfg, progress=False)
+    s = run(plant, cfg, None, plots=not args.no_plots, method=conf["method"], resume=d)
+    print(f"{'solved' if s['solved'] else 'NOT solved'} in {s['rollouts']} real rollouts "
+          f"({s['real_experience_s']:.0f} s of experience); run directory: {s['run_dir']}")
+    return 0
+
+
 def with_approx_effects(plant: plants.Plant, report: str) -> plants.Plant:
     """The plant with its approximate model corrected by the effects of a diagnosis report."""
     import hashlib
@@ -328,6 +405,11 @@ def with_approx_effects(plant: plants.Plant, report: str) -> plants.Plant:
 @exits_cleanly
 def main(argv=None):
     args = parse_args(argv)
+    if args.resume:
+        return resume_main(args)
+    if not args.plant:
+        raise UserError("pass an MJCF plant, e.g. python -m pirem.train models/pendulum_wall.xml, "
+                        "or --resume RUN_DIR")
     check_method(args.method)
     plant = plants.load(args.plant)
     if args.approx_effects:

@@ -52,7 +52,7 @@ from pirem.effects import Effect
 from pirem.errors import UserError, exits_cleanly
 
 BIC_MIN = 30.0          # accept an effect only above this information-criterion gain ...
-SHARE_MIN = 0.01        # ... and if it explains at least this share of the residual
+SHARE_MIN = 0.005       # ... and if it explains at least this share of the residual
 MAX_EFFECTS = 3
 GRID = 60               # grid points for the unilateral spring's position
 HORIZON_S = 1.0         # held-out multi-step prediction horizon
@@ -141,6 +141,7 @@ class Transitions(NamedTuple):
     u: np.ndarray      # (n,)
     r: np.ndarray      # (n, d) residual x_{k+1} - f^a(x_k, u_k)
     G: np.ndarray      # (n, d, n_joints) d f^a / d Q
+    pred: np.ndarray   # (n, d) f^a(x_k, u_k)
 
 
 def transitions(prob: Problem, recs) -> Transitions:
@@ -163,7 +164,8 @@ def transitions(prob: Problem, recs) -> Transitions:
     pred, G = residual_and_sensitivity(jnp.asarray(x0), jnp.asarray(u), jnp.asarray(dt))
     traj = np.concatenate([np.full(len(r.t) - 1, i) for i, r in enumerate(recs)])
     t = np.concatenate([r.t[:-1] for r in recs])
-    return Transitions(traj, t, dt, x0, 0.5 * (x0 + x1), u, x1 - np.asarray(pred), np.asarray(G))
+    pred = np.asarray(pred)
+    return Transitions(traj, t, dt, x0, 0.5 * (x0 + x1), u, x1 - pred, np.asarray(G), pred)
 
 
 def one_step_residual(prob: Problem, tr: Transitions, effs) -> np.ndarray:
@@ -199,6 +201,17 @@ class Design:
         self.rows = np.arange(len(tr.t)) if rows is None else rows
         self.y = (tr.r[self.rows][:, self.vel] * self.w).ravel()
         self.N = self.y.size
+        # Stiction: a joint is stuck over a step when its measured velocity stays within
+        # 3 noise levels of 0 at both ends; the force that holds it there is the one that
+        # cancels the approximate model's predicted velocity change.
+        self.stuck, self.hold = {}, {}
+        for j, joint in enumerate(prob.joints):
+            v = prob.vel_idx[j]
+            v_s = 3.0 * sigma[j] / np.sqrt(2.0)
+            x1 = 2.0 * tr.xm[self.rows, v] - tr.x0[self.rows, v]
+            self.stuck[joint] = (np.abs(tr.x0[self.rows, v]) < v_s) & (np.abs(x1) < v_s)
+            g = tr.G[self.rows, v, j]
+            self.hold[joint] = -(tr.pred[self.rows, v] - tr.x0[self.rows, v]) / np.where(np.abs(g) > 1e-12, g, 1e-12)
 
     def columns(self, spec: Spec) -> np.ndarray:
         tr, prob, rows = self.tr, self.prob, self.rows
@@ -206,6 +219,10 @@ class Design:
         q = tr.xm[rows, prob.pos_idx[j]]
         qd = tr.xm[rows, prob.vel_idx[j]]
         f = np.asarray(fx.features(spec.kind, q, qd, tr.u[rows], spec.nl, spec.side, xp=np))   # (n, p)
+        if spec.kind == "coulomb_friction":   # stuck: whatever holds the joint, up to F
+            st = self.stuck[spec.joint]
+            f = f.copy()
+            f[st, 0] = np.clip(self.hold[spec.joint][st], -spec.nl, spec.nl)
         g = tr.G[rows][:, self.vel, j] * self.w                                                 # (n, nv)
         return (g[:, :, None] * f[:, None, :]).reshape(self.N, f.shape[1])
 
@@ -232,6 +249,27 @@ class Design:
 
 def n_params(specs) -> int:
     return sum(fx.n_coef(s.kind) + (s.nl is not None) for s in specs)
+
+
+def best_nl(design: Design, fixed: list[Spec], spec: Spec) -> float:
+    """The nonlinear parameter of a candidate: a unilateral spring's position, or Coulomb
+    friction's level (a log grid around the level a stiction-free fit gives, then refined)."""
+    if spec.kind == "unilateral_spring":
+        return best_position(design, fixed, spec.kind, spec.joint, spec.side)
+    j = design.prob.joints.index(spec.joint)
+    qd = design.tr.xm[design.rows, design.prob.vel_idx[j]]
+    # the stiction-free level: least squares on -tanh(qd/eps) alone
+    g = design.tr.G[design.rows][:, design.vel, j] * design.w
+    f = -np.tanh(qd / fx.COULOMB_EPS)
+    a = (g * f[:, None]).ravel()
+    F0 = max(float(a @ design.y) / max(float(a @ a), 1e-300), 1e-6)
+    grid = F0 * np.geomspace(0.3, 3.0, 25)
+    rss = np.array([design.fit(fixed + [spec._replace(nl=F)])[1] for F in grid])
+    i = int(np.argmin(rss))
+    a_, b_ = grid[max(i - 1, 0)], grid[min(i + 1, len(grid) - 1)]
+    res = minimize_scalar(lambda F: design.fit(fixed + [spec._replace(nl=F)])[1], bounds=(a_, b_),
+                          method="bounded", options={"xatol": 1e-4 * F0})
+    return float(res.x) if res.fun <= rss[i] else float(grid[i])
 
 
 def best_position(design: Design, fixed: list[Spec], kind: str, joint: str, side: str, lo=None, hi=None):
@@ -263,6 +301,8 @@ def candidates(prob: Problem) -> list[Spec]:
                 continue
             if kind == "unilateral_spring":
                 out += [Spec(kind, j, 0.0, "above"), Spec(kind, j, 0.0, "below")]
+            elif kind == "coulomb_friction":
+                out.append(Spec(kind, j, 1.0))
             else:
                 out.append(Spec(kind, j))
     return out
@@ -284,7 +324,7 @@ def select(design: Design, log=None):
             if (cand.kind, cand.joint) in taken:
                 continue
             if cand.nl is not None:
-                cand = cand._replace(nl=best_position(design, chosen, cand.kind, cand.joint, cand.side))
+                cand = cand._replace(nl=best_nl(design, chosen, cand))
             coefs, rss = design.fit(chosen + [cand])
             gain = bic_cur - design.bic(rss, n_params(chosen + [cand]))
             share = (rss_cur - rss) / rss0
@@ -303,7 +343,43 @@ def select(design: Design, log=None):
         chosen.append(cand)
         evidence.append({"bic_gain": float(gain), "share_explained": float(share)})
         rss_cur, bic_cur = rss, design.bic(rss, n_params(chosen))
+        # Swaps: greedy selection can take an effect that stands in for a better pair (e.g. an actuator
+        # gain for viscous damping on a motor-driven joint, next to Coulomb friction); replace any
+        # accepted effect by any other candidate while that lowers the criterion.
+        if len(chosen) > 1:
+            chosen, rss_cur, bic_cur, evidence = _swaps(design, chosen, evidence, bic_cur, rss_cur, rss0, log)
     return chosen, tried, evidence, rss0
+
+
+def _swaps(design: Design, chosen, evidence, bic_cur, rss_cur, rss0, log):
+    prob = design.prob
+    improved = True
+    while improved:
+        improved = False
+        for i in range(len(chosen)):
+            others = chosen[:i] + chosen[i + 1:]
+            taken = {(s.kind, s.joint) for s in chosen}
+            best = None
+            for cand in candidates(prob):
+                if (cand.kind, cand.joint) in taken:
+                    continue
+                if cand.nl is not None:
+                    cand = cand._replace(nl=best_nl(design, others, cand))
+                trial = others[:i] + [cand] + others[i:]
+                _, rss = design.fit(trial)
+                b = design.bic(rss, n_params(trial))
+                if b < bic_cur - 1e-9 and (best is None or b < best[0]):
+                    best = (b, rss, trial, cand)
+            if best is not None:
+                if log:
+                    log(f"  swap: {chosen[i].label} -> {best[3].label} (BIC {bic_cur - best[0]:.1f} better)")
+                evidence = evidence[:i] + [{"bic_gain": float(bic_cur - best[0]) + evidence[i]["bic_gain"],
+                                            "share_explained": float((rss_cur - best[1]) / rss0)
+                                            + evidence[i]["share_explained"]}] + evidence[i + 1:]
+                bic_cur, rss_cur, chosen = best[0], best[1], best[2]
+                improved = True
+                break
+    return chosen, rss_cur, bic_cur, evidence
 
 
 def fitted(design: Design, specs: list[Spec]) -> list[Effect]:
@@ -353,7 +429,7 @@ def long_run_factor(res: np.ndarray, traj: np.ndarray, max_lag: int = 5) -> floa
     return float(max(1.0, 1.0 + 2.0 * rho.sum()))
 
 
-def refine(prob: Problem, tr: Transitions, effs: list[Effect], w: np.ndarray):
+def refine(prob: Problem, tr: Transitions, effs: list[Effect], w: np.ndarray, stuck: dict | None = None):
     """Nonlinear least squares on the exact one-step residual of the corrected model (RK4, the
     forces evaluated along the step rather than once at its midpoint), from the linear estimates.
     Returns the refined effects and the covariance of the packed parameter vector, scaled by the
@@ -366,11 +442,18 @@ def refine(prob: Problem, tr: Transitions, effs: list[Effect], w: np.ndarray):
     x1 = jnp.asarray(2.0 * tr.xm - tr.x0)
     vel, wj = np.array(prob.vel_idx), jnp.asarray(w)
     zero = jnp.zeros(len(prob.joints))
+    # Stuck steps of a joint with Coulomb friction are left out: the smooth friction law, started
+    # from a noisy velocity near 0, would give them a random sign (the linear fit handles them).
+    keep = np.ones(len(tr.t))
+    for e in effs:
+        if e.kind == "coulomb_friction" and stuck is not None:
+            keep[stuck[e.joint]] = 0.0
+    keep = jnp.asarray(keep)[:, None]
 
     def residual(vec):
         step = step_fn(prob, n_sub, tuple(_unpack(effs, vec)))
         pred = jax.vmap(lambda x, u, dt: step(x, u, zero, dt))(x0, u, dt)
-        return ((x1 - pred)[:, vel] * wj).ravel()
+        return ((x1 - pred)[:, vel] * wj * keep).ravel()
 
     f = jax.jit(residual)
     jac = jax.jit(jax.jacfwd(residual))
@@ -452,7 +535,8 @@ def bootstrap(prob, tr, sigma, specs, n_traj, rng, n_boot=BOOTSTRAP):
             if s.nl is not None:
                 j = prob.joints.index(s.joint)
                 q = tr.xm[:, prob.pos_idx[j]]
-                span = 0.1 * (np.quantile(q, 0.998) - np.quantile(q, 0.002))
+                span = 0.1 * (np.quantile(q, 0.998) - np.quantile(q, 0.002)) if s.kind != "coulomb_friction" \
+                    else 0.5 * s.nl
                 others = cur[:i] + cur[i + 1:]
                 res = minimize_scalar(lambda g: d.fit(others + [s._replace(nl=g)])[1],
                                       bounds=(s.nl - span, s.nl + span), method="bounded")
@@ -629,7 +713,7 @@ def diagnose(prob: Problem, train, test, seed: int = 0, log=print, with_gp: bool
     log(f"{len(train)} training recordings, {len(tr.t)} transitions; {len(test)} test recordings")
     specs, tried, evidence, rss0 = select(design, log=log)
     effs_linear = fitted(design, specs)
-    effs, cov = refine(prob, tr, effs_linear, design.w)
+    effs, cov = refine(prob, tr, effs_linear, design.w, design.stuck)
     specs = [Spec(e.kind, e.joint, e.nl, e.side) for e in effs]
     # Noise level: the corrected model's one-step residual (robust).
     resid_vel = one_step_residual(prob, tr, effs)[:, prob.vel_idx] if effs else tr.r[:, prob.vel_idx]

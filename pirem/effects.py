@@ -3,8 +3,10 @@ r"""The physics an approximate model may leave out, as generalized forces on one
 Each effect adds a force Q(q, q_dot, u) to the equation of motion of one joint
 (N m on a hinge, N on a slide; q in rad or m). Written as
 Q = sum_i theta_i * f_i(q, q_dot, u; nl) -- linear in the coefficients theta
-for a fixed nonlinear parameter nl (only the unilateral spring's position has
-one) -- so that fitting is linear least squares, with nl searched on a grid:
+for a fixed nonlinear parameter nl (the unilateral spring's position; Coulomb
+friction's level F, because stuck phases clip at it; its coefficient is then a
+scale ~1 and the force is coef x F) -- so that fitting is linear least squares,
+with nl searched on a grid:
 
 =====================  ==========================================  ===================================
 effect                 Q                                           params
@@ -13,7 +15,8 @@ spring                 -k (q - q0)                                 stiffness k >
 unilateral_spring      -k (q - q_w) beyond q_w ("above": q > q_w;  stiffness k > 0, position q_w, side
                        "below": q < q_w), 0 before it
 viscous_damping        -c q_dot                                    coefficient c > 0
-coulomb_friction       -F tanh(q_dot / eps), eps = 0.05             force F > 0
+coulomb_friction       -F tanh(q_dot / eps), eps = 0.05 (moving);    force F > 0
+                       while stuck, whatever holds the joint, up to F
 quadratic_drag         -c q_dot |q_dot|                            coefficient c > 0
 actuator_gain          (g - 1) u  (delivered = g x commanded)      gain g > 0 (the actuated joint only)
 constant_force         F                                           force F
@@ -47,6 +50,11 @@ def n_coef(kind: str) -> int:
     return 2 if kind == "spring" else 1
 
 
+def has_nl(kind: str) -> bool:
+    """Whether the effect has a nonlinear parameter searched on a grid."""
+    return kind in ("unilateral_spring", "coulomb_friction")
+
+
 def lower_bounds(kind: str) -> list[float]:
     """Sign constraints of the coefficients (physical effects only)."""
     return {"spring": [0.0, -np.inf], "constant_force": [-np.inf], "actuator_gain": [-1.0]}.get(kind, [0.0])
@@ -64,7 +72,7 @@ def features(kind: str, q, qd, u, nl=None, side=None, xp=jnp):
     if kind == "viscous_damping":
         return (-qd)[..., None]
     if kind == "coulomb_friction":
-        return (-xp.tanh(qd / COULOMB_EPS))[..., None]
+        return (-nl * xp.tanh(qd / COULOMB_EPS))[..., None]
     if kind == "quadratic_drag":
         return (-qd * xp.abs(qd))[..., None]
     if kind == "actuator_gain":
@@ -90,7 +98,7 @@ def params(e: Effect) -> dict:
     if e.kind in ("viscous_damping", "quadratic_drag"):
         return {"coefficient": float(c[0])}
     if e.kind == "coulomb_friction":
-        return {"force": float(c[0])}
+        return {"force": float(c[0] * e.nl)}
     if e.kind == "actuator_gain":
         return {"gain": float(1.0 + c[0])}
     return {"force": float(c[0])}
@@ -107,7 +115,7 @@ def from_params(kind: str, joint: str, p: dict) -> Effect:
     if kind in ("viscous_damping", "quadratic_drag"):
         return Effect(kind, joint, (float(p["coefficient"]),))
     if kind == "coulomb_friction":
-        return Effect(kind, joint, (float(p["force"]),))
+        return Effect(kind, joint, (1.0,), float(p["force"]))
     if kind == "actuator_gain":
         return Effect(kind, joint, (float(p["gain"]) - 1.0,))
     if kind == "constant_force":

@@ -27,8 +27,18 @@ class Recording(NamedTuple):
 
 
 def _read_csv(path: str):
-    with open(path, newline="") as f:
-        rows = list(csv.reader(f))
+    with open(path, "rb") as f:
+        raw = f.read()
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as err:
+        raise UserError(f"{path}: not UTF-8 text (byte {err.start}); save the recording as UTF-8 CSV") from None
+    if "\x00" in text:
+        raise UserError(f"{path}: contains NUL bytes; not a CSV text file")
+    try:
+        rows = list(csv.reader(text.splitlines()))
+    except csv.Error as err:
+        raise UserError(f"{path}: not readable as CSV ({err})") from None
     rows = [r for r in rows if r and any(c.strip() for c in r)]
     if not rows:
         raise UserError(f"{path}: empty file; a recording needs a header row (t, the state columns, u) and data")
@@ -47,10 +57,19 @@ def _read_csv(path: str):
 
 def _read_npz(path: str):
     try:
-        with np.load(path) as z:
-            return {k: np.asarray(z[k], dtype=np.float64).reshape(-1) for k in z.files}, False
-    except (ValueError, OSError) as err:
-        raise UserError(f"{path}: not a readable .npz file ({err})") from None
+        z = np.load(path, allow_pickle=False)
+    except Exception as err:  # noqa: BLE001 - numpy raises many types for a damaged file
+        raise UserError(f"{path}: not a readable .npz file ({type(err).__name__})") from None
+    if not isinstance(z, np.lib.npyio.NpzFile):
+        raise UserError(f"{path}: not an .npz archive of named arrays (t, the state columns, u)")
+    cols = {}
+    with z:
+        for k in z.files:
+            try:
+                cols[k] = np.asarray(z[k], dtype=np.float64).reshape(-1)
+            except Exception:  # noqa: BLE001 - strings, objects, a damaged member
+                raise UserError(f"{path}: array '{k}' is not numeric") from None
+    return cols, False
 
 
 def load(path: str, state_names: tuple[str, ...]) -> Recording:

@@ -2,6 +2,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from pirem import gp
 
@@ -72,3 +73,28 @@ def test_gp_subset_caps_the_data_evenly_over_all_rollouts():
     assert np.max(np.diff(Xs[:, 0])) <= 3                    # no rollout left out
     X2, _ = gp_subset(X[:100], Y[:100], 128)
     assert len(X2) == 100                                    # under the cap: all of it
+
+
+@pytest.mark.parametrize("case", ["duplicates", "constant_targets", "huge_scale", "single_point"])
+def test_fit_never_returns_nan_on_degenerate_data(case):
+    """Evidence maximisation on data that breaks a naive GP: repeated inputs (a singular Gram
+    matrix), targets with no variance, inputs and targets at 1e6, one point. The hyperparameters,
+    the posterior and its predictions stay finite."""
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(20, 3))
+    Y = np.sin(X[:, :2])
+    if case == "duplicates":
+        X = np.repeat(X[:5], 4, axis=0)
+        Y = np.repeat(Y[:5], 4, axis=0)
+    elif case == "constant_targets":
+        Y = np.zeros_like(Y)
+    elif case == "huge_scale":
+        X, Y = 1e6 * X, 1e6 * Y
+    else:
+        X, Y = X[:1], Y[:1]
+    data = gp.make_data(X, Y, 64)
+    params, nle = gp.fit(data, steps=30)
+    post = gp.posterior(data, params)
+    mean, var = gp.predict(post, jnp.asarray(X[0]))
+    for a in (*params, nle, post.beta, post.iK, mean, var):
+        assert np.all(np.isfinite(np.asarray(a))), case

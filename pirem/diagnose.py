@@ -110,23 +110,25 @@ def n_substeps(dt_max: float) -> int:
     return max(1, int(np.ceil(dt_max / SUBSTEP_S - 1e-9)))
 
 
-def _effect_forces(prob: Problem, effs, x, u):
+def _effect_forces(prob: Problem, effs, x, u, smooth=None):
     """Q (n_joints,) of a list of effects at state x, control u."""
     Q = [jnp.zeros((), dtype=x.dtype) for _ in prob.joints]
     for e in effs:
         j = prob.joints.index(e.joint)
         q, qd = x[prob.pos_idx[j]], x[prob.vel_idx[j]]
-        Q[j] = Q[j] + fx.force(e, q[None], qd[None], jnp.asarray(u)[None])[0]
+        s = (smooth or {}).get(e.joint) if e.kind == "unilateral_spring" else None
+        Q[j] = Q[j] + fx.force(e, q[None], qd[None], jnp.asarray(u)[None], smooth=s)[0]
     return jnp.stack(Q)
 
 
-def step_fn(prob: Problem, n_sub: int, effs=()):
+def step_fn(prob: Problem, n_sub: int, effs=(), smooth=None):
     """x_{k+1} = step(x_k, u_k, Q, dt): RK4 of the approximate model with the given
-    effects and an extra constant generalized force Q."""
+    effects and an extra constant generalized force Q. ``smooth``: per joint, the noise std
+    of a measured start state, for unilateral springs' expected force (fitting only)."""
     model, params = prob.model, prob.params
 
     def step(x, u, Q, dt):
-        dyn = lambda p, x_, u_: model.forced(p, x_, u_, Q + _effect_forces(prob, effs, x_, u_))  # noqa: E731
+        dyn = lambda p, x_, u_: model.forced(p, x_, u_, Q + _effect_forces(prob, effs, x_, u_, smooth))  # noqa: E731
         return approx.rk4_step(dyn, params, x, u, dt, n_sub)
 
     return step
@@ -204,8 +206,11 @@ class Design:
         # Stiction: a joint is stuck over a step when its measured velocity stays within
         # 3 noise levels of 0 at both ends; the force that holds it there is the one that
         # cancels the approximate model's predicted velocity change.
-        self.stuck, self.hold = {}, {}
+        self.stuck, self.hold, self.pos_noise = {}, {}, {}
         for j, joint in enumerate(prob.joints):
+            # measurement noise of the midpoint position: the one-step position residual's noise
+            # is n_{k+1} - n_k (std sqrt(2) sigma_q); the midpoint's is sigma_q / sqrt(2)
+            self.pos_noise[joint] = float(robust_sigma(tr.r[self.rows, prob.pos_idx[j]][:, None])[0] / 2.0)
             v = prob.vel_idx[j]
             v_s = 3.0 * sigma[j] / np.sqrt(2.0)
             x1 = 2.0 * tr.xm[self.rows, v] - tr.x0[self.rows, v]
@@ -218,7 +223,8 @@ class Design:
         j = prob.joints.index(spec.joint)
         q = tr.xm[rows, prob.pos_idx[j]]
         qd = tr.xm[rows, prob.vel_idx[j]]
-        f = np.asarray(fx.features(spec.kind, q, qd, tr.u[rows], spec.nl, spec.side, xp=np))   # (n, p)
+        f = np.asarray(fx.features(spec.kind, q, qd, tr.u[rows], spec.nl, spec.side, xp=np,
+                                   smooth=self.pos_noise[spec.joint]))   # (n, p)
         if spec.kind == "coulomb_friction":   # stuck: whatever holds the joint, up to F
             st = self.stuck[spec.joint]
             f = f.copy()
@@ -319,9 +325,9 @@ def select(design: Design, log=None):
     tried, evidence = [], []
     for rnd in range(MAX_EFFECTS):
         results = []
-        taken = {(s.kind, s.joint) for s in chosen}
+        taken = {(s.kind, s.joint, s.side) for s in chosen}
         for cand in candidates(prob):
-            if (cand.kind, cand.joint) in taken:
+            if (cand.kind, cand.joint, cand.side) in taken:
                 continue
             if cand.nl is not None:
                 cand = cand._replace(nl=best_nl(design, chosen, cand))
@@ -358,10 +364,10 @@ def _swaps(design: Design, chosen, evidence, bic_cur, rss_cur, rss0, log):
         improved = False
         for i in range(len(chosen)):
             others = chosen[:i] + chosen[i + 1:]
-            taken = {(s.kind, s.joint) for s in chosen}
+            taken = {(s.kind, s.joint, s.side) for s in chosen}
             best = None
             for cand in candidates(prob):
-                if (cand.kind, cand.joint) in taken:
+                if (cand.kind, cand.joint, cand.side) in taken:
                     continue
                 if cand.nl is not None:
                     cand = cand._replace(nl=best_nl(design, others, cand))
@@ -429,13 +435,14 @@ def long_run_factor(res: np.ndarray, traj: np.ndarray, max_lag: int = 5) -> floa
     return float(max(1.0, 1.0 + 2.0 * rho.sum()))
 
 
-def refine(prob: Problem, tr: Transitions, effs: list[Effect], w: np.ndarray, stuck: dict | None = None):
+def refine(prob: Problem, tr: Transitions, effs: list[Effect], w: np.ndarray, stuck: dict | None = None,
+           pos_noise: dict | None = None):
     """Nonlinear least squares on the exact one-step residual of the corrected model (RK4, the
     forces evaluated along the step rather than once at its midpoint), from the linear estimates.
     Returns the refined effects and the covariance of the packed parameter vector, scaled by the
     residual's variance and its long-run (autocorrelation) factor."""
     if not effs:
-        return effs, None
+        return effs, None, 1.0
     vec0, lb = _pack(effs)
     n_sub = n_substeps(tr.dt.max())
     x0, u, dt = jnp.asarray(tr.x0), jnp.asarray(tr.u), jnp.asarray(tr.dt)
@@ -450,8 +457,11 @@ def refine(prob: Problem, tr: Transitions, effs: list[Effect], w: np.ndarray, st
             keep[stuck[e.joint]] = 0.0
     keep = jnp.asarray(keep)[:, None]
 
+    # the step starts at a measured state: unilateral springs act through its noise (std sigma_q)
+    smooth = {j: np.sqrt(2.0) * s for j, s in (pos_noise or {}).items()}
+
     def residual(vec):
-        step = step_fn(prob, n_sub, tuple(_unpack(effs, vec)))
+        step = step_fn(prob, n_sub, tuple(_unpack(effs, vec)), smooth)
         pred = jax.vmap(lambda x, u, dt: step(x, u, zero, dt))(x0, u, dt)
         return ((x1 - pred)[:, vel] * wj * keep).ravel()
 
@@ -473,7 +483,7 @@ def refine(prob: Problem, tr: Transitions, effs: list[Effect], w: np.ndarray, st
         cov = kappa * s2 * np.linalg.inv(J.T @ J)
     except np.linalg.LinAlgError:
         cov = None
-    return _unpack(effs, [float(v) for v in vec]), cov
+    return _unpack(effs, [float(v) for v in vec]), cov, kappa
 
 
 def standard_intervals(effs, cov, z: float = 1.96):
@@ -499,9 +509,40 @@ def standard_intervals(effs, cov, z: float = 1.96):
                 vp[i] += h
                 g[i] = (phys(vp)[k][key] - val) / h
             se = float(np.sqrt(max(g @ cov @ g, 0.0)))
-            iv[key] = [val - z * se, val + z * se]
+            if np.isfinite(se) and z * se <= max(abs(val), 1e-9):
+                iv[key] = [val - z * se, val + z * se]
+            # else: the linearization says nothing useful (a barely touched spring's position and
+            # stiffness are nearly collinear); the bootstrap and the profile give the interval
         out.append(iv)
     return out
+
+
+def profile_intervals(design: Design, specs: list[Spec], k: int, kappa: float, chi2: float = 3.84,
+                      n_grid: int = 61) -> dict:
+    """A unilateral spring's position and stiffness trade off when it is barely touched (a
+    spring a few mrad later and stiffer fits almost as well). Profile likelihood: over a grid of
+    positions the linear fit gives the stiffness and the RSS; the positions whose RSS is within
+    chi2 * kappa * s^2 of the best, and the stiffnesses (+- 1.96 standard errors) they take, are
+    the intervals."""
+    s0 = specs[k]
+    _, rss_min = design.fit(specs)
+    s2 = rss_min / design.N
+    j = design.prob.joints.index(s0.joint)
+    q = design.tr.xm[design.rows, design.prob.pos_idx[j]]
+    span = 0.05 * (q.max() - q.min())
+    grid = np.linspace(s0.nl - span, s0.nl + span, n_grid)
+    ok_pos, ks = [], []
+    for g in grid:
+        trial = specs[:k] + [s0._replace(nl=g)] + specs[k + 1:]
+        coefs, rss = design.fit(trial)
+        if rss - rss_min <= chi2 * kappa * s2:
+            ok_pos.append(g)
+            col = design.columns(trial[k])[:, 0]
+            se = np.sqrt(kappa * s2 / max(float(col @ col), 1e-300))
+            ks += [coefs[k][0] - 1.96 * se, coefs[k][0] + 1.96 * se]
+    if not ok_pos:
+        return {}
+    return {"position": [float(min(ok_pos)), float(max(ok_pos))], "stiffness": [float(min(ks)), float(max(ks))]}
 
 
 def _union(a: dict, b: dict, shift: dict) -> dict:
@@ -713,7 +754,7 @@ def diagnose(prob: Problem, train, test, seed: int = 0, log=print, with_gp: bool
     log(f"{len(train)} training recordings, {len(tr.t)} transitions; {len(test)} test recordings")
     specs, tried, evidence, rss0 = select(design, log=log)
     effs_linear = fitted(design, specs)
-    effs, cov = refine(prob, tr, effs_linear, design.w, design.stuck)
+    effs, cov, kappa = refine(prob, tr, effs_linear, design.w, design.stuck, design.pos_noise)
     specs = [Spec(e.kind, e.joint, e.nl, e.side) for e in effs]
     # Noise level: the corrected model's one-step residual (robust).
     resid_vel = one_step_residual(prob, tr, effs)[:, prob.vel_idx] if effs else tr.r[:, prob.vel_idx]
@@ -721,7 +762,8 @@ def diagnose(prob: Problem, train, test, seed: int = 0, log=print, with_gp: bool
     windows = mismatch_windows(prob, tr, tr.r[:, prob.vel_idx], sigma, names)
     leftover = mismatch_windows(prob, tr, resid_vel, sigma, names)
     # 95 % intervals: the union of the bootstrap over trajectories (shifted from the linear to the
-    # refined estimate) and the delta-method interval of the exact fit (autocorrelation-corrected).
+    # refined estimate), the delta-method interval of the exact fit (autocorrelation-corrected) and,
+    # for a unilateral spring, the profile-likelihood interval over its position.
     boot = bootstrap(prob, tr, sigma0, [Spec(e.kind, e.joint, e.nl, e.side) for e in effs_linear],
                      len(train), np.random.default_rng(seed))
     std = standard_intervals(effs, cov)
@@ -730,6 +772,8 @@ def diagnose(prob: Problem, train, test, seed: int = 0, log=print, with_gp: bool
         lin, ref = fx.params(el), fx.params(e)
         shift = {key: ref[key] - lin[key] for key in ref if not isinstance(ref[key], str)}
         iv = _union(boot[k], std[k], shift)
+        if e.kind == "unilateral_spring":
+            iv = _union(iv, profile_intervals(design, specs, k, kappa), {})
         for key in iv:      # physical bounds (a stiffness or a friction force is not negative)
             if key in PARAM_FLOORS or (key == "force" and e.kind == "coulomb_friction"):
                 iv[key][0] = max(iv[key][0], 0.0)

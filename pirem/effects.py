@@ -60,14 +60,37 @@ def lower_bounds(kind: str) -> list[float]:
     return {"spring": [0.0, -np.inf], "constant_force": [-np.inf], "actuator_gain": [-1.0]}.get(kind, [0.0])
 
 
-def features(kind: str, q, qd, u, nl=None, side=None, xp=jnp):
-    """(n, n_coef) features f_i of Q = sum_i theta_i f_i."""
+def _relu_expected(d, s, xp):
+    """E[max(0, d + n)], n ~ N(0, s^2): the one-sided spring's penetration seen through a noisy
+    measurement of the position (s = 0: max(0, d))."""
+    if s is None or s <= 0:
+        return xp.maximum(d, 0.0)
+    z = d / s
+    if xp is np:
+        from scipy.special import ndtr
+        cdf = ndtr(z)
+    else:
+        cdf = jax_ndtr(z)
+    return d * cdf + s * xp.exp(-0.5 * z * z) / np.sqrt(2.0 * np.pi)
+
+
+def jax_ndtr(z):
+    import jax.scipy.special
+
+    return jax.scipy.special.ndtr(z)
+
+
+def features(kind: str, q, qd, u, nl=None, side=None, xp=jnp, smooth=None):
+    """(n, n_coef) features f_i of Q = sum_i theta_i f_i. ``smooth``: the std of the measurement
+    noise on q; the unilateral spring's feature is then its expectation given the measured q,
+    which removes the errors-in-variables bias of a barely touched spring (the force is the
+    hard law in simulation, smooth = None)."""
     one = xp.ones_like(q)
     if kind == "spring":
         return xp.stack([-q, one], axis=-1)
     if kind == "unilateral_spring":
         d = q - nl
-        f = -xp.maximum(d, 0.0) if side == "above" else -xp.minimum(d, 0.0)
+        f = -_relu_expected(d, smooth, xp) if side == "above" else _relu_expected(-d, smooth, xp)
         return f[..., None]
     if kind == "viscous_damping":
         return (-qd)[..., None]
@@ -82,9 +105,9 @@ def features(kind: str, q, qd, u, nl=None, side=None, xp=jnp):
     raise KeyError(kind)
 
 
-def force(e: Effect, q, qd, u, xp=jnp):
+def force(e: Effect, q, qd, u, xp=jnp, smooth=None):
     """Q of one effect."""
-    f = features(e.kind, q, qd, u, e.nl, e.side, xp=xp)
+    f = features(e.kind, q, qd, u, e.nl, e.side, xp=xp, smooth=smooth)
     return f @ xp.asarray(e.coef, dtype=f.dtype)
 
 

@@ -7,9 +7,10 @@ location. MuJoCo carries the effect physically where it can:
 
 =====================  ===============================================================
 spring                 joint ``stiffness`` and ``springref`` (``qpos_spring``)
-unilateral_spring      a tendon spring with a dead band (the plant's own tendon,
+unilateral_spring      a tendon spring with a dead band (the pendulum's own fixed tendon,
                        re-purposed: ``tendon_stiffness``, ``tendon_lengthspring``);
-                       applied force on the cart-pole's hinge, which has no tendon
+                       applied force on the cart-pole (its tether is a distance, which
+                       folds back once the cart passes the anchor: a second wall)
 viscous_damping        joint ``damping``
 coulomb_friction       joint ``frictionloss``
 quadratic_drag         applied force (MJCF has no quadratic drag)
@@ -188,7 +189,10 @@ def _tendon_for(plant, mj, joint):
             mujoco.mj_fwdPosition(mj, d)
             lengths.append(float(d.ten_length[tid]))
         coef = (lengths[1] - lengths[0]) / 0.1
-        if abs(coef) > 1e-6:
+        # only a fixed tendon is linear in the joint everywhere; a spatial one (the cart's tether)
+        # measures a distance, which folds back once the cart passes its anchor
+        if abs(coef) > 1e-6 and int(mj.tendon_num[tid]) > 0 and \
+                int(mj.wrap_type[mj.tendon_adr[tid]]) == int(mujoco.mjtWrap.mjWRAP_JOINT):
             return tid, coef, lengths[0]
     return None, 1.0, 0.0
 

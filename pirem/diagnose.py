@@ -561,6 +561,17 @@ def _union(a: dict, b: dict, shift: dict) -> dict:
 
 # --- uncertainty, excitation, mismatch ---------------------------------------------------------
 
+def _touched(design: Design, spec: Spec) -> bool:
+    """Whether the data excite the effect at all (a one-sided spring: some sample beyond its
+    position by more than twice the position noise)."""
+    if spec.kind != "unilateral_spring":
+        return bool(np.any(design.columns(spec)))
+    j = design.prob.joints.index(spec.joint)
+    q = design.tr.xm[design.rows, design.prob.pos_idx[j]]
+    depth = q - spec.nl if spec.side == "above" else spec.nl - q
+    return bool(np.any(depth > 2.0 * design.pos_noise[spec.joint]))
+
+
 def bootstrap(prob, tr, sigma, specs, n_traj, rng, n_boot=BOOTSTRAP):
     """Percentile intervals of every numeric parameter, resampling whole trajectories."""
     if not specs:
@@ -582,7 +593,13 @@ def bootstrap(prob, tr, sigma, specs, n_traj, rng, n_boot=BOOTSTRAP):
                 res = minimize_scalar(lambda g: d.fit(others + [s._replace(nl=g)])[1],
                                       bounds=(s.nl - span, s.nl + span), method="bounded")
                 cur[i] = s._replace(nl=float(res.x))
-        draws.append([fx.params(e) for e in fitted(d, cur)])
+        ps = []
+        for s_, e in zip(cur, fitted(d, cur)):
+            p_ = fx.params(e)
+            if not _touched(d, s_):      # not excited at all in this resample: unidentified
+                p_ = {key: (v if isinstance(v, str) else np.nan) for key, v in p_.items()}
+            ps.append(p_)
+        draws.append(ps)
     del full
     out = []
     for i in range(len(specs)):

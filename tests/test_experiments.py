@@ -86,3 +86,30 @@ def test_bad_grid_input_is_one_line_and_exit_2(args, fragment, tmp_path):
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and fragment in lines[0], r.stderr
     assert not (tmp_path / "x" / "cells").exists()
+
+
+def test_a_killed_cell_is_resumed_not_restarted(tmp_path):
+    """A cell killed mid-run (config.json and a completed rollout, no summary) is continued with
+    pirem.train --resume: its completed rollout file is kept as it was, and the cell finishes."""
+    import signal
+    import time
+
+    cell = experiments.Cell("pendulum_100", "pirem", 0)
+    out = str(tmp_path / "grid")
+    overrides = experiments.GRIDS["smoke"].overrides
+    cmd = experiments.cell_command(cell, out, overrides)
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    for line in proc.stdout:
+        if "rollout 1:" in line:
+            break
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    d = tmp_path / "grid" / "cells" / "pendulum_100" / "pirem" / "seed0"
+    first = (d / "rollouts" / "rollout_01.npz").stat().st_mtime
+    assert not (d / "summary.json").exists()
+    recs = experiments.run_grid([cell], out, overrides, workers=1, progress=False)
+    assert recs[0]["status"] == "done", recs
+    assert (d / "rollouts" / "rollout_01.npz").stat().st_mtime == first
+    assert "resuming" in (d / "stdout.log").read_text()

@@ -577,7 +577,6 @@ def bootstrap(prob, tr, sigma, specs, n_traj, rng, n_boot=BOOTSTRAP):
     if not specs:
         return []
     draws = []
-    full = Design(prob, tr, sigma)
     for _ in range(n_boot):
         pick = rng.integers(0, n_traj, n_traj)
         rows = np.concatenate([np.flatnonzero(tr.traj == i) for i in pick])
@@ -600,7 +599,6 @@ def bootstrap(prob, tr, sigma, specs, n_traj, rng, n_boot=BOOTSTRAP):
                 p_ = {key: (v if isinstance(v, str) else np.nan) for key, v in p_.items()}
             ps.append(p_)
         draws.append(ps)
-    del full
     out = []
     for i in range(len(specs)):
         iv = {}

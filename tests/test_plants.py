@@ -145,3 +145,24 @@ def test_cartpole_tether_is_a_linear_spring_relaxed_at_zero(path, k, u_max, dt, 
     assert (p.task.u_max, p.task.ctrl_dt, p.task.horizon_s) == (u_max, dt, T)
     np.testing.assert_allclose(p.task.start, 0)
     np.testing.assert_allclose(p.task.goal, [0, 0, np.pi, 0])
+
+
+@pytest.mark.parametrize("path", MODELS)
+def test_the_goal_can_be_held_under_u_max(path):
+    """A necessary condition for the task to be solvable: at the goal (at rest) the force the
+    actuator must supply to hold it (gravity, springs, the wall) is within u_max, and every
+    unactuated joint is in equilibrium there."""
+    import mujoco
+
+    p = plants.load(path)
+    d = mujoco.MjData(p.model)
+    x = np.array(p.task.goal, float)
+    x[list(p.vel_idx)] = 0.0
+    p.set_state(d, x)
+    mujoco.mj_forward(p.model, d)
+    need = d.qfrc_bias - d.qfrc_passive            # what the actuators must supply, per dof
+    act_dof = p.model.jnt_dofadr[p.model.actuator_trnid[0, 0]]
+    gear = p.model.actuator_gear[0, 0]
+    assert abs(need[act_dof]) <= p.task.u_max * abs(gear) + 1e-9, need
+    others = np.delete(need, act_dof)
+    assert np.all(np.abs(others) < 1e-6), others

@@ -1,0 +1,136 @@
+"""``python -m pirem.bench [--quick]``: how fast the policy search's inner loop is.
+
+Times, as medians over repeats after compilation (compile time reported apart):
+
+(a) PILCO's expected return and its gradient at the GPflow peer's sizes (issue 6:
+    n = 160 and 320 GP points, E = 3 outputs, D = 4 inputs, H = 40 steps, 30 RBF
+    basis functions; random data), next to the peer's measured 0.80 s and 2.8 s;
+(b) the same for PI-REM's residual model at each shipped plant's sizes (n = the
+    128-point cap, the plant's horizon and dimensions);
+(c) one GP hyperparameter fit (100 L-BFGS steps) at n = 128 and 256;
+and the machine's dense matmul rate (float64), for scale. Prints a table and writes
+``runs/bench/bench.json``. ``--quick``: fewer repeats and n = 160 only.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import pirem  # noqa: F401  (float64)
+from pirem import gp, plant as plants, policy
+from pirem.predict import Nominal, expected_return, expected_return_state
+from pirem.types import Gaussian, GPPosterior
+
+PEER = {160: 0.80, 320: 2.8}   # s per J + gradient, GPflow PILCO on this machine (issue 6)
+
+
+def random_posterior(key, n: int, D: int, E: int) -> GPPosterior:
+    """A well-conditioned GP posterior on random data: what J + grad costs does not depend on
+    the values, only on the sizes."""
+    k1, k2 = jax.random.split(key)
+    X = jax.random.normal(k1, (n, D))
+    Y = jnp.sin(X[:, :E]) + 0.01 * jax.random.normal(k2, (n, E))
+    data = gp.make_data(X, Y, n)
+    params = gp.init_params(data)
+    return gp.posterior(data, params)
+
+
+def _time(fn, repeats: int):
+    t = time.perf_counter()
+    jax.block_until_ready(fn())
+    compile_s = time.perf_counter() - t
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        jax.block_until_ready(fn())
+        times.append(time.perf_counter() - t)
+    return statistics.median(times), compile_s
+
+
+def bench_pilco(n: int, repeats: int, H: int = 40, d: int = 3, n_basis: int = 30):
+    key = jax.random.PRNGKey(n)
+    post = random_posterior(key, n, d + 1, d)
+    x0 = Gaussian(jnp.zeros(d), 0.01 * jnp.eye(d))
+    params = policy.init_params(jax.random.fold_in(key, 1), jnp.zeros(d), jnp.ones(d), n_basis)
+    goal, width, u_max = jnp.ones(d), jnp.asarray(0.5), jnp.asarray(2.0)
+    f = jax.jit(jax.value_and_grad(lambda p: expected_return_state(p, post, x0, goal, width, u_max, H)))
+    return _time(lambda: f(params), repeats)
+
+
+def bench_pirem(path: str, n: int, repeats: int):
+    p = plants.load(path)
+    d, H = len(p.state_names), p.horizon
+    key = jax.random.PRNGKey(0)
+    D = 2 * (d + 1)                       # residual GP input: (x^a, u^a, Delta x, Delta u)
+    post = random_posterior(key, n, D, d)
+    xa = jnp.zeros((H + 1, d))
+    ua = jnp.zeros(H)
+    nominal = Nominal(xa, ua)
+    params = policy.init_params(jax.random.fold_in(key, 1), jnp.zeros(d), jnp.ones(d), 30)
+    dx0 = Gaussian(jnp.zeros(d), 1e-4 * jnp.eye(d))
+    goal, width, u_max = jnp.asarray(p.task.goal), jnp.asarray(p.task.cost_width), jnp.asarray(p.task.u_max)
+    f = jax.jit(jax.value_and_grad(lambda q: expected_return(q, post, nominal, dx0, goal, width, u_max)))
+    return _time(lambda: f(params), repeats), (n, D, d, H)
+
+
+def bench_gp_fit(n: int, repeats: int, D: int = 4, E: int = 3):
+    key = jax.random.PRNGKey(7)
+    X = jax.random.normal(key, (n, D))
+    Y = jnp.sin(X[:, :E])
+    data = gp.make_data(X, Y, n)
+    return _time(lambda: gp.fit(data, steps=100), repeats)
+
+
+def matmul_gflops(size: int = 1024, repeats: int = 5) -> float:
+    a = jnp.ones((size, size))
+    f = jax.jit(lambda x: x @ x)
+    t, _ = _time(lambda: f(a), repeats)
+    return 2 * size ** 3 / t / 1e9
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(prog="python -m pirem.bench", description=__doc__.split("\n\n")[0])
+    p.add_argument("--quick", action="store_true")
+    p.add_argument("--repeats", type=int, default=None)
+    args = p.parse_args(argv)
+    rep = args.repeats or (3 if args.quick else 7)
+    out = {"device": str(jax.devices()[0]), "cpus": os.cpu_count(), "repeats": rep}
+    out["matmul_gflops"] = matmul_gflops()
+    print(f"dense float64 matmul 1024^3: {out['matmul_gflops']:.1f} GFLOP/s ({out['device']})")
+    rows = []
+    for n in ((160,) if args.quick else (160, 320)):
+        t, c = bench_pilco(n, rep)
+        rows.append({"what": "PILCO J+grad (peer sizes)", "n": n, "E": 3, "D": 4, "H": 40, "median_s": t,
+                     "compile_s": c, "peer_s": PEER[n], "speedup_vs_peer": PEER[n] / t})
+        print(f"PILCO J+grad  n={n:4d} E=3 D=4 H=40: {1e3 * t:8.1f} ms  (compile {c:.1f} s; "
+              f"peer {PEER[n]:.2f} s -> {PEER[n] / t:.0f}x)")
+    plants_ = [] if args.quick else ["models/pendulum_wall.xml", "models/cartpole_spring.xml",
+                                     "models/cartpole_spring_120.xml"]
+    for path in plants_:
+        (t, c), (n, D, d, H) = bench_pirem(path, 128, rep)
+        rows.append({"what": f"PI-REM J+grad {os.path.basename(path)}", "n": n, "E": d, "D": D, "H": H,
+                     "median_s": t, "compile_s": c})
+        print(f"PI-REM J+grad {os.path.basename(path):26s} n={n} E={d} D={D} H={H}: {1e3 * t:8.1f} ms "
+              f"(compile {c:.1f} s)")
+    for n in ((128,) if args.quick else (128, 256)):
+        t, c = bench_gp_fit(n, max(1, rep // 2))
+        rows.append({"what": "GP fit, 100 L-BFGS steps", "n": n, "E": 3, "D": 4, "median_s": t, "compile_s": c})
+        print(f"GP fit        n={n:4d} E=3 D=4, 100 steps: {t:8.2f} s   (compile {c:.1f} s)")
+    out["rows"] = rows
+    os.makedirs(os.path.join("runs", "bench"), exist_ok=True)
+    with open(os.path.join("runs", "bench", "bench.json"), "w") as f:
+        json.dump(out, f, indent=2)
+    print("wrote runs/bench/bench.json")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

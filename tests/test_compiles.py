@@ -1,0 +1,39 @@
+"""Nothing recompiles as data grows: the GP data set has a fixed capacity with a mask (doubled
+when full), so three successive rollouts' worth of data within one capacity reuse the compiled
+GP fit, posterior and policy-optimisation chunk; the next doubling compiles once more."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pirem import gp, learn, policy
+from pirem.predict import Nominal
+from pirem.types import Gaussian
+
+
+def _sizes():
+    return (gp.fit._cache_size(), gp.posterior._cache_size(), learn._pirem_chunk._cache_size())
+
+
+def test_three_rollouts_of_data_compile_each_phase_once():
+    rng = np.random.default_rng(0)
+    d, H = 2, 20
+    D = 2 * (d + 1)
+    X = rng.normal(size=(200, D))
+    Y = np.sin(X[:, :d])
+    nominal = Nominal(jnp.zeros((H + 1, d)), jnp.zeros(H))
+    task = learn.Task(jnp.zeros(d), jnp.array([np.pi, 0.0]), jnp.asarray(0.5), jnp.asarray(5.0))
+    params = policy.init_params(jax.random.PRNGKey(0), jnp.zeros(d), jnp.ones(d), 10)
+    start = Gaussian(jnp.zeros(d), 1e-4 * jnp.eye(d))
+
+    def one_rollout(n):
+        data = gp.make_data(X[:n], Y[:n], gp.capacity_for(n, 64))
+        post, _, _ = learn.fit_model(data, 5)
+        learn.improve_policy(params, post, nominal, start, task, iters=2, lr=0.01, chunk=2, progress=False)
+
+    one_rollout(21)                 # the first rollout's data (H + 1 points): compiles
+    after_first = _sizes()
+    one_rollout(42)                 # two rollouts, same capacity 64
+    one_rollout(63)                 # three rollouts, same capacity 64
+    assert _sizes() == after_first, (after_first, _sizes())
+    one_rollout(84)                 # capacity doubles to 128: one more compilation of each
+    assert _sizes() == tuple(s + 1 for s in after_first), (after_first, _sizes())

@@ -22,7 +22,6 @@ import time
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 import pirem  # noqa: F401  (float64)
 from pirem import gp, plant as plants, policy

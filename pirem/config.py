@@ -38,6 +38,13 @@ class Config:
     progress: bool = True           # progress bars during long optimisations
 
 
+def from_dict(d: dict) -> Config:
+    """The Config a run recorded in its config.json ('config'); keys this version does not
+    know are ignored."""
+    known = {f.name for f in dataclasses.fields(Config)}
+    return Config(**{k: v for k, v in d.items() if k in known})
+
+
 def _coerce(name: str, typ, text: str):
     if typ is bool or typ == "bool":
         if text.lower() in ("1", "true", "yes", "on"):

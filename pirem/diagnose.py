@@ -110,12 +110,14 @@ def n_substeps(dt_max: float) -> int:
     return max(1, int(np.ceil(dt_max / SUBSTEP_S - 1e-9)))
 
 
-def _effect_forces(prob: Problem, effs, x, u, smooth=None):
-    """Q (n_joints,) of a list of effects at state x, control u."""
-    Q = [jnp.zeros((), dtype=x.dtype) for _ in prob.joints]
+def effect_forces(model: approx.ApproxModel, effs, x, u, smooth=None):
+    """Q (n_joints,) of a list of effects at state x, control u. ``smooth``: per joint, the noise
+    std of a measured state, for unilateral springs' expected force (fitting only)."""
+    Q = [jnp.zeros((), dtype=x.dtype) for _ in model.joints]
     for e in effs:
-        j = prob.joints.index(e.joint)
-        q, qd = x[prob.pos_idx[j]], x[prob.vel_idx[j]]
+        j = model.joints.index(e.joint)
+        q = x[model.state_names.index(model.position_of(e.joint))]
+        qd = x[model.state_names.index(model.velocity_of(e.joint))]
         s = (smooth or {}).get(e.joint) if e.kind == "unilateral_spring" else None
         Q[j] = Q[j] + fx.force(e, q[None], qd[None], jnp.asarray(u)[None], smooth=s)[0]
     return jnp.stack(Q)
@@ -128,7 +130,7 @@ def step_fn(prob: Problem, n_sub: int, effs=(), smooth=None):
     model, params = prob.model, prob.params
 
     def step(x, u, Q, dt):
-        dyn = lambda p, x_, u_: model.forced(p, x_, u_, Q + _effect_forces(prob, effs, x_, u_, smooth))  # noqa: E731
+        dyn = lambda p, x_, u_: model.forced(p, x_, u_, Q + effect_forces(model, effs, x_, u_, smooth))  # noqa: E731
         return approx.rk4_step(dyn, params, x, u, dt, n_sub)
 
     return step
@@ -320,7 +322,7 @@ def select(design: Design, log=None):
     prob = design.prob
     chosen: list[Spec] = []
     rss0 = design.fit([])[1]
-    _, rss_cur = rss0, rss0
+    rss_cur = rss0
     bic_cur = design.bic(rss0, 0)
     tried, evidence = [], []
     for rnd in range(MAX_EFFECTS):
@@ -745,17 +747,7 @@ def load_effects(path: str, model: approx.ApproxModel) -> list[Effect]:
 
 def corrected_model(model: approx.ApproxModel, effs: list[Effect], tag: str) -> approx.ApproxModel:
     """The approximate model with the effects' forces in its equations of motion."""
-    pos = [model.state_names.index(model.position_of(j)) for j in model.joints]
-    vel = [model.state_names.index(model.velocity_of(j)) for j in model.joints]
-
-    def forces(x, u):
-        Q = [jnp.zeros((), dtype=x.dtype) for _ in model.joints]
-        for e in effs:
-            j = model.joints.index(e.joint)
-            Q[j] = Q[j] + fx.force(e, x[pos[j]][None], x[vel[j]][None], jnp.asarray(u)[None])[0]
-        return jnp.stack(Q)
-
-    return approx.with_forces(model, f"{model.name}+{tag}", forces)
+    return approx.with_forces(model, f"{model.name}+{tag}", lambda x, u: effect_forces(model, effs, x, u))
 
 
 # --- the whole diagnosis ---------------------------------------------------------------------

@@ -30,6 +30,8 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
+from jax.scipy.special import ndtr as jax_ndtr
+from scipy.special import ndtr as scipy_ndtr
 
 COULOMB_EPS = 0.05   # rad/s or m/s: the velocity over which Coulomb friction's sign is smoothed
 KINDS = ("spring", "unilateral_spring", "viscous_damping", "coulomb_friction", "quadratic_drag",
@@ -66,18 +68,8 @@ def _relu_expected(d, s, xp):
     if s is None or s <= 0:
         return xp.maximum(d, 0.0)
     z = d / s
-    if xp is np:
-        from scipy.special import ndtr
-        cdf = ndtr(z)
-    else:
-        cdf = jax_ndtr(z)
+    cdf = scipy_ndtr(z) if xp is np else jax_ndtr(z)
     return d * cdf + s * xp.exp(-0.5 * z * z) / np.sqrt(2.0 * np.pi)
-
-
-def jax_ndtr(z):
-    import jax.scipy.special
-
-    return jax.scipy.special.ndtr(z)
 
 
 def features(kind: str, q, qd, u, nl=None, side=None, xp=jnp, smooth=None):

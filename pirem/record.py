@@ -94,16 +94,13 @@ def simulate(plant: plants.Plant, x0, controls: np.ndarray | Callable, n: int, d
 
 
 def load_policy(run_dir: str, plant: plants.Plant):
-    import jax.numpy as jnp
-
+    from pirem.runs import load_policy_file
     from pirem.train import policy_fn
-    from pirem.types import PolicyParams
 
     path = os.path.join(run_dir, "policies", "final.npz")
     if not os.path.isfile(path):
         raise UserError(f"--policy {run_dir}: no policies/final.npz; pass 'random' or a finished pirem.train run")
-    p = np.load(path)
-    return policy_fn(PolicyParams(**{f: jnp.asarray(p[f]) for f in PolicyParams._fields}), plant.task.u_max)
+    return policy_fn(load_policy_file(path), plant.task.u_max)
 
 
 def record(plant: plants.Plant, out: str, n: int = 8, seconds: float = 10.0, dt: float = 0.02,

@@ -173,13 +173,6 @@ def _interp_rows(t_src, values, t):
     return np.stack([np.interp(t, t_src, values[:, j]) for j in range(values.shape[1])], axis=1)
 
 
-def _config(run: Run):
-    from pirem.config import Config
-
-    known = {f for f in Config.__dataclass_fields__}
-    return Config(**{k: v for k, v in run.config.get("config", {}).items() if k in known})
-
-
 def ghost_states(run: Run, plant, k: int, r, kind: str):
     """The ghost's states (N+1, d) at the control times, or None."""
     if kind == "none":
@@ -190,10 +183,10 @@ def ghost_states(run: Run, plant, k: int, r, kind: str):
     import jax
     import jax.numpy as jnp
 
-    from pirem import approx, learn, train
-    from pirem.types import PolicyParams
+    from pirem import approx, learn, runs, train
+    from pirem.config import from_dict
 
-    sim, jtask = train.approx_problem(plant, _config(run))
+    sim, jtask = train.approx_problem(plant, from_dict(run.config.get("config", {})))
     x0 = jnp.asarray(r["x_true"][0])
     method = str(r["method"]) if "method" in r.files else run.config.get("method", "pirem")
     pol_file = os.path.join(run.path, "policies", f"policy_{k:02d}.npz")
@@ -202,8 +195,7 @@ def ghost_states(run: Run, plant, k: int, r, kind: str):
         xs = approx.open_loop(plant.approx, plant.approx_params, x0, jnp.asarray(r["u"]), plant.task.ctrl_dt,
                               sim.n_sub)
     else:
-        p = np.load(pol_file)
-        params = PolicyParams(**{f: jnp.asarray(p[f]) for f in PolicyParams._fields})
+        params = runs.load_policy_file(pol_file)
         rollout = jax.jit(learn.closed_loop, static_argnums=(0, 3))   # compiled once, then cached on disk
         xs, _ = rollout(sim, params, x0, len(r["u"]), jtask.u_max)
     return np.asarray(xs)

@@ -90,14 +90,19 @@ class RunDir:
         os.replace(tmp, self.file("metrics.jsonl"))
 
 
-def load_policy(path: str, n: int):
-    """The policy parameters of rollout n (policies/policy_NN.npz)."""
+def load_policy_file(file: str):
+    """Policy parameters written by RunDir.write_npz(**params._asdict())."""
     import jax.numpy as jnp
 
     from pirem.types import PolicyParams
 
-    with np.load(os.path.join(path, "policies", f"policy_{n:02d}.npz")) as z:
+    with np.load(file) as z:
         return PolicyParams(**{f: jnp.asarray(z[f]) for f in PolicyParams._fields})
+
+
+def load_policy(path: str, n: int):
+    """The policy parameters of rollout n (policies/policy_NN.npz)."""
+    return load_policy_file(os.path.join(path, "policies", f"policy_{n:02d}.npz"))
 
 
 def completed_rollouts(path: str) -> list[dict]:

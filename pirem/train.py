@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from pirem import gp, learn, plant as plants, policy, runs
-from pirem.config import Config, with_overrides
+from pirem.config import Config, from_dict as config_from_dict, with_overrides
 from pirem.cost import saturating_cost
 from pirem.errors import UserError, exits_cleanly
 from pirem.predict import Nominal, dynamics_gp_input, propagate, propagate_state, residual_gp_input
@@ -274,12 +274,14 @@ def run(plant: plants.Plant, cfg: Config, out: str | None, plots: bool = True,
         # Rebuild the state after the last completed rollout: its data, then (unless it ended the
         # run) the learning step it was followed by, which the kill interrupted or which is redone.
         state["learning_time"] = sum(r.get("gp_fit_s", 0.0) + r.get("policy_opt_s", 0.0) for r in metrics[1:])
-        for k, d_ in enumerate(done):
-            state["params"] = runs.load_policy(resume, k + 1) if k > 0 else params
-            if k < len(done) - 1:
-                X, Y = residual_data(d_["traj"], nominal) if residual else dynamics_data(d_["traj"])
-                state["X"] = X if state["X"] is None else np.concatenate([state["X"], X])
-                state["Y"] = Y if state["Y"] is None else np.concatenate([state["Y"], Y])
+        # the data of every completed rollout but the last (learn_from adds that one), and the
+        # policy the last one ran (the one learning continues from)
+        for d_ in done[:-1]:
+            X, Y = residual_data(d_["traj"], nominal) if residual else dynamics_data(d_["traj"])
+            state["X"] = X if state["X"] is None else np.concatenate([state["X"], X])
+            state["Y"] = Y if state["Y"] is None else np.concatenate([state["Y"], Y])
+        if len(done) > 1:
+            state["params"] = runs.load_policy(resume, len(done))
         rng.bit_generator.state = done[-1]["rng_state"]
         last = metrics[-1]
         solved = bool(last["success"])
@@ -378,8 +380,7 @@ def resume_main(args) -> int:
     if conf.get("approx_model", plant.approx.name) != plant.approx.name:
         raise UserError(f"--resume {d}: the run used approximate model '{conf['approx_model']}'; "
                         f"resuming runs made with --approx-effects is not supported")
-    known = {f.name for f in dataclasses.fields(Config)}
-    cfg = Config(**{k: v for k, v in conf["config"].items() if k in known})
+    cfg = config_from_dict(conf["config"])
     if args.quiet:
         cfg = dataclasses.replace(cfg, progress=False)
     s = run(plant, cfg, None, plots=not args.no_plots, method=conf["method"], resume=d)

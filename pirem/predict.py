@@ -27,7 +27,7 @@ import jax.numpy as jnp
 
 from pirem import policy
 from pirem.cost import expected_saturating_cost
-from pirem.moments import gp_moments
+from pirem.moments import gp_moments, second_moment_weights
 from pirem.types import Gaussian, GPPosterior, PolicyParams
 
 
@@ -82,6 +82,7 @@ def propagate(params: PolicyParams, post: GPPosterior, nominal: Nominal, dx0: Ga
     """Moment-matched long-term prediction of Delta x over the nominal horizon."""
     d = dx0.mean.shape[0]
     pi = policy.as_posterior(params)
+    weights = second_moment_weights(post)      # fixed over the horizon: once, outside the scan
 
     def step(carry, inp):
         mu, Sigma = carry
@@ -90,7 +91,7 @@ def propagate(params: PolicyParams, post: GPPosterior, nominal: Nominal, dx0: Ga
         joint = _state_action_cov(Sigma, c_xu, u_var)
         z_mean = residual_gp_input(xa, ua, mu, u_mean - ua)
         z_cov = jnp.zeros((2 * d + 2, 2 * d + 2)).at[d + 1:, d + 1:].set(joint)
-        y_mean, y_cov, io = gp_moments(post, z_mean, z_cov)
+        y_mean, y_cov, io = gp_moments(post, z_mean, z_cov, weights=weights)
         mu_next, Sigma_next = _add_increment(mu, Sigma, y_mean, y_cov, io[d + 1: 2 * d + 1, :])
         cost = expected_saturating_cost(xa_next + mu_next, Sigma_next, goal, width)
         return (mu_next, Sigma_next), (mu_next, Sigma_next, cost, u_mean, u_var)
@@ -124,13 +125,14 @@ def propagate_state(params: PolicyParams, post: GPPosterior, x0: Gaussian, goal,
     and ``cov`` are those of the state x_t, t = 0..N."""
     d = x0.mean.shape[0]
     pi = policy.as_posterior(params)
+    weights = second_moment_weights(post)
 
     def step(carry, _):
         mu, Sigma = carry
         u_mean, u_var, c_xu = policy.action_moments(pi, mu, Sigma, u_max)
         z_mean = dynamics_gp_input(mu, u_mean)
         z_cov = _state_action_cov(Sigma, c_xu, u_var)
-        y_mean, y_cov, io = gp_moments(post, z_mean, z_cov)
+        y_mean, y_cov, io = gp_moments(post, z_mean, z_cov, weights=weights)
         mu_next, Sigma_next = _add_increment(mu, Sigma, y_mean, y_cov, io[:d, :])
         cost = expected_saturating_cost(mu_next, Sigma_next, goal, width)
         return (mu_next, Sigma_next), (mu_next, Sigma_next, cost, u_mean, u_var)

@@ -24,6 +24,7 @@ class Config:
     pia_starts: int = 8             # start states averaged over, N(start, pia_start_std^2)
     pia_start_std: float = 0.05
     approx_max_substep_s: float = 0.02  # RK4 substep of the approximate model
+    pia_sim_rollouts: int = 15      # derived ('mjcf') models: PILCO rollouts on the simulated model for pi^a
     # residual GP (line 6)
     gp_steps: int = 100             # L-BFGS steps of evidence maximisation
     gp_min_capacity: int = 64       # dataset capacity, doubled as data grows
@@ -71,7 +72,7 @@ def with_overrides(cfg: Config, items: list[str]) -> Config:
         changes[key] = _coerce(key, fields[key], value)
     cfg = dataclasses.replace(cfg, **changes)
     for key in ("max_rollouts", "n_basis", "pia_restarts", "pia_iters", "pia_starts", "gp_steps",
-                "policy_iters", "gp_min_capacity", "pia_attempts", "gp_max_points"):
+                "policy_iters", "gp_min_capacity", "pia_attempts", "gp_max_points", "pia_sim_rollouts"):
         if getattr(cfg, key) < 1:
             raise UserError(f"--set {key}={getattr(cfg, key)}: must be at least 1")
     return cfg

@@ -97,6 +97,10 @@ def resolve_approx(name: str) -> Problem:
         from pirem import plant as plants
 
         p = plants.load(name)
+        if p.derived is not None:
+            raise UserError(f"--approx {name}: its approximate model is derived from the file "
+                            f"(pirem.approx 'mjcf'); diagnosis fits effects to an analytic model: pass "
+                            f"one of {', '.join(approx.names())}")
         return Problem(p.approx, p.approx_params, p.path)
     try:
         model = approx.get(name)

@@ -49,6 +49,12 @@ class Task(NamedTuple):
     goal: jnp.ndarray
     width: jnp.ndarray
     u_max: jnp.ndarray
+    bound: jnp.ndarray | None = None   # (d,) |x| bounds for the pi^a search (inf: none)
+
+
+# Weight of the pi^a bound penalty per step and coordinate, on the squared excess in units of
+# the bound: leaving the bound by 30 % costs about one saturated step of eq. (10).
+BOUND_WEIGHT = 10.0
 
 
 def closed_loop(sim: ApproxSim, params: PolicyParams, x0, horizon: int, u_max):
@@ -67,12 +73,20 @@ def closed_loop(sim: ApproxSim, params: PolicyParams, x0, horizon: int, u_max):
 
 # --- Algorithm 1, line 1: pi^a on the approximate model -------------------------------
 
+def bound_penalty(xs, bound):
+    """sum_t sum_i BOUND_WEIGHT * (max(|x_ti| - b_i, 0) / b_i)^2 (zero where b_i is inf)."""
+    excess = jnp.maximum(jnp.abs(xs) - bound[None, :], 0.0) / jnp.where(jnp.isfinite(bound), bound, 1.0)[None, :]
+    return BOUND_WEIGHT * jnp.sum(jnp.where(jnp.isfinite(bound)[None, :], excess, 0.0) ** 2)
+
+
 def _approx_return(params, sim, task, x0s, horizon):
-    """Mean over start states of sum_t c(x_t) on the approximate model (deterministic)."""
+    """Mean over start states of sum_t c(x_t) on the approximate model (deterministic),
+    plus :func:`bound_penalty` where the task bounds the search (``pirem.pia_bounds``)."""
 
     def one(x0):
         xs, _ = closed_loop(sim, params, x0, horizon, task.u_max)
-        return jnp.sum(jax.vmap(saturating_cost, in_axes=(0, None, None))(xs, task.goal, task.width))
+        J = jnp.sum(jax.vmap(saturating_cost, in_axes=(0, None, None))(xs, task.goal, task.width))
+        return J if task.bound is None else J + bound_penalty(xs, task.bound)
 
     return jnp.mean(jax.vmap(one)(x0s))
 
@@ -147,7 +161,10 @@ def find_initial_policy(sim: ApproxSim, task: Task, horizon: int, key, *, n_basi
     x0s = task.start[None, :] + start_std * jax.random.normal(k_x0, (n_starts, task.start.shape[0]))
     x0s = x0s.at[0].set(task.start)
     for i, factor in enumerate(width_schedule):
-        staged = task._replace(width=task.width * factor)
+        # The bound (pirem.pia_bounds) joins in the last stage only: the wide stages find a
+        # swing-up, the last one pulls it inside the bounds.
+        last = i == len(width_schedule) - 1
+        staged = task._replace(width=task.width * factor, bound=task.bound if last else None)
         states = OptState(params, jax.vmap(_adam(lr).init)(params), params,
                           jnp.full(restarts, jnp.inf, dtype=jnp.float64))
         fn = lambda s: _pia_chunk(s, sim, staged, x0s, horizon, chunk, lr)  # noqa: E731

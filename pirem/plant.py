@@ -4,7 +4,9 @@ The task lives in the file's ``<custom>`` block, so the path alone is a
 complete experiment:
 
 =====================  ======================================================
-``pirem.approx``       text: name of the analytic approximate model
+``pirem.approx``       text: name of the analytic approximate model, or
+                       ``mjcf``: the approximate model is this file with the
+                       elements of pirem.unmodeled made inert (pirem.derived)
 ``pirem.start``        numeric (d,): start state x_0
 ``pirem.goal``         numeric (d,): goal state x_g
 ``pirem.ctrl_dt``      numeric: control period dt in s
@@ -12,8 +14,15 @@ complete experiment:
 ``pirem.cost_width``   numeric () or (d,): sigma_c of the saturating cost
 ``pirem.noise_std``    numeric (d,): std of the Gaussian measurement noise w
 ``pirem.success``      text: ``coord:tol ...``, e.g. ``theta:0.2``
-``pirem.unmodeled``    text (optional): names of tendons the approximate
-                       model leaves out (used by tests and diagnostics)
+``pirem.unmodeled``    text: the elements the approximate model leaves out
+                       (tendons, geoms' contacts, equalities, JOINT.ATTR joint
+                       forces; see pirem.derived). Required with ``mjcf``;
+                       optional with an analytic model (tests make them inert)
+``pirem.pia_bounds``   text (optional): ``coord:bound ...``, e.g. ``p:0.3``:
+                       while pi^a is searched on the approximate model, its
+                       trajectory is penalised where |x_coord| > bound (the
+                       region where the approximate model is trusted; a
+                       tether the model leaves out, for instance)
 =====================  ======================================================
 
 u_max is the actuator's ``ctrlrange``; the simulation timestep is the MJCF's
@@ -28,7 +37,7 @@ from typing import Callable, NamedTuple
 import mujoco
 import numpy as np
 
-from pirem import approx
+from pirem import approx, derived as derived_models
 from pirem.errors import UserError
 
 REQUIRED_NUMERIC = ("start", "goal", "ctrl_dt", "horizon_s", "cost_width", "noise_std")
@@ -44,6 +53,7 @@ class Task(NamedTuple):
     noise_std: np.ndarray
     success_tol: dict
     u_max: float
+    pia_bounds: dict = {}      # coord -> |x| bound while searching pi^a (pirem.pia_bounds)
 
 
 @dataclass(frozen=True)
@@ -58,6 +68,9 @@ class Plant:
     pos_adr: np.ndarray = field(repr=False)   # ... and their qpos addresses
     vel_idx: np.ndarray = field(repr=False)   # state coordinates that are joint velocities
     vel_adr: np.ndarray = field(repr=False)   # ... and their qvel addresses
+    angle_idx: tuple = ()                      # state coordinates that are hinge angles (compared mod 2 pi)
+    derived: mujoco.MjModel | None = field(default=None, repr=False)  # route (b): the approximate model
+    derived_marks: str = ""                    # ... and what it leaves out (pirem.unmodeled, resolved)
 
     def state(self, data: mujoco.MjData) -> np.ndarray:
         """The approximate model's state x read from MuJoCo's qpos / qvel."""
@@ -101,18 +114,27 @@ def _custom(mj, path):
     return out
 
 
-def _parse_success(text, state_names, path):
-    tol = {}
+def _parse_coord_values(text, state_names, path, field, example):
+    """``coord:value ...`` (a text field of the task block) -> {coord: value}."""
+    out = {}
     for item in text.split():
         coord, _, value = item.partition(":")
         if coord not in state_names:
-            raise UserError(f"{path}: custom text 'pirem.success' names '{coord}', "
+            raise UserError(f"{path}: custom text '{field}' names '{coord}', "
                             f"which is not a state ({', '.join(state_names)})")
         try:
-            tol[coord] = float(value)
+            out[coord] = float(value)
         except ValueError:
-            raise UserError(f"{path}: custom text 'pirem.success' item '{item}' is not "
-                            f"coord:tolerance, e.g. theta:0.2") from None
+            raise UserError(f"{path}: custom text '{field}' item '{item}' is not "
+                            f"coord:value, e.g. {example}") from None
+        if not np.isfinite(out[coord]) or out[coord] <= 0:
+            raise UserError(f"{path}: custom text '{field}' item '{item}': the value must be a "
+                            f"positive number, e.g. {example}")
+    return out
+
+
+def _parse_success(text, state_names, path):
+    tol = _parse_coord_values(text, state_names, path, "pirem.success", "theta:0.2")
     if not tol:
         raise UserError(f"{path}: custom text 'pirem.success' is empty; add e.g. data=\"theta:0.2\"")
     return tol
@@ -132,11 +154,17 @@ def load(path: str) -> Plant:
         raise UserError(f"{path}: no task: add <custom><text name=\"pirem.approx\" data=\"pendulum\"/> "
                         f"and the other pirem.* fields (see pirem/plant.py)")
     name = custom["pirem.approx"].strip()
-    try:
-        model = approx.get(name)
-    except KeyError:
-        raise UserError(f"{path}: custom text 'pirem.approx' names unknown approximate model "
-                        f"'{name}'; known: {', '.join(approx.names())}") from None
+    derived_mj, marks = None, []
+    if name == derived_models.NAME:
+        model = derived_models.state_model(mj, path)
+        derived_mj, marks = derived_models.derive(mj, custom.get("pirem.unmodeled", ""), path)
+    else:
+        try:
+            model = approx.get(name)
+        except KeyError:
+            raise UserError(f"{path}: custom text 'pirem.approx' names unknown approximate model "
+                            f"'{name}'; known: {', '.join(approx.names())}, or "
+                            f"'{derived_models.NAME}' (derived from this file)") from None
     d = len(model.state_names)
     vals = {}
     for key in REQUIRED_NUMERIC:
@@ -159,6 +187,8 @@ def load(path: str) -> Plant:
     if np.any(vals["noise_std"] < 0):
         raise UserError(f"{path}: task field 'pirem.noise_std' must be >= 0")
     success = _parse_success(custom.get("pirem.success", ""), model.state_names, path)
+    pia_bounds = _parse_coord_values(custom.get("pirem.pia_bounds", ""), model.state_names, path,
+                                     "pirem.pia_bounds", "p:0.3")
 
     if mj.nu != 1:
         raise UserError(f"{path}: PI-REM here drives one actuator; the model has {mj.nu}")
@@ -178,7 +208,7 @@ def load(path: str) -> Plant:
     if abs(steps - round(steps)) > 1e-6:
         raise UserError(f"{path}: pirem.horizon_s {horizon_s} is not a multiple of pirem.ctrl_dt {ctrl_dt}")
 
-    pos_idx, pos_adr, vel_idx, vel_adr = [], [], [], []
+    pos_idx, pos_adr, vel_idx, vel_adr, angle_idx = [], [], [], [], []
     for i, (j, kind) in enumerate(model.coords):
         jid = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_JOINT, j)
         if jid < 0:
@@ -188,6 +218,8 @@ def load(path: str) -> Plant:
         if kind == "pos":
             pos_idx.append(i)
             pos_adr.append(mj.jnt_qposadr[jid])
+            if int(mj.jnt_type[jid]) == int(mujoco.mjtJoint.mjJNT_HINGE):
+                angle_idx.append(i)
         else:
             vel_idx.append(i)
             vel_adr.append(mj.jnt_dofadr[jid])
@@ -198,24 +230,17 @@ def load(path: str) -> Plant:
 
     task = Task(name, vals["start"], vals["goal"], ctrl_dt, horizon_s,
                 vals["cost_width"].reshape(()) if vals["cost_width"].size == 1 else vals["cost_width"],
-                vals["noise_std"], success, float(hi))
+                vals["noise_std"], success, float(hi), pia_bounds)
     return Plant(path, os.path.splitext(os.path.basename(path))[0], mj, task, model, params,
                  np.array(pos_idx, int), np.array(pos_adr, int), np.array(vel_idx, int),
-                 np.array(vel_adr, int))
+                 np.array(vel_adr, int), tuple(angle_idx), derived_mj, " ".join(map(str, marks)))
 
 
 def without_unmodeled(plant: Plant) -> mujoco.MjModel:
-    """A copy of the plant's MjModel with the tendons named in pirem.unmodeled
-    made inert (zero stiffness and damping): what the approximate model assumes."""
-    mj = plant.model.__copy__()
-    names = _custom(plant.model, plant.path).get("pirem.unmodeled", "").split()
-    for n in names:
-        tid = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_TENDON, n)
-        if tid < 0:
-            raise UserError(f"{plant.path}: pirem.unmodeled names '{n}', which is not a tendon")
-        mj.tendon_stiffness[tid] = 0.0
-        mj.tendon_damping[tid] = 0.0
-    return mj
+    """A copy of the plant's MjModel with the elements named in pirem.unmodeled made
+    inert (pirem.derived.without): what the approximate model assumes."""
+    text = _custom(plant.model, plant.path).get("pirem.unmodeled", "")
+    return derived_models.without(plant.model, derived_models.parse_marks(plant.model, text, plant.path))
 
 
 class Trajectory(NamedTuple):
@@ -287,7 +312,7 @@ def succeeded(plant: Plant, traj: Trajectory) -> bool:
     for coord, tol in plant.task.success_tol.items():
         i = plant.state_names.index(coord)
         err = traj.x_true[last, i] - plant.task.goal[i]
-        if coord.startswith("theta"):
+        if i in plant.angle_idx:
             err = (err + np.pi) % (2 * np.pi) - np.pi
         if np.any(np.abs(err) > tol):
             return False

@@ -109,7 +109,9 @@ def approx_problem(plant: plants.Plant, cfg: Config):
     """The discretised approximate model and the task as arrays."""
     task = plant.task
     n_sub = max(1, int(np.ceil(task.ctrl_dt / cfg.approx_max_substep_s - 1e-9)))
-    sim = learn.ApproxSim(plant.approx, plant.approx_params, task.ctrl_dt, n_sub)
+    # a derived ('mjcf') model is simulated by MuJoCo (pirem.derived), not integrated here
+    sim = None if plant.derived is not None else learn.ApproxSim(plant.approx, plant.approx_params,
+                                                                   task.ctrl_dt, n_sub)
     jtask = learn.Task(jnp.asarray(task.start), jnp.asarray(task.goal),
                        jnp.asarray(task.cost_width), jnp.asarray(task.u_max))
     return sim, jtask
@@ -129,6 +131,9 @@ def initial_policy(plant: plants.Plant, cfg: Config, sim, jtask, key):
     trajectory on the approximate model), a fresh batch is tried, up to
     ``cfg.pia_attempts`` batches; the best policy seen is returned either way."""
     spread = policy_spread(plant, jtask)
+    if plant.task.pia_bounds:     # pirem.pia_bounds: the search only, not the task's own cost
+        bound = [plant.task.pia_bounds.get(s, np.inf) for s in plant.state_names]
+        jtask = jtask._replace(bound=jnp.asarray(bound, dtype=jnp.float64))
     best, best_value = None, np.inf
     for attempt in range(cfg.pia_attempts):
         k = key if attempt == 0 else jax.random.fold_in(key, attempt)
@@ -145,6 +150,47 @@ def initial_policy(plant: plants.Plant, cfg: Config, sim, jtask, key):
             print(f"pi^a batch {attempt + 1} does not solve the approximate task; trying "
                   f"{cfg.pia_restarts} more restarts", flush=True)
     return best
+
+
+def simulated_plant(plant: plants.Plant) -> plants.Plant:
+    """Route (b): the derived approximate model as a plant of its own (same task), so that
+    any method can be run on it in simulation."""
+    return dataclasses.replace(plant, model=plant.derived, derived=None, name=f"{plant.name}-derived")
+
+
+def derived_initial_policy(plant: plants.Plant, cfg: Config, run_path: str):
+    """Algorithm 1, line 1 for a derived ('mjcf') approximate model: PILCO on the simulated
+    model (the seed's own route), at most ``cfg.pia_sim_rollouts`` simulated rollouts, in
+    ``RUN_DIR/pia_search`` (a run directory of its own: metrics, rollouts, policies). A
+    search a kill interrupted is resumed; one that finished is reused. Returns its final
+    policy, which solves the derived task unless the search ran out of rollouts (then said)."""
+    out = os.path.join(run_path, "pia_search")
+    inner = dataclasses.replace(cfg, max_rollouts=cfg.pia_sim_rollouts, eval_rollouts=0)
+    summary_file = os.path.join(out, "summary.json")
+    if os.path.isfile(summary_file):
+        with open(summary_file) as f:
+            s = json.load(f)
+    else:
+        print(f"pi^a: PILCO on the derived model (the plant without {plant.derived_marks}), "
+              f"at most {inner.max_rollouts} simulated rollouts, in {out}", flush=True)
+        resume = out if os.path.isfile(os.path.join(out, "config.json")) else None
+        s = run(simulated_plant(plant), inner, None if resume else out, plots=False, method="pilco",
+                resume=resume, label="  pi^a search: simulated rollout")
+    if not s["solved"]:
+        print(f"pi^a: PILCO did not solve the derived model in {s['rollouts']} simulated rollouts; "
+              f"using its last policy", flush=True)
+    return runs.load_policy_file(os.path.join(out, "policies", "final.npz"))
+
+
+def derived_nominal(plant: plants.Plant, params) -> Nominal:
+    """Algorithm 1, line 2 for a derived model: pi^a simulated by MuJoCo on the derived model
+    from the start state, without measurement noise: (x^a_t, u^a_t)."""
+    traj = plants.rollout(plant, policy_fn(params, plant.task.u_max), np.random.default_rng(0),
+                          noise=False, model=plant.derived)
+    if traj.status != "ok":
+        raise UserError(f"{plant.path}: pi^a's run on the derived model {traj.status}; check the "
+                        f"MJCF's timestep and what pirem.unmodeled leaves out")
+    return Nominal(jnp.asarray(traj.x_true), jnp.asarray(traj.u))
 
 
 def solves_approximate_task(plant: plants.Plant, nominal: Nominal) -> bool:
@@ -181,7 +227,7 @@ def parse_args(argv):
 
 
 def run(plant: plants.Plant, cfg: Config, out: str | None, plots: bool = True,
-        method: str = "pirem", resume: str | None = None) -> dict:
+        method: str = "pirem", resume: str | None = None, label: str = "rollout") -> dict:
     """Algorithm 1 for ``method`` 'pirem'; the baselines 'pilco' (a GP of the full
     dynamics, first rollout with random controls) and 'pilco+pia' (the same, first
     rollout with pi^a) run through the same loop, optimizer, policy, cost, GP and
@@ -221,11 +267,17 @@ def run(plant: plants.Plant, cfg: Config, out: str | None, plots: bool = True,
             # pi^a is the policy of the first rollout, on disk; its nominal is recomputed (deterministic).
             params = runs.load_policy(resume, 1)
             simulation_time = done[0]["simulation_time_s"]
+        elif plant.derived is not None:
+            # Line 1, route (b): PILCO on the derived MuJoCo model, as the paper found pi^a.
+            params = derived_initial_policy(plant, cfg, rundir.path)
         else:
             # Line 1: pi^a on the approximate model ("simulation time").
             params = initial_policy(plant, cfg, sim, jtask, jax.random.PRNGKey(cfg.seed))
         # Line 2: the nominal trajectory fixes the targets Delta x_g,t = x_g - x^a_t.
-        nominal = jax.block_until_ready(learn.nominal_trajectory(sim, params, jtask, plant.horizon))
+        if plant.derived is not None:
+            nominal = derived_nominal(plant, params)
+        else:
+            nominal = jax.block_until_ready(learn.nominal_trajectory(sim, params, jtask, plant.horizon))
         if not done:
             simulation_time = time.perf_counter() - t
             print(f"pi^a found on the approximate model '{plant.approx.name}' in {simulation_time:.1f} s")
@@ -324,7 +376,7 @@ def run(plant: plants.Plant, cfg: Config, out: str | None, plots: bool = True,
             src = "random controls" if method == "pilco" else "pi^a"
         else:
             src = f"GP fit {learn_times['gp_fit_s']:.1f} s, policy opt {learn_times['policy_opt_s']:.1f} s"
-        print(f"rollout {n}: real cost {cost:6.2f}  success {'yes' if success else 'no '}  "
+        print(f"{label} {n}: {'real ' if label == 'rollout' else ''}cost {cost:6.2f}  success {'yes' if success else 'no '}  "
               f"[{src}]" + ("" if traj.status == "ok" else f"  ({traj.status})"), flush=True)
         if traj.status != "ok":
             raise UserError(f"{plant.path}: the real plant's {traj.status} in rollout {n} "
@@ -413,6 +465,9 @@ def main(argv=None):
                         "or --resume RUN_DIR")
     check_method(args.method)
     plant = plants.load(args.plant)
+    if args.approx_effects and plant.derived is not None:
+        raise UserError(f"--approx-effects: {args.plant} derives its approximate model from the file "
+                        f"(pirem.approx 'mjcf'); add the effects to the MJCF instead")
     if args.approx_effects:
         plant = with_approx_effects(plant, args.approx_effects)
     overrides = list(args.set) + [f"seed={args.seed}"]

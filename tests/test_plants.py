@@ -166,3 +166,25 @@ def test_the_goal_can_be_held_under_u_max(path):
     assert abs(need[act_dof]) <= p.task.u_max * abs(gear) + 1e-9, need
     others = np.delete(need, act_dof)
     assert np.all(np.abs(others) < 1e-6), others
+
+
+def test_pia_bounds_parse_and_penalise_only_outside(tmp_path):
+    """pirem.pia_bounds: coord:bound items on the state names; the pi^a search's penalty is
+    BOUND_WEIGHT * (excess / bound)^2 per step outside |x| <= bound and exactly 0 inside."""
+    from pirem import learn
+    from pirem.errors import UserError
+
+    src = open("models/cartpole_spring_50.xml", encoding="utf-8").read()
+    good = src.replace('<text name="pirem.success"', '<text name="pirem.pia_bounds" data="p:0.3"/>\n    <text name="pirem.success"')
+    (tmp_path / "b.xml").write_text(good)
+    assert plants.load(str(tmp_path / "b.xml")).task.pia_bounds == {"p": 0.3}
+    for bad, msg in [("q:0.3", "names 'q', which is not a state"), ("p:-1", "must be a positive number"),
+                     ("p:x", "is not coord:value")]:
+        (tmp_path / "c.xml").write_text(good.replace('data="p:0.3"', f'data="{bad}"'))
+        with pytest.raises(UserError, match=msg):
+            plants.load(str(tmp_path / "c.xml"))
+    bound = jnp.array([0.3, jnp.inf])
+    xs = jnp.array([[0.2, 100.0], [-0.45, -5.0], [0.6, 0.0]])
+    want = learn.BOUND_WEIGHT * ((0.15 / 0.3) ** 2 + (0.3 / 0.3) ** 2)
+    np.testing.assert_allclose(learn.bound_penalty(xs, bound), want, rtol=1e-12)
+    assert float(learn.bound_penalty(xs[:1], bound)) == 0.0

@@ -35,6 +35,7 @@ REGISTERED = {
     "pirem/CartpoleSpring-v0": "models/cartpole_spring.xml",
     "pirem/CartpoleSpring50-v0": "models/cartpole_spring_50.xml",
     "pirem/CartpoleSpring120-v0": "models/cartpole_spring_120.xml",
+    "pirem/ArmFriction-v0": "models/arm_friction.xml",
 }
 
 

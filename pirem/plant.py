@@ -190,6 +190,9 @@ def load(path: str) -> Plant:
     pia_bounds = _parse_coord_values(custom.get("pirem.pia_bounds", ""), model.state_names, path,
                                      "pirem.pia_bounds", "p:0.3")
 
+    if mj.ncam < 1:
+        raise UserError(f"{path}: the model has no camera (videos and pirem.envs render through one); "
+                        f"add e.g. <camera name=\"side\" pos=\"0 -4 1\" xyaxes=\"1 0 0 0 0 1\"/> to <worldbody>")
     if mj.nu != 1:
         raise UserError(f"{path}: PI-REM here drives one actuator; the model has {mj.nu}")
     if not mj.actuator_ctrllimited[0]:

@@ -70,6 +70,8 @@ def _with_task(approx="pendulum", extra_tendon="", extra_custom=""):
     ("malformed.xml", "<mujoco><worldbody><body></mujoco>", "not a valid MJCF"),
     ("notask.xml", NO_TASK, "no task"),
     ("unknown.xml", _with_task(approx="quadrotor"), "unknown approximate model 'quadrotor'"),
+    ("nocamera.xml", _with_task().replace('<camera name="side" pos="0 -4 1" xyaxes="1 0 0 0 0 1"/>', ""),
+     "has no camera"),
 ])
 def test_bad_input_is_one_line_and_exit_2(tmp_path, name, content, expect):
     path = tmp_path / name

@@ -28,7 +28,8 @@ class Config:
     # residual GP (line 6)
     gp_steps: int = 100             # L-BFGS steps of evidence maximisation
     gp_min_capacity: int = 64       # dataset capacity, doubled as data grows
-    gp_max_points: int = 128        # beyond this, the GP is fit to evenly spaced points of all data
+    gp_max_points: int = 128        # the largest full GP; beyond it, the sparse GP's inducing points
+    gp_sparse: bool = True          # past gp_max_points: FITC over all data (False: a full GP on a subset)
     # policy improvement (lines 7-10)
     policy_iters: int = 300         # Adam steps per rollout
     policy_lr: float = 0.01

@@ -154,6 +154,49 @@ def posterior(data: GPData, params: GPParams) -> GPPosterior:
     return GPPosterior(data.X, beta, iK, jnp.exp(params.log_lengthscale), jnp.exp(2 * params.log_signal_std))
 
 
+@jax.jit
+def sparse_posterior(data: GPData, Z: GPData, params: GPParams) -> GPPosterior:
+    r"""FITC (Snelson & Ghahramani 2006; Quinonero-Candela & Rasmussen 2005): every point of
+    ``data`` seen through the inducing inputs ``Z.X`` (mask ``Z.mask``), as a posterior that
+    the moment matching uses unchanged, as PILCO's sparse GP does:
+
+    .. math:: \Lambda = \mathrm{diag}(K_{nn} - Q_{nn}) + \sigma_n^2 I,\quad
+              Q_{nn} = K_{nm} K_{mm}^{-1} K_{mn},\quad
+              A = K_{mm} + K_{mn} \Lambda^{-1} K_{nm},
+
+    mean :math:`k_{*m}\beta` with :math:`\beta = A^{-1} K_{mn} \Lambda^{-1} y`, latent variance
+    :math:`k_{**} - k_{*m}(K_{mm}^{-1} - A^{-1}) k_{m*}`. So X := Z, beta := beta and
+    iK := K_mm^-1 - A^-1 in :class:`GPPosterior`: eqs. (11)-(12) cost O(m^2) per step whatever
+    the number n of data points, and building the posterior O(n m^2). With Z = X it is the
+    full GP (up to jitter)."""
+    zm = Z.mask
+
+    def one(y, log_ls, log_sf, log_sn):
+        ls, sf2, sn2 = jnp.exp(log_ls), jnp.exp(2 * log_sf), jnp.exp(2 * log_sn)
+        Kmm = gram(Z.X, Z.X, ls, sf2) * (zm[:, None] * zm[None, :]) + jnp.diag(1.0 - zm)
+        Lm = safe_cholesky(Kmm)
+        Kmn = gram(Z.X, data.X, ls, sf2) * zm[:, None]                      # (m, n)
+        V = jax.scipy.linalg.solve_triangular(Lm, Kmn, lower=True)          # Lm^-1 K_mn
+        lam = jnp.maximum(sf2 - jnp.sum(V**2, axis=0), 0.0) + sn2           # FITC diagonal
+        w = data.mask / lam                                                  # padding: weight 0
+        # A = Lm B Lm^T with B = I + V Lambda^-1 V^T >= I (well conditioned), so that
+        # A^-1 = Lm^-T B^-1 Lm^-1 and K_mm^-1 - A^-1 = Lm^-T (I - B^-1) Lm^-1.
+        eye = jnp.eye(Kmm.shape[0])
+        B = eye + (V * w[None, :]) @ V.T
+        Lb = jnp.linalg.cholesky(0.5 * (B + B.T))
+        solve_m = lambda M: jax.scipy.linalg.solve_triangular(Lm, M, lower=True, trans="T")  # noqa: E731
+        beta = solve_m(jax.scipy.linalg.cho_solve((Lb, True), V @ (w * y)))
+        Linv = jax.scipy.linalg.solve_triangular(Lm, eye, lower=True)       # Lm^-1
+        C = eye - jax.scipy.linalg.cho_solve((Lb, True), eye)               # I - B^-1
+        iK = Linv.T @ C @ Linv
+        iK = 0.5 * (iK + iK.T) * (zm[:, None] * zm[None, :])
+        return beta * zm, iK
+
+    beta, iK = jax.lax.map(lambda a: one(*a), (  # lax.map: see fit()
+        data.Y.T, params.log_lengthscale, params.log_signal_std, params.log_noise_std))
+    return GPPosterior(Z.X, beta, iK, jnp.exp(params.log_lengthscale), jnp.exp(2 * params.log_signal_std))
+
+
 def predict(post: GPPosterior, x):
     """Predictive mean and latent variance at a deterministic input. x: (D,) -> (E,), (E,)."""
 

@@ -54,10 +54,10 @@ def dynamics_data(traj: plants.Trajectory):
 def gp_subset(X, Y, max_points: int):
     """All the data, or ``max_points`` of it evenly spaced over every rollout so far.
 
-    The moment-matched prediction costs O(E^2 n^2 D) per step and its gradient
-    stores n x n matrices per step and output pair, so past a few hundred points
-    it dominates a run (3 s per J+grad at n = 160, H = 80 on this machine). The
-    same cap applies to every method; a sparse GP (issue 6) is the better fix."""
+    The moment-matched prediction costs O(E^2 n^2 D) per step (exp-bound: ~5 ns per
+    element of each n x n matrix on this CPU), so past ~128 points it dominates a run.
+    These points are the sparse GP's inducing inputs (``gp_sparse``, the default) or,
+    without it, the only data the GP sees. The same rule applies to every method."""
     n = len(X)
     if n <= max_points:
         return X, Y
@@ -302,7 +302,12 @@ def run(plant: plants.Plant, cfg: Config, out: str | None, plots: bool = True,
         t = time.perf_counter()
         X_fit, Y_fit = gp_subset(state["X"], state["Y"], cfg.gp_max_points)
         data = gp.make_data(X_fit, Y_fit, gp.capacity_for(len(X_fit), cfg.gp_min_capacity))
-        post, _, _ = learn.fit_model(data, cfg.gp_steps)
+        post, hyper, _ = learn.fit_model(data, cfg.gp_steps)
+        if cfg.gp_sparse and len(state["X"]) > len(X_fit):
+            # Past gp_max_points: FITC over all the data, the subset as inducing inputs and its
+            # hyperparameters; the prediction keeps the subset's size (no recompilation).
+            every = gp.make_data(state["X"], state["Y"], gp.capacity_for(len(state["X"]), cfg.gp_min_capacity))
+            post = gp.sparse_posterior(every, data, hyper)
         jax.block_until_ready(post)
         times = {"gp_fit_s": time.perf_counter() - t}
         # Lines 7-10: policy improvement on the learned model.
@@ -358,6 +363,8 @@ def run(plant: plants.Plant, cfg: Config, out: str | None, plots: bool = True,
                "rms_prediction_error": None if x_pred is None else _rms(traj.x_true, x_pred[: len(traj.x_true)]),
                "n_data": 0 if X_all is None else int(X_all.shape[0]),
                "n_gp_points": 0 if X_all is None else min(int(X_all.shape[0]), cfg.gp_max_points),
+               "gp": None if X_all is None else ("fitc" if cfg.gp_sparse and X_all.shape[0] > cfg.gp_max_points
+                                                 else "full"),
                **learn_times}
         empty = np.zeros((0,))
         meta = {"row": row, "rng_state": rng.bit_generator.state, "simulation_time_s": simulation_time}

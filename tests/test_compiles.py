@@ -37,3 +37,36 @@ def test_three_rollouts_of_data_compile_each_phase_once():
     assert _sizes() == after_first, (after_first, _sizes())
     one_rollout(84)                 # capacity doubles to 128: one more compilation of each
     assert _sizes() == tuple(s + 1 for s in after_first), (after_first, _sizes())
+
+
+def test_past_the_cap_the_sparse_gp_keeps_the_policy_search_compiled():
+    """Beyond gp_max_points (here 64) train.py fits the subset and builds a FITC posterior over
+    all the data with the subset as inducing inputs: the policy-optimisation chunk sees the
+    subset's size, so it does not compile again however the data grows (only the FITC
+    posterior compiles, once per doubling of the data's capacity)."""
+    rng = np.random.default_rng(1)
+    d, H = 2, 20
+    D = 2 * (d + 1)
+    X = rng.normal(size=(300, D))
+    Y = np.sin(X[:, :d])
+    nominal = Nominal(jnp.zeros((H + 1, d)), jnp.zeros(H))
+    task = learn.Task(jnp.zeros(d), jnp.array([np.pi, 0.0]), jnp.asarray(0.5), jnp.asarray(5.0))
+    params = policy.init_params(jax.random.PRNGKey(0), jnp.zeros(d), jnp.ones(d), 10)
+    start = Gaussian(jnp.zeros(d), 1e-4 * jnp.eye(d))
+    from pirem.train import gp_subset
+
+    def one_rollout(n):
+        Xs, Ys = gp_subset(X[:n], Y[:n], 64)
+        sub = gp.make_data(Xs, Ys, 64)
+        _, hyper, _ = learn.fit_model(sub, 5)
+        post = gp.sparse_posterior(gp.make_data(X[:n], Y[:n], gp.capacity_for(n, 64)), sub, hyper)
+        assert post.X.shape == (64, D)
+        learn.improve_policy(params, post, nominal, start, task, iters=2, lr=0.01, chunk=2, progress=False)
+
+    one_rollout(84)
+    chunk0, sparse0 = learn._pirem_chunk._cache_size(), gp.sparse_posterior._cache_size()
+    one_rollout(126)                 # same data capacity (128)
+    assert (learn._pirem_chunk._cache_size(), gp.sparse_posterior._cache_size()) == (chunk0, sparse0)
+    one_rollout(300)                 # capacity 512: the posterior compiles once more, the chunk never
+    assert learn._pirem_chunk._cache_size() == chunk0
+    assert gp.sparse_posterior._cache_size() == sparse0 + 1

@@ -180,7 +180,7 @@ def test_a_new_plant_trains_by_route_b_through_the_cli(tmp_path):
     out = tmp_path / "run"
     r = subprocess.run([sys.executable, "-m", "pirem.train", str(path), "--max-rollouts", "2", "--out", str(out),
                         "--set", "pia_sim_rollouts=2", "--set", "policy_iters=20", "--set", "gp_steps=10",
-                        "--set", "eval_rollouts=1", "--quiet", "--no-plots"],
+                        "--set", "eval_rollouts=1", "--set", "gp_max_points=8", "--quiet", "--no-plots"],
                        capture_output=True, text=True, cwd=ROOT, timeout=400)
     assert r.returncode == 0, r.stderr[-2000:]
     s = json.loads((out / "summary.json").read_text())
@@ -192,3 +192,7 @@ def test_a_new_plant_trains_by_route_b_through_the_cli(tmp_path):
     r1 = np.load(out / "rollouts" / "rollout_01.npz")
     np.testing.assert_allclose(r1["xa"], train.derived_nominal(p, pia).xa, atol=1e-9)
     assert list(r1["state_names"]) == ["joint0", "joint0_dot"]
+    # 15 points per rollout > gp_max_points = 8: the learning before rollout 2 used the sparse GP
+    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    assert len(rows) == 2 and not rows[0]["success"]      # pi^a fails the real plant (seed 0)
+    assert rows[1]["gp"] == "fitc" and rows[1]["n_gp_points"] == 8

@@ -187,3 +187,45 @@ def test_weighted_exp_sum_vjp_matches_autodiff_and_finite_differences():
         return jnp.sum(cov) + jnp.sum(io)
 
     _fd_check(f_S, jnp.asarray(0.01))
+
+
+def _fitc(key, m_inducing):
+    """A FITC posterior on random_gp's data with the first ``m_inducing`` points as inducing
+    inputs (padded to 16 rows, so the inducing mask is exercised), and the full GP."""
+    data, full = random_gp(key)
+    n_real = int(jnp.sum(data.mask))
+    Z = gp.make_data(data.X[:m_inducing], data.Y[:m_inducing], 16 if m_inducing <= 16 else 32)
+    params = gp.GPParams(jnp.log(full.lengthscale), 0.5 * jnp.log(full.signal_var),
+                         jnp.log(jnp.array([0.05, 0.1])))
+    assert n_real == 25
+    return data, full, gp.sparse_posterior(data, Z, params), params
+
+
+def test_sparse_gp_moments_match_monte_carlo_of_the_fitc_predictive():
+    """The moment matching on a FITC posterior (12 inducing inputs, 25 points) is exact for
+    the FITC predictive distribution: Monte Carlo of its mean and latent variance (gp.predict on
+    the same posterior) under x ~ N(m, S), within 4 standard errors."""
+    _, _, sparse, _ = _fitc(jax.random.PRNGKey(3), 12)
+    m, S = random_gaussian(jax.random.PRNGKey(103), 3)
+    mean, cov, io = gp_moments(sparse, m, S)
+    xs = jax.random.multivariate_normal(jax.random.PRNGKey(7), m, S, (N_MC,))
+    mu, var = jax.vmap(lambda x: gp.predict(sparse, x))(xs)
+    assert float(jnp.min(var)) > -1e-9
+    eps = jax.random.normal(jax.random.PRNGKey(8), mu.shape)
+    fs = np.asarray(mu + jnp.sqrt(jnp.maximum(var, 0.0)) * eps)
+    fm, fcov, fio, se_m, se_c, se_io = mc_moments(fs, np.asarray(xs))
+    within(mean, fm, se_m)
+    within(cov, fcov, se_c)
+    within(io, fio, se_io)
+
+
+def test_sparse_gp_is_the_full_gp_when_every_point_is_inducing():
+    """Z = X: FITC is the full GP (Lambda = s_n^2 I), moments equal to 1e-6. (With fewer
+    inducing points it is an approximation: on this data, sin(x . [1, 2, 3]), 6 / 12 / 18 of 25
+    points give moment errors of 0.57 / 0.25 / 0.39; train.py uses 128.)"""
+    data, full, sparse, params = _fitc(jax.random.PRNGKey(4), 25)
+    m, S = random_gaussian(jax.random.PRNGKey(104), 3)
+    a = gp_moments(full, m, S)
+    b = gp_moments(gp.sparse_posterior(data, data, params), m, S)
+    for x, y in zip(a, b):
+        np.testing.assert_allclose(x, y, atol=1e-6)

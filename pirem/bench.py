@@ -4,12 +4,18 @@ Times, as medians over repeats after compilation (compile time reported apart):
 
 (a) PILCO's expected return and its gradient at the GPflow peer's sizes (issue 6:
     n = 160 and 320 GP points, E = 3 outputs, D = 4 inputs, H = 40 steps, 30 RBF
-    basis functions; random data), next to the peer's measured 0.80 s and 2.8 s;
+    basis functions; random data), next to the peer's measured 0.80 s and 2.8 s, with
+    the full GP and with the sparse GP (FITC, 128 inducing inputs) that train.py uses
+    past ``gp_max_points`` = 128;
 (b) the same for PI-REM's residual model at each shipped plant's sizes (n = the
     128-point cap, the plant's horizon and dimensions);
 (c) one GP hyperparameter fit (100 L-BFGS steps) at n = 128 and 256;
-and the machine's dense matmul rate (float64), for scale. Prints a table and writes
-``runs/bench/bench.json``. ``--quick``: fewer repeats and n = 160 only.
+(d) one full policy optimisation: 50 and 300 Adam steps at the peer's sizes (n = 160);
+(e) a scaling sweep over n (40 ... 1000; full GP, and FITC past 128) and H (10 ... 160);
+and the machine's dense matmul rate (float64), for scale, next to the rate the moment
+matching achieves (counting the issue's ~4 E^2 n^2 D H flops per J + gradient). Prints a
+table and writes ``runs/bench/bench.json`` and ``runs/bench/scaling.png``. ``--quick``:
+fewer repeats, n = 160 only, no sweep.
 """
 from __future__ import annotations
 
@@ -24,7 +30,7 @@ import jax
 import jax.numpy as jnp
 
 import pirem  # noqa: F401  (float64)
-from pirem import gp, plant as plants, policy
+from pirem import gp, learn, plant as plants, policy
 from pirem.predict import Nominal, expected_return, expected_return_state
 from pirem.types import Gaussian, GPPosterior
 
@@ -54,9 +60,33 @@ def _time(fn, repeats: int):
     return statistics.median(times), compile_s
 
 
-def bench_pilco(n: int, repeats: int, H: int = 40, d: int = 3, n_basis: int = 30):
+SPARSE_M = 128   # inducing inputs past the cap (train.py: gp_max_points)
+
+
+def sparse_random_posterior(key, n: int, D: int, E: int, m: int = SPARSE_M):
+    """FITC over n random points with m of them (evenly spaced) as inducing inputs, as
+    train.py builds it past gp_max_points. Returns the posterior and its build time (s)."""
+    k1, k2 = jax.random.split(key)
+    X = jax.random.normal(k1, (n, D))
+    Y = jnp.sin(X[:, :E]) + 0.01 * jax.random.normal(k2, (n, E))
+    data = gp.make_data(X, Y, n)
+    idx = jnp.round(jnp.linspace(0, n - 1, m)).astype(int)
+    Z = gp.make_data(X[idx], Y[idx], m)
+    params = gp.init_params(Z)
+    jax.block_until_ready(gp.sparse_posterior(data, Z, params))
+    t = time.perf_counter()
+    post = jax.block_until_ready(gp.sparse_posterior(data, Z, params))
+    return post, time.perf_counter() - t
+
+
+def peer_flops(n: int, H: int = 40, E: int = 3, D: int = 4) -> float:
+    """The issue's count for one J + gradient: ~4 E^2 n^2 D per step (150 MFLOP at n = 160)."""
+    return 4.0 * E**2 * n**2 * D * H
+
+
+def bench_pilco(n: int, repeats: int, H: int = 40, d: int = 3, n_basis: int = 30, sparse: bool = False):
     key = jax.random.PRNGKey(n)
-    post = random_posterior(key, n, d + 1, d)
+    post = sparse_random_posterior(key, n, d + 1, d)[0] if sparse else random_posterior(key, n, d + 1, d)
     x0 = Gaussian(jnp.zeros(d), 0.01 * jnp.eye(d))
     params = policy.init_params(jax.random.fold_in(key, 1), jnp.zeros(d), jnp.ones(d), n_basis)
     goal, width, u_max = jnp.ones(d), jnp.asarray(0.5), jnp.asarray(2.0)
@@ -78,6 +108,65 @@ def bench_pirem(path: str, n: int, repeats: int):
     goal, width, u_max = jnp.asarray(p.task.goal), jnp.asarray(p.task.cost_width), jnp.asarray(p.task.u_max)
     f = jax.jit(jax.value_and_grad(lambda q: expected_return(q, post, nominal, dx0, goal, width, u_max)))
     return _time(lambda: f(params), repeats), (n, D, d, H)
+
+
+def bench_policy_opt(n: int, iters: int, repeats: int, H: int = 40, d: int = 3, n_basis: int = 30):
+    """One whole policy optimisation as train.py runs it (Adam in compiled chunks of 50 steps,
+    best-keeping) at the peer's sizes."""
+    key = jax.random.PRNGKey(n)
+    post = random_posterior(key, n, d + 1, d)
+    x0 = Gaussian(jnp.zeros(d), 0.01 * jnp.eye(d))
+    params = policy.init_params(jax.random.fold_in(key, 1), jnp.zeros(d), jnp.ones(d), n_basis)
+    task = learn.Task(jnp.zeros(d), jnp.ones(d), jnp.asarray(0.5), jnp.asarray(2.0))
+    return _time(lambda: learn.improve_policy_pilco(params, post, x0, task, H, iters=iters, lr=0.01,
+                                                    progress=False)[0], repeats)
+
+
+def sweep(repeats: int):
+    """(e): J + gradient against n (full GP; FITC with 128 inducing inputs past 128) at H = 40,
+    and against H at n = 160."""
+    rows = []
+    for n in (40, 80, 160, 320, 640, 1000):
+        t, c = bench_pilco(n, repeats)
+        rows.append({"sweep": "n", "n": n, "H": 40, "gp": "full", "median_s": t, "compile_s": c})
+        print(f"  sweep n={n:5d} H=40  full GP : {1e3 * t:8.1f} ms", flush=True)
+        if n > SPARSE_M:
+            t, c = bench_pilco(n, repeats, sparse=True)
+            build = sparse_random_posterior(jax.random.PRNGKey(n), n, 4, 3)[1]
+            rows.append({"sweep": "n", "n": n, "H": 40, "gp": "fitc", "m": SPARSE_M, "median_s": t,
+                         "compile_s": c, "posterior_build_s": build})
+            print(f"  sweep n={n:5d} H=40  FITC m={SPARSE_M}: {1e3 * t:8.1f} ms (posterior build "
+                  f"{1e3 * build:.1f} ms, once per rollout)", flush=True)
+    for H in (10, 20, 40, 80, 160):
+        t, c = bench_pilco(160, repeats, H=H)
+        rows.append({"sweep": "H", "n": 160, "H": H, "gp": "full", "median_s": t, "compile_s": c})
+        print(f"  sweep n=  160 H={H:<3d} full GP : {1e3 * t:8.1f} ms", flush=True)
+    return rows
+
+
+def plot_sweep(rows, path):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
+    for gp_kind, style in (("full", "o-"), ("fitc", "s--")):
+        r = [x for x in rows if x["sweep"] == "n" and x["gp"] == gp_kind]
+        if r:
+            a.loglog([x["n"] for x in r], [1e3 * x["median_s"] for x in r], style,
+                     label="full GP" if gp_kind == "full" else f"FITC, {SPARSE_M} inducing")
+    ns = [40, 1000]
+    a.loglog(ns, [1e3 * PEER[160] * (n / 160) ** 2 for n in ns], ":", color="gray", label="GPflow peer, ∝ n² through its 2 points")
+    a.loglog([160, 320], [1e3 * PEER[160], 1e3 * PEER[320]], "x", color="gray", ms=9)
+    a.set_xlabel("GP points n"); a.set_ylabel("J + gradient [ms]"); a.set_title("H = 40, E = 3, D = 4")
+    a.legend(fontsize=8); a.grid(True, which="both", alpha=0.3)
+    r = [x for x in rows if x["sweep"] == "H"]
+    b.loglog([x["H"] for x in r], [1e3 * x["median_s"] for x in r], "o-", label="full GP, n = 160")
+    b.set_xlabel("horizon H [steps]"); b.set_ylabel("J + gradient [ms]"); b.set_title("n = 160")
+    b.legend(fontsize=8); b.grid(True, which="both", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def bench_gp_fit(n: int, repeats: int, D: int = 4, E: int = 3):
@@ -107,10 +196,19 @@ def main(argv=None):
     rows = []
     for n in ((160,) if args.quick else (160, 320)):
         t, c = bench_pilco(n, rep)
-        rows.append({"what": "PILCO J+grad (peer sizes)", "n": n, "E": 3, "D": 4, "H": 40, "median_s": t,
-                     "compile_s": c, "peer_s": PEER[n], "speedup_vs_peer": PEER[n] / t})
-        print(f"PILCO J+grad  n={n:4d} E=3 D=4 H=40: {1e3 * t:8.1f} ms  (compile {c:.1f} s; "
-              f"peer {PEER[n]:.2f} s -> {PEER[n] / t:.0f}x)")
+        gfl = peer_flops(n) / t / 1e9
+        rows.append({"what": "PILCO J+grad (peer sizes)", "n": n, "E": 3, "D": 4, "H": 40, "gp": "full",
+                     "median_s": t, "compile_s": c, "peer_s": PEER[n], "speedup_vs_peer": PEER[n] / t,
+                     "gflops_issue_count": gfl})
+        print(f"PILCO J+grad  n={n:4d} E=3 D=4 H=40 full GP: {1e3 * t:8.1f} ms  (compile {c:.1f} s; "
+              f"peer {PEER[n]:.2f} s -> {PEER[n] / t:.0f}x; {gfl:.1f} GFLOP/s by the issue's count)")
+        if n > SPARSE_M:
+            t, c = bench_pilco(n, rep, sparse=True)
+            rows.append({"what": "PILCO J+grad (peer sizes)", "n": n, "E": 3, "D": 4, "H": 40, "gp": "fitc",
+                         "m": SPARSE_M, "median_s": t, "compile_s": c, "peer_s": PEER[n],
+                         "speedup_vs_peer": PEER[n] / t})
+            print(f"PILCO J+grad  n={n:4d} E=3 D=4 H=40 FITC m={SPARSE_M}: {1e3 * t:6.1f} ms  "
+                  f"(peer {PEER[n]:.2f} s -> {PEER[n] / t:.0f}x)")
     plants_ = [] if args.quick else ["models/pendulum_wall.xml", "models/cartpole_spring.xml",
                                      "models/cartpole_spring_120.xml"]
     for path in plants_:
@@ -123,8 +221,19 @@ def main(argv=None):
         t, c = bench_gp_fit(n, max(1, rep // 2))
         rows.append({"what": "GP fit, 100 L-BFGS steps", "n": n, "E": 3, "D": 4, "median_s": t, "compile_s": c})
         print(f"GP fit        n={n:4d} E=3 D=4, 100 steps: {t:8.2f} s   (compile {c:.1f} s)")
+    for iters in ((50,) if args.quick else (50, 300)):
+        t, c = bench_policy_opt(160, iters, max(1, rep // 3))
+        rows.append({"what": f"policy optimisation, {iters} Adam steps", "n": 160, "E": 3, "D": 4, "H": 40,
+                     "median_s": t, "compile_s": c, **({"peer_s": 52.0} if iters == 50 else {})})
+        print(f"policy opt    n= 160 E=3 D=4 H=40, {iters} steps: {t:8.2f} s   (compile {c:.1f} s"
+              + ("; peer 46-58 s" if iters == 50 else "") + ")")
     out["rows"] = rows
     os.makedirs(os.path.join("runs", "bench"), exist_ok=True)
+    if not args.quick:
+        print("scaling sweep (J + gradient):")
+        out["sweep"] = sweep(max(1, rep // 2))
+        plot_sweep(out["sweep"], os.path.join("runs", "bench", "scaling.png"))
+        print("wrote runs/bench/scaling.png")
     with open(os.path.join("runs", "bench", "bench.json"), "w") as f:
         json.dump(out, f, indent=2)
     print("wrote runs/bench/bench.json")

@@ -117,7 +117,9 @@ def bench_policy_opt(n: int, iters: int, repeats: int, H: int = 40, d: int = 3, 
     post = random_posterior(key, n, d + 1, d)
     x0 = Gaussian(jnp.zeros(d), 0.01 * jnp.eye(d))
     params = policy.init_params(jax.random.fold_in(key, 1), jnp.zeros(d), jnp.ones(d), n_basis)
-    task = learn.Task(jnp.zeros(d), jnp.ones(d), jnp.asarray(0.5), jnp.asarray(2.0))
+    # the goal at the start state, so the expected return is not saturated and the optimisation
+    # runs exactly ``iters`` steps (a saturated one adds train.py's 3 annealing stages)
+    task = learn.Task(jnp.zeros(d), jnp.zeros(d), jnp.asarray(0.5), jnp.asarray(2.0))
     return _time(lambda: learn.improve_policy_pilco(params, post, x0, task, H, iters=iters, lr=0.01,
                                                     progress=False)[0], repeats)
 
@@ -155,9 +157,8 @@ def plot_sweep(rows, path):
         if r:
             a.loglog([x["n"] for x in r], [1e3 * x["median_s"] for x in r], style,
                      label="full GP" if gp_kind == "full" else f"FITC, {SPARSE_M} inducing")
-    ns = [40, 1000]
-    a.loglog(ns, [1e3 * PEER[160] * (n / 160) ** 2 for n in ns], ":", color="gray", label="GPflow peer, ∝ n² through its 2 points")
-    a.loglog([160, 320], [1e3 * PEER[160], 1e3 * PEER[320]], "x", color="gray", ms=9)
+    a.loglog([160, 320], [1e3 * PEER[160], 1e3 * PEER[320]], "x:", color="gray", ms=9,
+             label="GPflow PILCO (issue 6, measured)")
     a.set_xlabel("GP points n"); a.set_ylabel("J + gradient [ms]"); a.set_title("H = 40, E = 3, D = 4")
     a.legend(fontsize=8); a.grid(True, which="both", alpha=0.3)
     r = [x for x in rows if x["sweep"] == "H"]
@@ -225,7 +226,7 @@ def main(argv=None):
         t, c = bench_policy_opt(160, iters, max(1, rep // 3))
         rows.append({"what": f"policy optimisation, {iters} Adam steps", "n": 160, "E": 3, "D": 4, "H": 40,
                      "median_s": t, "compile_s": c, **({"peer_s": 52.0} if iters == 50 else {})})
-        print(f"policy opt    n= 160 E=3 D=4 H=40, {iters} steps: {t:8.2f} s   (compile {c:.1f} s"
+        print(f"policy opt    n= 160 E=3 D=4 H=40, {iters} steps: {t:8.2f} s   (first call, with compilation, {c:.1f} s"
               + ("; peer 46-58 s" if iters == 50 else "") + ")")
     out["rows"] = rows
     os.makedirs(os.path.join("runs", "bench"), exist_ok=True)

@@ -7,7 +7,8 @@ import sys
 
 class UserError(Exception):
     """Bad input from the user (a file, a field, a flag). Its message is one line
-    that names the problem and, where there is one, the fix."""
+    that names the problem and, where there is one, the fix; several independent
+    problems found at once (the missing items of a plant) are one line each."""
 
 
 def exits_cleanly(main):
@@ -18,7 +19,8 @@ def exits_cleanly(main):
         try:
             return main(*args, **kwargs)
         except UserError as err:
-            print(f"error: {err}", file=sys.stderr)
+            for line in str(err).splitlines():
+                print(f"error: {line}", file=sys.stderr)
             sys.exit(2)
 
     return wrapper

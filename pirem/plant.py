@@ -165,6 +165,24 @@ def load(path: str) -> Plant:
             raise UserError(f"{path}: custom text 'pirem.approx' names unknown approximate model "
                             f"'{name}'; known: {', '.join(approx.names())}, or "
                             f"'{derived_models.NAME}' (derived from this file)") from None
+    # Everything the contract needs that is simply absent, one line per item, all at once.
+    missing = [f"{path}: task field <numeric name=\"pirem.{k}\"> is missing; add it to <custom>"
+               for k in REQUIRED_NUMERIC if f"pirem.{k}" not in custom]
+    if "pirem.success" not in custom:
+        missing.append(f"{path}: task field <text name=\"pirem.success\"> is missing; add it to <custom>, "
+                       f"e.g. data=\"{model.state_names[0]}:0.2\"")
+    if mj.ncam < 1:
+        missing.append(f"{path}: the model has no camera (videos and pirem.envs render through one); "
+                       f"add e.g. <camera name=\"side\" pos=\"0 -4 1\" xyaxes=\"1 0 0 0 0 1\"/> to <worldbody>")
+    if mj.nu == 1 and not mj.actuator_ctrllimited[0]:
+        aname = mujoco.mj_id2name(mj, mujoco.mjtObj.mjOBJ_ACTUATOR, 0)
+        missing.append(f"{path}: actuator '{aname}' has no ctrlrange; add ctrlrange=\"-5 5\" (u_max)")
+    for j in model.joints:
+        if mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_JOINT, j) < 0:
+            missing.append(f"{path}: approximate model '{name}' needs a joint named '{j}'; name the "
+                           f"{'slide' if j in model.slide_joints else 'hinge'} joint it reads \"{j}\"")
+    if missing:
+        raise UserError("\n".join(missing))
     d = len(model.state_names)
     vals = {}
     for key in REQUIRED_NUMERIC:

@@ -1,5 +1,6 @@
 """Bad input, tried systematically (hypothesis): the recording reader (CSV and NPZ) and the MJCF
-task reader either accept the input or raise a one-line UserError; never another exception.
+task reader either accept the input or raise a one-line UserError (the MJCF reader: one line per
+missing contract item, each naming the file); never another exception.
 A few of the generated cases are then run through the CLIs for exit status 2 and no output."""
 import io
 import os
@@ -112,7 +113,10 @@ def test_mjcf_task_reader_accepts_or_rejects_in_one_line(tmp_path_factory, text,
     try:
         plants.load(str(path))
     except UserError as err:
-        assert "\n" not in str(err) and str(path) in str(err)
+        # one line per problem (several only when several contract items are simply missing),
+        # each naming the file
+        lines = str(err).split("\n")
+        assert all(line.startswith(f"{path}: ") for line in lines), lines
 
 
 @pytest.mark.parametrize("content", [b"", b"\xff\xfe\x00bad", b"t,theta,theta_dot,u\n0,1,2\n", b"t,theta\n",

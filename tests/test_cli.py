@@ -131,3 +131,26 @@ def test_baseline_smoke_run(tmp_path, method):
     if s["rollouts"] == 2:
         r2 = np.load(out / "rollouts" / "rollout_02.npz")
         assert r2["pred_x_mean"].shape == r2["x_true"].shape and r2["pred_mean"].size == 0
+
+
+def test_every_missing_item_of_the_contract_is_one_line(tmp_path):
+    """An MJCF that lacks several things the contract needs: one line per missing item, each
+    naming the element and the fix, exit 2, no run directory."""
+    xml = (_with_task()
+           .replace('<numeric name="pirem.ctrl_dt" data="0.1"/>', "")
+           .replace('<numeric name="pirem.noise_std" data="0.01 0.01"/>', "")
+           .replace('<camera name="side" pos="0 -4 1" xyaxes="1 0 0 0 0 1"/>', "")
+           .replace('ctrllimited="true" ctrlrange="-5 5"', "")
+           .replace('joint name="hinge"', 'joint name="elbow"').replace('motor joint="hinge"', 'motor joint="elbow"'))
+    path = tmp_path / "many.xml"
+    path.write_text(xml)
+    r = run_cli(str(path), "--out", str(tmp_path / "out"), timeout=120)
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    expect = ['<numeric name="pirem.ctrl_dt"> is missing; add it to <custom>',
+              '<numeric name="pirem.noise_std"> is missing; add it to <custom>',
+              "has no camera", "has no ctrlrange; add ctrlrange=", "needs a joint named 'hinge'"]
+    assert len(lines) == len(expect), lines
+    for line, e in zip(lines, expect):
+        assert line.startswith(f"error: {path}: ") and e in line, (line, e)
+    assert not (tmp_path / "out").exists()

@@ -14,10 +14,17 @@ CARTPOLES = ["models/cartpole_spring.xml", "models/cartpole_spring_50.xml", "mod
 
 @pytest.mark.parametrize("path", MODELS)
 def test_every_model_loads_with_a_task_and_a_camera(path):
+    """Every file in models/: loads, has a camera and a task, and its joints, actuator, cameras
+    and tendons are named (the state columns, the controls and the marks refer to names)."""
+    import mujoco
+
     p = plants.load(path)
     assert p.model.ncam >= 1
     assert p.n_substeps >= 1 and p.horizon >= 10
     assert p.task.u_max > 0
+    for obj, n in ((mujoco.mjtObj.mjOBJ_JOINT, p.model.njnt), (mujoco.mjtObj.mjOBJ_ACTUATOR, p.model.nu),
+                   (mujoco.mjtObj.mjOBJ_CAMERA, p.model.ncam), (mujoco.mjtObj.mjOBJ_TENDON, p.model.ntendon)):
+        assert all(mujoco.mj_id2name(p.model, obj, i) for i in range(n)), (path, obj)
 
 
 @pytest.mark.parametrize("path", PENDULUMS[:2])

@@ -38,7 +38,6 @@ from pirem.approx import ApproxModel
 from pirem.errors import UserError
 
 NAME = "mjcf"
-JOINT_ATTRS = ("damping", "frictionloss", "stiffness", "armature")
 _HINGE, _SLIDE = int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE)
 
 
@@ -58,10 +57,15 @@ def _id(mj, obj, name):
     return mujoco.mj_name2id(mj, obj, name)
 
 
-def _joint_value(mj, jid, attr):
-    dof, qpos = mj.jnt_dofadr[jid], mj.jnt_qposadr[jid]
-    return {"damping": mj.dof_damping[dof], "frictionloss": mj.dof_frictionloss[dof],
-            "stiffness": mj.jnt_stiffness[jid], "armature": mj.dof_armature[dof]}[attr], dof, qpos
+# JOINT.ATTR -> the MjModel array holding it and whether it is indexed by dof or by joint
+JOINT_FIELDS = {"damping": ("dof_damping", "dof"), "frictionloss": ("dof_frictionloss", "dof"),
+                "stiffness": ("jnt_stiffness", "jnt"), "armature": ("dof_armature", "dof")}
+
+
+def _joint_field(mj, jid, attr):
+    """(array, index) of joint ``jid``'s ``attr`` in ``mj``."""
+    field, by = JOINT_FIELDS[attr]
+    return getattr(mj, field), (mj.jnt_dofadr[jid] if by == "dof" else jid)
 
 
 def parse_marks(mj: mujoco.MjModel, text: str, path: str) -> list[Mark]:
@@ -75,11 +79,11 @@ def parse_marks(mj: mujoco.MjModel, text: str, path: str) -> list[Mark]:
             if jid < 0:
                 raise UserError(f"{path}: pirem.unmodeled item '{item}' names joint '{name}', which the "
                                 f"model does not have")
-            if attr not in JOINT_ATTRS:
+            if attr not in JOINT_FIELDS:
                 raise UserError(f"{path}: pirem.unmodeled item '{item}': a joint's {attr} cannot be left "
-                                f"out; use one of {', '.join(JOINT_ATTRS)}")
-            value, _, _ = _joint_value(mj, jid, attr)
-            if value == 0:
+                                f"out; use one of {', '.join(JOINT_FIELDS)}")
+            values, i = _joint_field(mj, jid, attr)
+            if values[i] == 0:
                 raise UserError(f"{path}: pirem.unmodeled item '{item}': joint '{name}' has no {attr} "
                                 f"(it is 0), so there is nothing to leave out; remove the item")
             marks.append(Mark("joint", name, attr))
@@ -131,16 +135,8 @@ def without(mj: mujoco.MjModel, marks: list[Mark]) -> mujoco.MjModel:
         elif m.kind == "equality":
             out.eq_active0[_id(out, mujoco.mjtObj.mjOBJ_EQUALITY, m.name)] = 0
         else:
-            jid = _id(out, mujoco.mjtObj.mjOBJ_JOINT, m.name)
-            _, dof, _ = _joint_value(out, jid, m.attr)
-            if m.attr == "damping":
-                out.dof_damping[dof] = 0.0
-            elif m.attr == "frictionloss":
-                out.dof_frictionloss[dof] = 0.0
-            elif m.attr == "stiffness":
-                out.jnt_stiffness[jid] = 0.0
-            else:
-                out.dof_armature[dof] = 0.0
+            values, i = _joint_field(out, _id(out, mujoco.mjtObj.mjOBJ_JOINT, m.name), m.attr)
+            values[i] = 0.0
     return out
 
 

@@ -208,14 +208,9 @@ def load(path: str) -> Plant:
     pia_bounds = _parse_coord_values(custom.get("pirem.pia_bounds", ""), model.state_names, path,
                                      "pirem.pia_bounds", "p:0.3")
 
-    if mj.ncam < 1:
-        raise UserError(f"{path}: the model has no camera (videos and pirem.envs render through one); "
-                        f"add e.g. <camera name=\"side\" pos=\"0 -4 1\" xyaxes=\"1 0 0 0 0 1\"/> to <worldbody>")
+    # (a missing camera, ctrlrange or joint was reported above, with the other missing items)
     if mj.nu != 1:
         raise UserError(f"{path}: PI-REM here drives one actuator; the model has {mj.nu}")
-    if not mj.actuator_ctrllimited[0]:
-        aname = mujoco.mj_id2name(mj, mujoco.mjtObj.mjOBJ_ACTUATOR, 0)
-        raise UserError(f"{path}: actuator '{aname}' has no ctrlrange; add ctrlrange=\"-5 5\" (u_max)")
     lo, hi = mj.actuator_ctrlrange[0]
     if not np.isclose(-lo, hi) or hi <= 0:
         raise UserError(f"{path}: actuator ctrlrange must be symmetric, -u_max to u_max; got {lo} {hi}")
@@ -232,8 +227,6 @@ def load(path: str) -> Plant:
     pos_idx, pos_adr, vel_idx, vel_adr, angle_idx = [], [], [], [], []
     for i, (j, kind) in enumerate(model.coords):
         jid = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_JOINT, j)
-        if jid < 0:
-            raise UserError(f"{path}: approximate model '{name}' needs a joint named '{j}'")
         if int(mj.jnt_type[jid]) not in (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE)):
             raise UserError(f"{path}: joint '{j}' must be a hinge or a slide for model '{name}'")
         if kind == "pos":

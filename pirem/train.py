@@ -65,6 +65,11 @@ def gp_subset(X, Y, max_points: int):
     return X[idx], Y[idx]
 
 
+def uses_sparse_gp(cfg: Config, n_points: int) -> bool:
+    """Past gp_max_points (and with gp_sparse), the GP is FITC over all the data."""
+    return cfg.gp_sparse and n_points > cfg.gp_max_points
+
+
 def random_policy(rng: np.random.Generator, u_max: float):
     """PILCO's first rollout: controls drawn uniformly from [-u_max, u_max] each step."""
     return lambda x: float(rng.uniform(-u_max, u_max))
@@ -303,7 +308,7 @@ def run(plant: plants.Plant, cfg: Config, out: str | None, plots: bool = True,
         X_fit, Y_fit = gp_subset(state["X"], state["Y"], cfg.gp_max_points)
         data = gp.make_data(X_fit, Y_fit, gp.capacity_for(len(X_fit), cfg.gp_min_capacity))
         post, hyper, _ = learn.fit_model(data, cfg.gp_steps)
-        if cfg.gp_sparse and len(state["X"]) > len(X_fit):
+        if uses_sparse_gp(cfg, len(state["X"])):
             # Past gp_max_points: FITC over all the data, the subset as inducing inputs and its
             # hyperparameters; the prediction keeps the subset's size (no recompilation).
             every = gp.make_data(state["X"], state["Y"], gp.capacity_for(len(state["X"]), cfg.gp_min_capacity))
@@ -363,8 +368,7 @@ def run(plant: plants.Plant, cfg: Config, out: str | None, plots: bool = True,
                "rms_prediction_error": None if x_pred is None else _rms(traj.x_true, x_pred[: len(traj.x_true)]),
                "n_data": 0 if X_all is None else int(X_all.shape[0]),
                "n_gp_points": 0 if X_all is None else min(int(X_all.shape[0]), cfg.gp_max_points),
-               "gp": None if X_all is None else ("fitc" if cfg.gp_sparse and X_all.shape[0] > cfg.gp_max_points
-                                                 else "full"),
+               "gp": None if X_all is None else ("fitc" if uses_sparse_gp(cfg, X_all.shape[0]) else "full"),
                **learn_times}
         empty = np.zeros((0,))
         meta = {"row": row, "rng_state": rng.bit_generator.state, "simulation_time_s": simulation_time}

@@ -14,16 +14,20 @@ def _sizes():
     return (gp.fit._cache_size(), gp.posterior._cache_size(), learn._pirem_chunk._cache_size())
 
 
-def test_three_rollouts_of_data_compile_each_phase_once():
-    rng = np.random.default_rng(0)
-    d, H = 2, 20
-    D = 2 * (d + 1)
-    X = rng.normal(size=(200, D))
+def _problem(seed: int, n: int, d: int = 2, H: int = 20):
+    """Random residual-GP data (n points, D = 2 (d + 1) inputs) and a small PI-REM problem."""
+    rng = np.random.default_rng(seed)
+    X = rng.normal(size=(n, 2 * (d + 1)))
     Y = np.sin(X[:, :d])
     nominal = Nominal(jnp.zeros((H + 1, d)), jnp.zeros(H))
     task = learn.Task(jnp.zeros(d), jnp.array([np.pi, 0.0]), jnp.asarray(0.5), jnp.asarray(5.0))
     params = policy.init_params(jax.random.PRNGKey(0), jnp.zeros(d), jnp.ones(d), 10)
     start = Gaussian(jnp.zeros(d), 1e-4 * jnp.eye(d))
+    return X, Y, nominal, task, params, start
+
+
+def test_three_rollouts_of_data_compile_each_phase_once():
+    X, Y, nominal, task, params, start = _problem(seed=0, n=200)
 
     def one_rollout(n):
         data = gp.make_data(X[:n], Y[:n], gp.capacity_for(n, 64))
@@ -44,15 +48,8 @@ def test_past_the_cap_the_sparse_gp_keeps_the_policy_search_compiled():
     all the data with the subset as inducing inputs: the policy-optimisation chunk sees the
     subset's size, so it does not compile again however the data grows (only the FITC
     posterior compiles, once per doubling of the data's capacity)."""
-    rng = np.random.default_rng(1)
-    d, H = 2, 20
-    D = 2 * (d + 1)
-    X = rng.normal(size=(300, D))
-    Y = np.sin(X[:, :d])
-    nominal = Nominal(jnp.zeros((H + 1, d)), jnp.zeros(H))
-    task = learn.Task(jnp.zeros(d), jnp.array([np.pi, 0.0]), jnp.asarray(0.5), jnp.asarray(5.0))
-    params = policy.init_params(jax.random.PRNGKey(0), jnp.zeros(d), jnp.ones(d), 10)
-    start = Gaussian(jnp.zeros(d), 1e-4 * jnp.eye(d))
+    X, Y, nominal, task, params, start = _problem(seed=1, n=300)
+    D = X.shape[1]
     from pirem.train import gp_subset
 
     def one_rollout(n):

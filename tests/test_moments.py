@@ -56,13 +56,10 @@ def mc_moments(f_samples, x_samples):
     return fm, cov, io, se_mean, se_cov, se_io
 
 
-@pytest.mark.parametrize("seed", [0, 1])
-def test_gp_moments_match_monte_carlo(seed):
-    key = jax.random.PRNGKey(seed)
-    data, post = random_gp(key)
-    m, S = random_gaussian(jax.random.PRNGKey(100 + seed), 3)
-    mean, cov, io = gp_moments(post, m, S)
-
+def check_against_monte_carlo(post, m, S, mean, cov, io):
+    """The analytic moments (mean, cov, io) of f(x), x ~ N(m, S), against N_MC samples of the
+    posterior's own predictive distribution (gp.predict's mean and latent variance). Returns the
+    smallest sampled latent variance."""
     xs = jax.random.multivariate_normal(jax.random.PRNGKey(7), m, S, (N_MC,))
     mu, var = jax.vmap(lambda x: gp.predict(post, x))(xs)      # (N, E) each
     # Sample f ~ GP posterior at each x (independent outputs): f = mu + sqrt(var) eps.
@@ -72,6 +69,17 @@ def test_gp_moments_match_monte_carlo(seed):
     within(mean, fm, se_m)
     within(cov, fcov, se_c)
     within(io, fio, se_io)
+    return float(jnp.min(var))
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_gp_moments_match_monte_carlo(seed):
+    key = jax.random.PRNGKey(seed)
+    data, post = random_gp(key)
+    m, S = random_gaussian(jax.random.PRNGKey(100 + seed), 3)
+    mean, cov, io = gp_moments(post, m, S)
+
+    check_against_monte_carlo(post, m, S, mean, cov, io)
 
 
 def test_gp_moments_deterministic_dims_and_limit():
@@ -208,15 +216,7 @@ def test_sparse_gp_moments_match_monte_carlo_of_the_fitc_predictive():
     _, _, sparse, _ = _fitc(jax.random.PRNGKey(3), 12)
     m, S = random_gaussian(jax.random.PRNGKey(103), 3)
     mean, cov, io = gp_moments(sparse, m, S)
-    xs = jax.random.multivariate_normal(jax.random.PRNGKey(7), m, S, (N_MC,))
-    mu, var = jax.vmap(lambda x: gp.predict(sparse, x))(xs)
-    assert float(jnp.min(var)) > -1e-9
-    eps = jax.random.normal(jax.random.PRNGKey(8), mu.shape)
-    fs = np.asarray(mu + jnp.sqrt(jnp.maximum(var, 0.0)) * eps)
-    fm, fcov, fio, se_m, se_c, se_io = mc_moments(fs, np.asarray(xs))
-    within(mean, fm, se_m)
-    within(cov, fcov, se_c)
-    within(io, fio, se_io)
+    assert check_against_monte_carlo(sparse, m, S, mean, cov, io) > -1e-9
 
 
 def test_sparse_gp_is_the_full_gp_when_every_point_is_inducing():

@@ -165,28 +165,56 @@ def test_gradients_match_finite_differences():
     _fd_check(lambda mm: expected_saturating_cost(mm, S2, jnp.array([np.pi, 0.0]), 1.0), m)
 
 
-def test_weighted_exp_sum_vjp_matches_autodiff_and_finite_differences():
-    """The hand-written backward pass of the N x N core against JAX's own autodiff of the
-    plain expression (to 1e-10 relative) and against central finite differences, in every
-    argument, W included, and with S differentiated through gp_moments."""
-    from pirem.moments import weighted_exp_sum
-    k = jax.random.split(jax.random.PRNGKey(21), 5)
-    n, D = 17, 3
+def _naive_second_moment(X, W, ls_a, ls_b, sf2_a, sf2_b, m, S):
+    """sum_ij W_ij Q_ij with Q_ij written out entry by entry as in Deisenroth (2010), eq. 2.53:
+    k_a(x_i, m) k_b(x_j, m) |R|^-1/2 exp(z_ij^T R^-1 S z_ij / 2), with a plain inverse and det."""
+    D = m.shape[0]
+    La, Lb = jnp.diag(1.0 / ls_a**2), jnp.diag(1.0 / ls_b**2)
+    R = S @ (La + Lb) + jnp.eye(D)
+    RiS = jnp.linalg.inv(R) @ S
+
+    def q(xi, xj):
+        ni, nj = xi - m, xj - m
+        z = La @ ni + Lb @ nj
+        ka = sf2_a * jnp.exp(-0.5 * ni @ La @ ni)
+        kb = sf2_b * jnp.exp(-0.5 * nj @ Lb @ nj)
+        return ka * kb / jnp.sqrt(jnp.linalg.det(R)) * jnp.exp(0.5 * z @ RiS @ z)
+
+    Q = jax.vmap(lambda xi: jax.vmap(lambda xj: q(xi, xj))(X))(X)
+    return jnp.sum(W * Q)
+
+
+def test_second_moment_vjp_matches_the_naive_formula_and_finite_differences():
+    """The hand-written backward pass of the N x N core (moments.quadratic_exp_sum, which keeps
+    only D x D statistics of G = W o Q) against JAX's autodiff of the entry-by-entry formula
+    (value to 1e-12, every gradient to 1e-9 relative; for S its symmetric part): in m, S, both lengthscales and signal
+    variances, and in W and X (the paths an RBF policy's own moment matching takes), and each
+    against central finite differences."""
+    from pirem.moments import _second_moment
+    k = jax.random.split(jax.random.PRNGKey(21), 6)
+    n, D = 13, 3
     W = jax.random.normal(k[0], (n, n))
-    r, c = -jax.random.uniform(k[1], (n,)), -jax.random.uniform(k[2], (n,))
-    A, B = 0.3 * jax.random.normal(k[3], (n, D)), 0.3 * jax.random.normal(k[4], (n, D))
-    plain = lambda W, r, c, A, B: jnp.sum(W * jnp.exp(r[:, None] + c[None, :] + A @ B.T))  # noqa: E731
-    args = (W, r, c, A, B)
-    got = jax.grad(weighted_exp_sum, argnums=range(5))(*args)
-    want = jax.grad(plain, argnums=range(5))(*args)
-    for g, w in zip(got, want):
-        np.testing.assert_allclose(g, w, rtol=1e-10, atol=1e-12)
-    for i in range(1, 5):
+    X = jax.random.normal(k[1], (n, D))
+    ls_a, ls_b = 0.6 + jax.random.uniform(k[2], (D,)), 0.8 + jax.random.uniform(k[3], (D,))
+    sf2_a, sf2_b = jnp.asarray(1.3), jnp.asarray(0.7)
+    m, S = random_gaussian(k[4], D)
+    args = (X, W, ls_a, ls_b, sf2_a, sf2_b, m, S)
+    np.testing.assert_allclose(_second_moment(*args), _naive_second_moment(*args), rtol=1e-12)
+    for argnums in (range(8), (6, 7), (1,), (0,)):       # all at once, and the policy-gradient case
+        got = jax.grad(_second_moment, argnums=tuple(argnums))(*args)
+        want = jax.grad(_naive_second_moment, argnums=tuple(argnums))(*args)
+        for i, g, w in zip(argnums, got, want):
+            if i == 7:   # S is symmetric: only the symmetric part of dS is defined
+                g, w = 0.5 * (g + g.T), 0.5 * (w + w.T)
+            np.testing.assert_allclose(g, w, rtol=1e-9, atol=1e-12 * float(jnp.max(jnp.abs(w))))
+    for i in range(7):
         def f(x, i=i):
             a = list(args)
             a[i] = x
-            return weighted_exp_sum(*a)
+            return _second_moment(*a)
         _fd_check(f, args[i])
+    E = jax.random.normal(k[5], (D, D))        # S along a symmetric direction
+    _fd_check(lambda s: _second_moment(*args[:7], S + s * (E + E.T)), jnp.asarray(0.0))
     _, post = random_gp(jax.random.PRNGKey(5))
     m, S0 = random_gaussian(jax.random.PRNGKey(6), 3)
 

@@ -371,7 +371,7 @@ def render(run_dir: str, rollout: str = "last", out: str | None = None, fps: flo
     import imageio_ffmpeg
     import mediapy
 
-    from pirem import plant as plants
+    from pirem import plant as plants, runs
 
     if ghost not in GHOSTS:
         raise UserError(f"--ghost {ghost}: expected one of {', '.join(GHOSTS)}")
@@ -379,11 +379,7 @@ def render(run_dir: str, rollout: str = "last", out: str | None = None, fps: flo
         raise UserError(f"--fps {fps}: must be positive")
     run = load_run(run_dir)
     ks = select_rollouts(run, rollout)
-    plant_path = run.config.get("plant", "")
-    if not os.path.isfile(plant_path):
-        raise UserError(f"{run.path}: its plant file '{plant_path}' (config.json 'plant') is not found from "
-                        f"{os.getcwd()}; run pirem.render from the directory the run was trained in")
-    plant = plants.load(plant_path)
+    plant = plants.load(runs.plant_file(run.config, run.path))
     which = "all" if len(ks) > 1 else str(ks[0])
     out = out or default_out(run, which, gif)
     if os.path.isdir(out):

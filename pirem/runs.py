@@ -90,6 +90,22 @@ class RunDir:
         os.replace(tmp, self.file("metrics.jsonl"))
 
 
+def plant_file(config: dict, run_dir: str) -> str:
+    """The MJCF file a run was trained on, from its config.json: the path as given (relative to
+    the current directory), else the absolute path recorded at training time, else the path
+    relative to the directory training ran in. So a run can be rendered or resumed from anywhere
+    on the machine it was trained on."""
+    given = config.get("plant", "")
+    candidates = [given, config.get("plant_abspath", ""),
+                  os.path.join(config.get("cwd", ""), given) if given else ""]
+    for c in candidates:
+        if c and os.path.isfile(c):
+            return c
+    raise UserError(f"{run_dir}: its plant file '{given}' (config.json 'plant') is not found from {os.getcwd()}"
+                    + (f" nor at {config['plant_abspath']}" if config.get("plant_abspath") else "")
+                    + "; run from the directory the run was trained in, or restore the file")
+
+
 def load_policy_file(file: str):
     """Policy parameters written by RunDir.write_npz(**params._asdict())."""
     import jax.numpy as jnp

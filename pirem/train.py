@@ -249,8 +249,8 @@ def run(plant: plants.Plant, cfg: Config, out: str | None, plots: bool = True,
     if resume is None:
         rundir = runs.RunDir.create(out, plant.name, method, cfg.seed)
         rundir.write_json("config.json", {
-            "plant": plant.path, "approx_model": plant.approx.name, "method": method,
-            "config": dataclasses.asdict(cfg), "task": task._asdict(), "approx_params": plant.approx_params,
+            "plant": plant.path, "plant_abspath": os.path.abspath(plant.path), "cwd": os.getcwd(),
+            "approx_model": plant.approx.name, "method": method, "config": dataclasses.asdict(cfg), "task": task._asdict(), "approx_params": plant.approx_params,
             "sim_dt": plant.sim_dt, "n_substeps": plant.n_substeps, "horizon_steps": plant.horizon,
             "code_version": runs.code_version(), "argv": sys.argv,
         })
@@ -439,7 +439,7 @@ def resume_main(args) -> int:
         raise UserError(f"--resume {d}: the run is finished (summary.json exists); nothing to resume")
     with open(cfg_file) as f:
         conf = json.load(f)
-    plant = plants.load(conf["plant"])
+    plant = plants.load(runs.plant_file(conf, d))
     if conf.get("approx_model", plant.approx.name) != plant.approx.name:
         raise UserError(f"--resume {d}: the run used approximate model '{conf['approx_model']}'; "
                         f"resuming runs made with --approx-effects is not supported")

@@ -181,3 +181,19 @@ def test_no_working_backend_names_what_was_tried(monkeypatch, capsys):
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "MUJOCO_GL=egl (no egl here)" in err
     assert "MUJOCO_GL=osmesa (no osmesa here)" in err and "libosmesa6" in err
+
+
+def test_plant_file_is_found_from_any_directory(tmp_path, monkeypatch):
+    """pirem.render and pirem.train --resume find the run's MJCF away from the training
+    directory: by the absolute path recorded in config.json, else relative to the recorded cwd;
+    otherwise one line naming the run, the field and what to do."""
+    from pirem.errors import UserError
+    from pirem.runs import plant_file
+    monkeypatch.chdir(tmp_path)
+    rel = "models/pendulum_wall.xml"
+    assert plant_file({"plant": rel, "plant_abspath": os.path.join(ROOT, rel)}, "r") == os.path.join(ROOT, rel)
+    assert plant_file({"plant": rel, "cwd": ROOT}, "r") == os.path.join(ROOT, rel)
+    with pytest.raises(UserError) as e:
+        plant_file({"plant": rel, "plant_abspath": "/nowhere/x.xml"}, "runs/r")
+    msg = str(e.value)
+    assert "\n" not in msg and "runs/r" in msg and "config.json 'plant'" in msg and "/nowhere/x.xml" in msg

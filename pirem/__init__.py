@@ -5,10 +5,19 @@ path relies on Cholesky factorisations that are not reliable in float32.
 It also turns on JAX's persistent compilation cache (``~/.cache/pirem/jax``,
 or ``$PIREM_JAX_CACHE``; set it to ``off`` to disable), so a second run of the
 same plant skips most of the XLA compilation that dominates a cold start.
+
+It sets ``OPENBLAS_NUM_THREADS=1`` unless the environment already sets it, before
+NumPy, SciPy or JAX load OpenBLAS. JAX's CPU LAPACK calls (every Cholesky factor)
+go through SciPy's OpenBLAS, whose worker threads spin while they wait: with two
+processes on this 2-core machine, a cart-pole J + gradient took 5.1 s instead of
+0.11 s (``docs/results.md``, "Compute"). Import pirem before NumPy, or set the
+variable yourself, for the setting to take effect.
 """
 import os
 
-import jax
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 

@@ -185,8 +185,9 @@ def nominal_trajectory(sim: ApproxSim, params: PolicyParams, task: Task, horizon
 # --- Algorithm 1, line 6: the residual GP ----------------------------------------------
 
 def fit_model(data: GPData, steps: int) -> tuple[GPPosterior, GPParams, np.ndarray]:
-    """Evidence maximisation (eq. 8) for each output, then the posterior."""
-    params, nle = gp.fit(data, steps=steps)
+    """Evidence maximisation (eq. 8) for each output (on both cores: gp.fit_parallel), then
+    the posterior."""
+    params, nle = gp.fit_parallel(data, steps=steps)
     return gp.posterior(data, params), params, np.asarray(nle)
 
 

@@ -1,5 +1,5 @@
+import pirem  # noqa: F401  (float64; OPENBLAS_NUM_THREADS=1 before NumPy loads OpenBLAS)
 import jax
 
-import pirem  # noqa: F401  (enables float64)
 
 jax.config.update("jax_numpy_rank_promotion", "raise")

@@ -98,3 +98,16 @@ def test_fit_never_returns_nan_on_degenerate_data(case):
     mean, var = gp.predict(post, jnp.asarray(X[0]))
     for a in (*params, nle, post.beta, post.iK, mean, var):
         assert np.all(np.isfinite(np.asarray(a))), case
+
+
+def test_fit_on_two_threads_is_fit():
+    """gp.fit_parallel (what train.py uses: one output per call over the CPU's threads) returns
+    gp.fit's hyperparameters and evidence, on masked data, to 1e-10."""
+    k1, k2 = jax.random.split(jax.random.PRNGKey(8))
+    X = jax.random.normal(k1, (30, 3))
+    Y = jnp.stack([jnp.sin(X[:, 0]), X[:, 1] * X[:, 2], jnp.cos(X[:, 2])], axis=1)
+    data = gp.make_data(X, Y + 0.05 * jax.random.normal(k2, Y.shape), capacity=32)
+    want = gp.fit(data, steps=30)
+    got = gp.fit_parallel(data, steps=30, workers=2)
+    for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
+        np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-12)

@@ -9,7 +9,8 @@ Times, as medians over repeats after compilation (compile time reported apart):
     past ``gp_max_points`` = 128;
 (b) the same for PI-REM's residual model at each shipped plant's sizes (n = the
     128-point cap, the plant's horizon and dimensions);
-(c) one GP hyperparameter fit (100 L-BFGS steps) at n = 128 and 256;
+(c) one GP hyperparameter fit (100 L-BFGS steps) at n = 128 and 256, in one program and
+    spread over the CPU's threads (``gp.fit_parallel``, what train.py uses);
 (d) one full policy optimisation: 50 and 300 Adam steps at the peer's sizes (n = 160);
 (e) a scaling sweep over n (40 ... 1000; full GP, and FITC past 128) and H (10 ... 160);
 and the machine's dense matmul rate (float64), for scale, next to the rate the moment
@@ -170,12 +171,15 @@ def plot_sweep(rows, path):
     plt.close(fig)
 
 
-def bench_gp_fit(n: int, repeats: int, D: int = 4, E: int = 3):
+def bench_gp_fit(n: int, repeats: int, D: int = 4, E: int = 3, parallel: bool = False):
+    """(c): gp.fit (the outputs one after another, in one program) or gp.fit_parallel (one output
+    per call over the CPU's threads, what train.py uses)."""
     key = jax.random.PRNGKey(7)
     X = jax.random.normal(key, (n, D))
     Y = jnp.sin(X[:, :E])
     data = gp.make_data(X, Y, n)
-    return _time(lambda: gp.fit(data, steps=100), repeats)
+    fit = gp.fit_parallel if parallel else gp.fit
+    return _time(lambda: fit(data, steps=100), repeats)
 
 
 def matmul_gflops(size: int = 1024, repeats: int = 5) -> float:
@@ -219,9 +223,12 @@ def main(argv=None):
         print(f"PI-REM J+grad {os.path.basename(path):26s} n={n} E={d} D={D} H={H}: {1e3 * t:8.1f} ms "
               f"(compile {c:.1f} s)")
     for n in ((128,) if args.quick else (128, 256)):
-        t, c = bench_gp_fit(n, max(1, rep // 2))
-        rows.append({"what": "GP fit, 100 L-BFGS steps", "n": n, "E": 3, "D": 4, "median_s": t, "compile_s": c})
-        print(f"GP fit        n={n:4d} E=3 D=4, 100 steps: {t:8.2f} s   (compile {c:.1f} s)")
+        for parallel in (False, True):
+            t, c = bench_gp_fit(n, max(1, rep // 2), parallel=parallel)
+            how = f"fit_parallel, {os.cpu_count()} threads" if parallel else "fit, one program"
+            rows.append({"what": f"GP fit, 100 L-BFGS steps ({how})", "n": n, "E": 3, "D": 4, "median_s": t,
+                         "compile_s": c})
+            print(f"GP fit        n={n:4d} E=3 D=4, 100 steps, {how}: {t:8.2f} s   (compile {c:.1f} s)")
     for iters in ((50,) if args.quick else (50, 300)):
         t, c = bench_policy_opt(160, iters, max(1, rep // 3))
         rows.append({"what": f"policy optimisation, {iters} Adam steps", "n": 160, "E": 3, "D": 4, "H": 40,

@@ -6,7 +6,8 @@ in parallel over local processes or over a Ray cluster (``--ray ADDRESS``,
 ``--ray auto`` for a running cluster, ``--ray local`` to start one here).
 A cell whose ``summary.json`` exists is finished and is never redone; a cell that was
 killed mid-run is continued with ``pirem.train --resume`` (no completed rollout is
-repeated); a cell that failed is rerun from scratch. So an
+repeated); a cell that failed is rerun from scratch. ``--extend`` continues the finished
+cells that stopped unsolved below the grid's ``max_rollouts`` up to it. So an
 interrupted grid resumes where it stopped; a failed cell is retried.
 Results, under ``--out`` (default ``runs/paper``):
 
@@ -126,14 +127,19 @@ def cell_command(cell: Cell, out: str, overrides) -> list[str]:
     return cmd
 
 
-def run_cell(cell: Cell, out: str, overrides, cwd: str) -> dict:
-    """Run one cell as its own process; record its outcome in the cell's directory."""
+def run_cell(cell: Cell, out: str, overrides, cwd: str, extend_to: int | None = None) -> dict:
+    """Run one cell as its own process; record its outcome in the cell's directory.
+    ``extend_to``: continue a finished cell that stopped unsolved up to that many rollouts
+    (``pirem.train --resume DIR --max-rollouts N``)."""
     d = os.path.join(cwd, cell.dir(out)) if not os.path.isabs(out) else cell.dir(out)
     cmd = cell_command(cell, out, overrides)
     interrupted = os.path.isfile(os.path.join(d, "config.json")) and not os.path.isfile(os.path.join(d, "failed.json"))
     if interrupted:
-        # killed mid-run (no summary.json, no recorded failure): continue it, repeating no rollout
+        # killed mid-run (no summary.json, no recorded failure), or finished and to be extended:
+        # continue it, repeating no rollout
         cmd = [sys.executable, "-m", "pirem.train", "--resume", cell.dir(out), "--quiet", "--no-plots"]
+        if extend_to is not None and os.path.isfile(os.path.join(d, "summary.json")):
+            cmd += ["--max-rollouts", str(extend_to)]      # a killed extension has its cap already
     elif os.path.exists(d):
         shutil.rmtree(d)                      # a failed attempt or an empty directory: start clean
     t0 = time.perf_counter()
@@ -156,6 +162,16 @@ def finished(cell: Cell, out: str) -> bool:
     return os.path.exists(os.path.join(cell.dir(out), "summary.json"))
 
 
+def extendable(cell: Cell, out: str, max_rollouts: int) -> bool:
+    """A finished cell that stopped unsolved at fewer than ``max_rollouts`` rollouts."""
+    try:
+        with open(os.path.join(cell.dir(out), "summary.json")) as f:
+            s = json.load(f)
+    except (OSError, ValueError):
+        return False
+    return not s["solved"] and s["rollouts"] < max_rollouts
+
+
 def _ray_run_cell(ray, address: str, workers: int):
     if address == "local":
         ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
@@ -165,9 +181,10 @@ def _ray_run_cell(ray, address: str, workers: int):
 
 
 def run_grid(cells: list[Cell], out: str, overrides, workers: int, ray_address: str | None = None,
-             progress: bool = True) -> list[dict]:
-    """Run the unfinished cells; return one record per cell run now."""
-    todo = [c for c in cells if not finished(c, out)]
+             progress: bool = True, extend_to: int | None = None) -> list[dict]:
+    """Run the unfinished cells (and, with ``extend_to``, the finished cells that stopped unsolved
+    below it); return one record per cell run now."""
+    todo = [c for c in cells if not finished(c, out) or (extend_to is not None and extendable(c, out, extend_to))]
     cwd = os.getcwd()
     records = []
     bar = tqdm(total=len(cells), initial=len(cells) - len(todo), desc="grid", unit="run",
@@ -178,7 +195,7 @@ def run_grid(cells: list[Cell], out: str, overrides, workers: int, ray_address: 
         except ImportError:
             raise UserError("--ray needs Ray: pip install 'ray>=2.9' (or pip install -e '.[ray]')") from None
         remote = _ray_run_cell(ray, ray_address, workers)
-        pending = {remote.remote(c, out, overrides, cwd): c for c in todo}
+        pending = {remote.remote(c, out, overrides, cwd, extend_to): c for c in todo}
         try:
             while pending:
                 ready, _ = ray.wait(list(pending), num_returns=1)
@@ -190,7 +207,7 @@ def run_grid(cells: list[Cell], out: str, overrides, workers: int, ray_address: 
             ray.shutdown()
     else:
         with cf.ThreadPoolExecutor(max_workers=workers) as pool:
-            futures = [pool.submit(run_cell, c, out, overrides, cwd) for c in todo]
+            futures = [pool.submit(run_cell, c, out, overrides, cwd, extend_to) for c in todo]
             for fut in cf.as_completed(futures):
                 records.append(fut.result())
                 _report(bar, records[-1])
@@ -221,6 +238,9 @@ def parse_args(argv):
                    help="parallel runs (default: the number of CPU cores)")
     p.add_argument("--ray", default=None, metavar="ADDRESS",
                    help="spread the grid over a Ray cluster: an address, 'auto', or 'local'")
+    p.add_argument("--extend", action="store_true",
+                   help="also continue finished cells that stopped unsolved below this grid's "
+                        "max_rollouts (e.g. a grid first run with --set max_rollouts=6) up to it")
     p.add_argument("--report-only", action="store_true", help="write tables and figures, run nothing")
     p.add_argument("--quiet", action="store_true")
     return p.parse_args(argv)
@@ -239,7 +259,7 @@ def main(argv=None):
     methods = _pick(args.methods, METHODS if args.methods else grid.methods, "method")
     seeds = _seeds(args.seeds, grid.seeds)
     overrides = tuple(grid.overrides) + tuple(args.set)
-    with_overrides(Config(), list(overrides))          # bad --set fails here, before any run
+    cfg = with_overrides(Config(), list(overrides))    # bad --set fails here, before any run
     if args.workers < 1:
         raise UserError(f"--workers {args.workers}: must be at least 1")
     out = args.out or os.path.join("runs", args.grid)
@@ -250,7 +270,8 @@ def main(argv=None):
     os.makedirs(out, exist_ok=True)
     t0 = time.perf_counter()
     records = [] if args.report_only else run_grid(cells, out, overrides, args.workers, args.ray,
-                                                   progress=not args.quiet)
+                                                   progress=not args.quiet,
+                                                   extend_to=cfg.max_rollouts if args.extend else None)
     elapsed = time.perf_counter() - t0
     files = report.write_all(out, cells, records, elapsed, settings_meta=SETTINGS, paper=PAPER,
                              labels=METHOD_LABEL, overrides=overrides)

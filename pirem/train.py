@@ -211,7 +211,8 @@ def parse_args(argv):
     p.add_argument("plant", nargs="?", help="MJCF plant with its task, e.g. models/pendulum_wall.xml")
     p.add_argument("--resume", metavar="RUN_DIR",
                    help="continue a killed run from its completed rollouts (its plant, method and "
-                        "settings come from its config.json)")
+                        "settings come from its config.json); with --max-rollouts N, also extend a "
+                        "finished run that stopped unsolved at its max_rollouts to N rollouts")
     p.add_argument("--method", default="pirem", metavar="{" + ",".join(METHODS) + "}",
                    help="pirem (default), or the baselines pilco / pilco+pia (PILCO from random "
                         "controls / from pi^a)")
@@ -232,7 +233,8 @@ def parse_args(argv):
 
 
 def run(plant: plants.Plant, cfg: Config, out: str | None, plots: bool = True,
-        method: str = "pirem", resume: str | None = None, label: str = "rollout") -> dict:
+        method: str = "pirem", resume: str | None = None, label: str = "rollout",
+        extended: dict | None = None) -> dict:
     """Algorithm 1 for ``method`` 'pirem'; the baselines 'pilco' (a GP of the full
     dynamics, first rollout with random controls) and 'pilco+pia' (the same, first
     rollout with pi^a) run through the same loop, optimizer, policy, cost, GP and
@@ -242,7 +244,9 @@ def run(plant: plants.Plant, cfg: Config, out: str | None, plots: bool = True,
     rollout (with the generator state after it and its metrics row) atomically after
     it; ``summary.json`` is written last. ``resume`` (a run directory) continues a
     killed run from its completed rollouts: nothing completed is repeated, and since
-    every step is deterministic given the seed, the result is the uninterrupted run's."""
+    every step is deterministic given the seed, the result is the uninterrupted run's.
+    ``extended``: the summary of a finished run that stopped unsolved at a smaller
+    max_rollouts and is continued to ``cfg.max_rollouts`` (its wall time is carried over)."""
     check_method(method)
     wall0 = time.perf_counter()
     task = plant.task
@@ -409,11 +413,13 @@ def run(plant: plants.Plant, cfg: Config, out: str | None, plots: bool = True,
         "final_real_cost": metrics[-1]["real_cost"], "max_rollouts": cfg.max_rollouts,
         "resumed": resume is not None,
     }
+    if extended is not None:
+        summary["extended_from_max_rollouts"] = extended["max_rollouts"]
     rundir.write_npz("policies/final.npz", **params._asdict())
     if plots:
         from pirem import plots as plotting
         plotting.run_plots(rundir.path)
-    summary["wall_time_s"] = time.perf_counter() - wall0
+    summary["wall_time_s"] = time.perf_counter() - wall0 + (extended or {}).get("wall_time_s", 0.0)
     rundir.write_json("summary.json", summary)
     return summary | {"run_dir": rundir.path}
 
@@ -435,21 +441,54 @@ def resume_main(args) -> int:
     cfg_file = os.path.join(d, "config.json")
     if not os.path.isfile(cfg_file):
         raise UserError(f"--resume {d}: not a run directory (no config.json)")
-    if os.path.isfile(os.path.join(d, "summary.json")):
-        raise UserError(f"--resume {d}: the run is finished (summary.json exists); nothing to resume")
     with open(cfg_file) as f:
         conf = json.load(f)
+    extended = None
+    summary_file = os.path.join(d, "summary.json")
+    if os.path.isfile(summary_file):
+        extended = _extension(d, summary_file, args.max_rollouts)
+    elif args.max_rollouts is not None and args.max_rollouts < len(runs.completed_rollouts(d)):
+        raise UserError(f"--resume {d} --max-rollouts {args.max_rollouts}: the run already completed "
+                        f"more rollouts than that; pass at least {len(runs.completed_rollouts(d))}")
     plant = plants.load(runs.plant_file(conf, d))
     if conf.get("approx_model", plant.approx.name) != plant.approx.name:
         raise UserError(f"--resume {d}: the run used approximate model '{conf['approx_model']}'; "
                         f"resuming runs made with --approx-effects is not supported")
     cfg = config_from_dict(conf["config"])
+    if args.max_rollouts is not None and args.max_rollouts != cfg.max_rollouts:
+        cfg = dataclasses.replace(cfg, max_rollouts=args.max_rollouts)
+        # the new cap goes into config.json first, so a kill from here on resumes to it
+        conf = conf | {"config": dataclasses.asdict(cfg),
+                       "extensions": conf.get("extensions", []) + [
+                           {"max_rollouts": args.max_rollouts, "code_version": runs.code_version(),
+                            "previous_summary": extended}]}
+        runs.RunDir(d).write_json("config.json", conf)
+    if extended is not None:
+        # kept, not deleted: the capped run's own summary
+        os.replace(summary_file, os.path.join(d, f"summary.max{extended['max_rollouts']}.json"))
     if args.quiet:
         cfg = dataclasses.replace(cfg, progress=False)
-    s = run(plant, cfg, None, plots=not args.no_plots, method=conf["method"], resume=d)
+    s = run(plant, cfg, None, plots=not args.no_plots, method=conf["method"], resume=d, extended=extended)
     print(f"{'solved' if s['solved'] else 'NOT solved'} in {s['rollouts']} real rollouts "
           f"({s['real_experience_s']:.0f} s of experience); run directory: {s['run_dir']}")
     return 0
+
+
+def _extension(d: str, summary_file: str, max_rollouts: int | None) -> dict:
+    """The summary of a finished run that ``--resume d --max-rollouts N`` may extend, or a
+    UserError saying why it may not."""
+    with open(summary_file) as f:
+        prev = json.load(f)
+    if max_rollouts is None:
+        raise UserError(f"--resume {d}: the run is finished (summary.json exists); nothing to resume "
+                        f"(add --max-rollouts N to extend a run that stopped unsolved)")
+    if prev["solved"]:
+        raise UserError(f"--resume {d} --max-rollouts {max_rollouts}: the run solved the task in "
+                        f"{prev['rollouts']} rollouts; nothing to extend")
+    if max_rollouts <= prev["rollouts"]:
+        raise UserError(f"--resume {d} --max-rollouts {max_rollouts}: the run already has "
+                        f"{prev['rollouts']} rollouts; pass more than that to extend it")
+    return prev
 
 
 def with_approx_effects(plant: plants.Plant, report: str) -> plants.Plant:

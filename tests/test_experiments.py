@@ -113,3 +113,27 @@ def test_a_killed_cell_is_resumed_not_restarted(tmp_path):
     assert recs[0]["status"] == "done", recs
     assert (d / "rollouts" / "rollout_01.npz").stat().st_mtime == first
     assert "resuming" in (d / "stdout.log").read_text()
+
+
+def test_extend_continues_only_the_cells_that_stopped_unsolved_below_the_cap(tmp_path, monkeypatch):
+    """--extend: a finished cell that stopped unsolved at fewer rollouts than the grid's
+    max_rollouts is continued to it (pirem.train --resume DIR --max-rollouts N, whose equality to
+    the uninterrupted run tests/test_resume.py checks); solved and full-length cells are not."""
+    out = str(tmp_path)
+    cases = {0: {"solved": False, "rollouts": 6}, 1: {"solved": True, "rollouts": 3},
+             2: {"solved": False, "rollouts": 10}, 3: None}
+    cells = [experiments.Cell("cartpole_25", "pirem", k) for k in cases]
+    for cell, s in zip(cells, cases.values()):
+        if s is not None:
+            os.makedirs(cell.dir(out))
+            with open(os.path.join(cell.dir(out), "summary.json"), "w") as f:
+                json.dump(s, f)
+    assert [experiments.extendable(c, out, 10) for c in cells] == [True, False, False, False]
+    calls = []
+    monkeypatch.setattr(experiments, "run_cell", lambda c, o, ov, cwd, ext=None: calls.append((c.seed, ext))
+                        or {"cell": c._asdict(), "status": "done", "seconds": 0.0})
+    experiments.run_grid(cells, out, (), workers=1, progress=False, extend_to=10)
+    assert sorted(calls) == [(0, 10), (3, 10)]
+    calls.clear()
+    experiments.run_grid(cells, out, (), workers=1, progress=False)
+    assert calls == [(3, None)]

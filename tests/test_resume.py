@@ -56,22 +56,6 @@ def reference(tmp_path_factory):
     return out
 
 
-def test_same_seed_gives_the_same_run(reference, tmp_path):
-    out = tmp_path / "again"
-    r = train(PLANT, "--max-rollouts", "3", "--out", out, *FAST)
-    assert r.returncode == 0, r.stderr[-2000:]
-    a = json.loads((reference / "summary.json").read_text())
-    b = json.loads((out / "summary.json").read_text())
-    assert a["rollouts"] == b["rollouts"] and a["solved"] == b["solved"]
-    assert a["final_real_cost"] == pytest.approx(b["final_real_cost"], abs=1e-6)
-    ma = [json.loads(x) for x in (reference / "metrics.jsonl").read_text().splitlines()]
-    mb = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
-    for x, y in zip(ma, mb):
-        assert x["real_cost"] == pytest.approx(y["real_cost"], abs=1e-6)
-    for x, y in zip(rollouts(reference), rollouts(out)):
-        assert np.array_equal(x["x_meas"], y["x_meas"]) and np.array_equal(x["u"], y["u"])
-
-
 def test_killed_runs_resume_to_the_uninterrupted_result(reference, tmp_path):
     """Kill points: right after pi^a is found (before rollout 1 is written), during the GP fit and
     policy optimisation after rollout 1, during the redone learning of a resumed run, and during
@@ -114,3 +98,34 @@ def test_resume_refuses_finished_and_foreign_directories(reference, tmp_path):
     assert r.returncode == 2 and "finished" in r.stderr and len(r.stderr.strip().splitlines()) == 1
     r = train("--resume", tmp_path)
     assert r.returncode == 2 and "not a run directory" in r.stderr
+
+
+def test_an_unsolved_capped_run_extends_to_the_longer_run(reference, tmp_path):
+    """A run that stopped unsolved at max_rollouts = 1, extended with --resume --max-rollouts 3,
+    is exactly the run made with max_rollouts = 3 from the start (rollouts, cost, evaluation).
+    This is also the check that the same seed gives the same run: its first rollout is a fresh
+    run's, compared bit for bit with the reference's."""
+    run = tmp_path / "capped"
+    r = train(PLANT, "--max-rollouts", "1", "--out", run, *FAST)
+    assert r.returncode == 0, r.stderr[-2000:]
+    capped = json.loads((run / "summary.json").read_text())
+    assert not capped["solved"] and capped["rollouts"] == 1
+    r = train("--resume", run, "--max-rollouts", "1", "--quiet", "--no-plots")
+    assert r.returncode == 2 and "already has 1" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    r = train("--resume", run, "--max-rollouts", "3", "--quiet", "--no-plots")
+    assert r.returncode == 0, r.stderr[-2000:]
+    a = json.loads((reference / "summary.json").read_text())
+    b = json.loads((run / "summary.json").read_text())
+    assert (a["rollouts"], a["solved"], a["eval_success_rate"]) == (b["rollouts"], b["solved"], b["eval_success_rate"])
+    assert a["final_real_cost"] == pytest.approx(b["final_real_cost"], abs=1e-6)
+    assert b["extended_from_max_rollouts"] == 1 and b["max_rollouts"] == 3
+    assert b["wall_time_s"] > capped["wall_time_s"]
+    assert json.loads((run / "summary.max1.json").read_text()) == capped
+    conf = json.loads((run / "config.json").read_text())
+    assert conf["config"]["max_rollouts"] == 3 and conf["extensions"][0]["previous_summary"] == capped
+    for x, y in zip(rollouts(reference), rollouts(run), strict=True):
+        for k in x:
+            assert np.array_equal(x[k], y[k]), k
+    if b["solved"]:
+        r = train("--resume", run, "--max-rollouts", "5", "--quiet", "--no-plots")
+        assert r.returncode == 2 and "solved the task" in r.stderr

@@ -241,6 +241,10 @@ def parse_args(argv):
     p.add_argument("--extend", action="store_true",
                    help="also continue finished cells that stopped unsolved below this grid's "
                         "max_rollouts (e.g. a grid first run with --set max_rollouts=6) up to it")
+    p.add_argument("--also", action="append", default=[], metavar="GRID_DIR",
+                   help="for the tables and figures, read the cells that --out has not finished "
+                        "from this grid directory too (repeatable, first found wins), e.g. slices "
+                        "run with their own --out")
     p.add_argument("--report-only", action="store_true", help="write tables and figures, run nothing")
     p.add_argument("--quiet", action="store_true")
     return p.parse_args(argv)
@@ -262,6 +266,9 @@ def main(argv=None):
     cfg = with_overrides(Config(), list(overrides))    # bad --set fails here, before any run
     if args.workers < 1:
         raise UserError(f"--workers {args.workers}: must be at least 1")
+    for d in args.also:
+        if not os.path.isdir(os.path.join(d, "cells")):
+            raise UserError(f"--also {d}: not a grid directory (no cells/ in it)")
     out = args.out or os.path.join("runs", args.grid)
     # Method-major: every PI-REM cell first, then the baselines, so a grid cut short
     # still has the method's own rows complete.
@@ -274,10 +281,11 @@ def main(argv=None):
                                                    extend_to=cfg.max_rollouts if args.extend else None)
     elapsed = time.perf_counter() - t0
     files = report.write_all(out, cells, records, elapsed, settings_meta=SETTINGS, paper=PAPER,
-                             labels=METHOD_LABEL, overrides=overrides)
+                             labels=METHOD_LABEL, overrides=overrides, also=tuple(args.also))
     failed = [r for r in records if r["status"] != "done"]
     print(f"{len(records)} runs now ({len(failed)} failed) in {elapsed:.0f} s; "
-          f"{sum(finished(c, out) for c in cells)}/{len(cells)} cells finished")
+          f"{sum(os.path.exists(os.path.join(report.cell_path(c, out, args.also), 'summary.json')) for c in cells)}"
+          f"/{len(cells)} cells finished" + (f" (with {', '.join(args.also)})" if args.also else ""))
     for f in files:
         print(f"wrote {f}")
     return 0

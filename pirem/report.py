@@ -31,14 +31,23 @@ def load_cell(path: str):
     return summary, load_metrics(path)
 
 
-def aggregate(out: str, cells) -> dict:
-    """(setting, method) -> dict of per-seed lists and counts."""
+def cell_path(cell, out: str, also=()) -> str:
+    """The cell's directory under ``out``, or, where ``out`` has no finished run of it, under the
+    first of the grid directories ``also`` that has one."""
+    for root in (out, *also):
+        if os.path.exists(os.path.join(cell.dir(root), "summary.json")):
+            return cell.dir(root)
+    return cell.dir(out)
+
+
+def aggregate(out: str, cells, also=()) -> dict:
+    """(setting, method) -> dict of per-seed lists and counts (cells found as :func:`cell_path`)."""
     groups: dict = {}
     for c in cells:
         g = groups.setdefault((c.setting, c.method), {"seeds": [], "solved": [], "failed": 0,
                                                       "missing": 0, **{k: [] for k in COLUMNS},
                                                       "metrics": []})
-        loaded = load_cell(c.dir(out))
+        loaded = load_cell(cell_path(c, out, also))
         if loaded is None:
             failed = os.path.exists(os.path.join(c.dir(out), "failed.json"))
             g["failed" if failed else "missing"] += 1
@@ -149,8 +158,8 @@ def figure(groups, setting, key, ylabel, title, path, labels, logy=False) -> boo
 
 
 def write_all(out: str, cells, records, elapsed_s: float, *, settings_meta, paper, labels,
-              overrides=()) -> list[str]:
-    groups = aggregate(out, cells)
+              overrides=(), also=()) -> list[str]:
+    groups = aggregate(out, cells, also)
     files = []
     for table, title in ((1, "Table 1: pendulum swing-up against the wall spring"),
                          (2, "Table 2: cart-pole swing-up tied to the wall by a spring")):

@@ -50,6 +50,18 @@ def test_a_finished_grid_is_never_redone(smoke):
     assert {p: p.stat().st_mtime for p in out.glob("cells/*/*/*/summary.json")} == before
 
 
+def test_report_only_reads_missing_cells_from_also(smoke, tmp_path):
+    """--also: a report over an empty --out that names the smoke grid as a further source has
+    the smoke grid's own table, and nothing is run or copied."""
+    src, _ = smoke
+    out = tmp_path / "merged"
+    r = run_exp("smoke", "--out", str(out), "--also", str(src), "--report-only", "--quiet", timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "0 runs now" in r.stdout and f"3/3 cells finished (with {src})" in r.stdout
+    assert (out / "table1.md").read_text() == (src / "table1.md").read_text()
+    assert not (out / "cells").exists()
+
+
 def test_a_crashing_cell_is_recorded_and_the_others_still_run(tmp_path, monkeypatch):
     """A cell whose plant file is missing exits 2; the grid records its error and goes on."""
     monkeypatch.setitem(experiments.SETTINGS, "broken",
@@ -79,6 +91,7 @@ def test_grid_over_a_local_ray_instance(tmp_path):
     (["paper", "--settings", "pendulum_300"], "unknown setting 'pendulum_300'; valid: pendulum_100"),
     (["paper", "--seeds", "a-b"], "--seeds a-b"),
     (["paper", "--set", "policy_iter=3"], "unknown setting; known:"),
+    (["smoke", "--also", "runs/no_such_grid"], "--also runs/no_such_grid: not a grid directory"),
 ])
 def test_bad_grid_input_is_one_line_and_exit_2(args, fragment, tmp_path):
     r = run_exp(*args, "--out", str(tmp_path / "x"), timeout=60)

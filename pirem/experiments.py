@@ -6,9 +6,10 @@ in parallel over local processes or over a Ray cluster (``--ray ADDRESS``,
 ``--ray auto`` for a running cluster, ``--ray local`` to start one here).
 A cell whose ``summary.json`` exists is finished and is never redone; a cell that was
 killed mid-run is continued with ``pirem.train --resume`` (no completed rollout is
-repeated); a cell that failed is rerun from scratch. ``--extend`` continues the finished
-cells that stopped unsolved below the grid's ``max_rollouts`` up to it. So an
-interrupted grid resumes where it stopped; a failed cell is retried.
+repeated); a cell that failed is rerun from scratch. So an interrupted grid resumes where it
+stopped; a failed cell is retried. ``--extend`` continues the finished cells that stopped
+unsolved below the grid's ``max_rollouts`` up to it; ``--also DIR`` reports over cells of
+other grid directories too (slices run with their own ``--out``).
 Results, under ``--out`` (default ``runs/paper``):
 
     cells/<setting>/<method>/seed<N>/   each run's own directory

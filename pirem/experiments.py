@@ -285,7 +285,7 @@ def main(argv=None):
                              labels=METHOD_LABEL, overrides=overrides, also=tuple(args.also))
     failed = [r for r in records if r["status"] != "done"]
     print(f"{len(records)} runs now ({len(failed)} failed) in {elapsed:.0f} s; "
-          f"{sum(os.path.exists(os.path.join(report.cell_path(c, out, args.also), 'summary.json')) for c in cells)}"
+          f"{sum(any(finished(c, root) for root in (out, *args.also)) for c in cells)}"
           f"/{len(cells)} cells finished" + (f" (with {', '.join(args.also)})" if args.also else ""))
     for f in files:
         print(f"wrote {f}")

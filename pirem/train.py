@@ -447,9 +447,11 @@ def resume_main(args) -> int:
     summary_file = os.path.join(d, "summary.json")
     if os.path.isfile(summary_file):
         extended = _extension(d, summary_file, args.max_rollouts)
-    elif args.max_rollouts is not None and args.max_rollouts < len(runs.completed_rollouts(d)):
-        raise UserError(f"--resume {d} --max-rollouts {args.max_rollouts}: the run already completed "
-                        f"more rollouts than that; pass at least {len(runs.completed_rollouts(d))}")
+    elif args.max_rollouts is not None:
+        n_done = len(runs.completed_rollouts(d))     # loads every rollout file: once
+        if args.max_rollouts < n_done:
+            raise UserError(f"--resume {d} --max-rollouts {args.max_rollouts}: the run already "
+                            f"completed more rollouts than that; pass at least {n_done}")
     plant = plants.load(runs.plant_file(conf, d))
     if conf.get("approx_model", plant.approx.name) != plant.approx.name:
         raise UserError(f"--resume {d}: the run used approximate model '{conf['approx_model']}'; "

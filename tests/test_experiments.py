@@ -4,6 +4,7 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from pirem import experiments
@@ -150,3 +151,24 @@ def test_extend_continues_only_the_cells_that_stopped_unsolved_below_the_cap(tmp
     calls.clear()
     experiments.run_grid(cells, out, (), workers=1, progress=False)
     assert calls == [(3, None)]
+
+
+def test_model_compare_refits_the_runs_own_models(smoke):
+    """benchmarks/model_compare.py refits, from a grid's recorded rollouts, the very models the
+    runs used: its residual GP's long-term prediction of PI-REM's rollout 2, and its dynamics GP's
+    of PILCO+pi^a's rollout 2, have the RMS errors those runs recorded (to 1e-6 relative)."""
+    out, _ = smoke
+    cells = out / "cells" / "pendulum_100"
+    for data_method, model in (("pirem", "residual"), ("pilco+pia", "dynamics")):
+        metrics = [json.loads(x) for x in (cells / data_method / "seed0" / "metrics.jsonl").read_text().splitlines()]
+        assert len(metrics) == 2, "the smoke runs are expected to use both their rollouts"
+        r = subprocess.run([sys.executable, os.path.join(ROOT, "benchmarks", "model_compare.py"), str(cells),
+                            "--data-method", data_method, "--seeds", "0", "--fits", "1"],
+                           capture_output=True, text=True, timeout=300, cwd=ROOT)
+        assert r.returncode == 0, r.stderr[-2000:]
+        res = json.loads((cells / f"model_compare.{data_method}.json").read_text())
+        (row,) = res["rows"]
+        assert row["fit_on"] == 1 and row["test_rollout"] == 2 and row["n_train"] == 40
+        assert row[model]["long_term_rms"] == pytest.approx(metrics[1]["rms_prediction_error"], rel=1e-6)
+        for m in ("residual", "dynamics"):
+            assert all(np.isfinite(row[m]["one_step_srmse"])) and row[m]["one_step_srmse_mean"] > 0

@@ -10,7 +10,10 @@ only difference is what the GP models:
 
 * residual (PI-REM, eq. 7): inputs (x^a_t, u^a_t, Delta x_t, Delta u_t), targets
   Delta x_{t+1} - Delta x_t;
-* dynamics (PILCO): inputs (x_t, u_t), targets x_{t+1} - x_t.
+* dynamics (PILCO): inputs (x_t, u_t), targets x_{t+1} - x_t;
+* for comparison only (one-step, no long-term prediction; not a method of this package): a
+  residual taken at the real state, inputs (x_t, u_t), targets x_{t+1} - f^a(x_t, u_t), which
+  keeps the approximate model's known variation out of what the GP must learn.
 
 It reports, on the held-out rollout,
 
@@ -41,7 +44,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from pirem import gp, learn, plant as plants, runs
-from pirem.predict import Nominal, propagate, propagate_state
+from pirem.predict import Nominal, dynamics_gp_input, propagate, propagate_state
 from pirem.train import approx_problem, dynamics_data, gp_subset, residual_data, uses_sparse_gp
 from pirem.config import from_dict as config_from_dict
 from pirem.types import Gaussian
@@ -58,6 +61,15 @@ def load_rollouts(run_dir: str) -> list[dict]:
         with np.load(f) as z:
             out.append({k: z[k] for k in ("x_true", "x_meas", "u", "xa", "ua")})
     return out
+
+
+def real_residual_data(traj, fa):
+    """A residual taken at the real state (not the paper's eq. 7; for comparison only): inputs
+    (x_t, u_t), targets x_{t+1} - f^a(x_t, u_t), on the measured states. Its one-step prediction
+    of x_{t+1} is f^a(x_t, u_t) + the GP's."""
+    n = traj.u.shape[0]
+    x, u = np.asarray(traj.x_meas[:n]), np.asarray(traj.u)
+    return np.asarray(dynamics_gp_input(x, u)), np.asarray(traj.x_meas[1:n + 1]) - np.asarray(fa(x, u))
 
 
 def as_traj(r: dict):
@@ -99,7 +111,9 @@ def compare(cells: str, data_method: str, seeds: list[int], fits: int) -> list[d
         if plant is None:
             plant = plants.load(runs.plant_file(config, run_dir))
             cfg = config_from_dict(config.get("config", {}))   # the run's GP settings
-            _, jtask = approx_problem(plant, cfg)
+            sim, jtask = approx_problem(plant, cfg)
+            # f^a over one control period, batched: the real-state residual's known part
+            fa = None if sim is None else jax.jit(jax.vmap(sim.step))
             d = len(plant.state_names)
             noise_cov = jnp.diag(jnp.asarray(plant.task.noise_std) ** 2)
             width = np.broadcast_to(np.asarray(plant.task.cost_width, dtype=float), (d,))
@@ -113,7 +127,10 @@ def compare(cells: str, data_method: str, seeds: list[int], fits: int) -> list[d
             row = {"seed": seed, "fit_on": j, "test_rollout": j + 1, "n_train": 0,
                    "near_steps": int(near.sum()), "steps": int(n)}
             policy = runs.load_policy(run_dir, j + 1)
-            for name, make in (("residual", lambda t: residual_data(t, nominal)), ("dynamics", dynamics_data)):
+            models = [("residual", lambda t: residual_data(t, nominal)), ("dynamics", dynamics_data)]
+            if fa is not None:
+                models.append(("real_residual", lambda t: real_residual_data(t, fa)))
+            for name, make in models:
                 X = np.concatenate([make(t)[0] for t in train])
                 Y = np.concatenate([make(t)[1] for t in train])
                 row["n_train"] = len(X)
@@ -127,6 +144,17 @@ def compare(cells: str, data_method: str, seeds: list[int], fits: int) -> list[d
                         return None
                     return float(np.mean(np.sqrt(np.mean(err[mask] ** 2, axis=0)) / inc_rms))
 
+                m = len(test.x_true)
+                row[name] = {
+                    "one_step_srmse": srmse.tolist(),
+                    "one_step_srmse_mean": float(np.mean(srmse)),
+                    "one_step_srmse_near": split(near),
+                    "one_step_srmse_far": split(~near),
+                    "nlpd": float(np.mean(nlpd)),
+                    "long_term_rms": None,
+                }
+                if name == "real_residual":
+                    continue      # no long-term prediction: f^a is not moment-matched here
                 if name == "residual":
                     pred = propagate(policy, post, nominal, Gaussian(jnp.zeros(d), noise_cov),
                                      jtask.goal, jtask.width, jtask.u_max)
@@ -135,21 +163,15 @@ def compare(cells: str, data_method: str, seeds: list[int], fits: int) -> list[d
                     pred = propagate_state(policy, post, Gaussian(jtask.start, noise_cov), jtask.goal,
                                            jtask.width, jtask.u_max, plant.horizon)
                     x_pred = np.asarray(pred.mean)
-                m = len(test.x_true)
-                row[name] = {
-                    "one_step_srmse": srmse.tolist(),
-                    "one_step_srmse_mean": float(np.mean(srmse)),
-                    "one_step_srmse_near": split(near),
-                    "one_step_srmse_far": split(~near),
-                    "nlpd": float(np.mean(nlpd)),
-                    "long_term_rms": float(np.sqrt(np.mean((x_pred[:m] - test.x_true) ** 2))),
-                }
+                row[name]["long_term_rms"] = float(np.sqrt(np.mean((x_pred[:m] - test.x_true) ** 2)))
             r, dyn = row["residual"], row["dynamics"]
             print(f"seed {seed} fit on 1..{j} ({row['n_train']} pts) -> rollout {j + 1} "
                   f"[{row['near_steps']}/{n} steps near nominal]: one-step sRMSE residual "
                   f"{r['one_step_srmse_mean']:.3f} / dynamics {dyn['one_step_srmse_mean']:.3f}; NLPD "
                   f"{r['nlpd']:.2f} / {dyn['nlpd']:.2f}; long-term RMS {r['long_term_rms']:.2f} / "
-                  f"{dyn['long_term_rms']:.2f}", flush=True)
+                  f"{dyn['long_term_rms']:.2f}"
+                  + (f"; real-state residual one-step {row['real_residual']['one_step_srmse_mean']:.3f}"
+                     if "real_residual" in row else ""), flush=True)
             rows.append(row)
     return rows
 
@@ -157,7 +179,8 @@ def compare(cells: str, data_method: str, seeds: list[int], fits: int) -> list[d
 def medians(rows: list[dict]) -> dict:
     """Medians over the fits, and counts of the fits where one model is the better."""
     out = {}
-    for name in ("residual", "dynamics"):
+    names = ("residual", "dynamics") + (("real_residual",) if all("real_residual" in r for r in rows) else ())
+    for name in names:
         out[name] = {}
         for key in ("one_step_srmse_mean", "one_step_srmse_near", "one_step_srmse_far", "nlpd",
                     "long_term_rms"):
@@ -171,21 +194,30 @@ def medians(rows: list[dict]) -> dict:
     out["residual_lower_long_term"] = sum(x < 1 for x in lt)
     out["residual_2x_lower_long_term"] = sum(x < 0.5 for x in lt)
     out["residual_2x_higher_long_term"] = sum(x > 2 for x in lt)
+    if "real_residual" in out:
+        out["real_residual_lower_one_step_than_dynamics"] = sum(
+            r["real_residual"]["one_step_srmse_mean"] < r["dynamics"]["one_step_srmse_mean"] for r in rows)
+        out["real_residual_lower_one_step_than_residual"] = sum(
+            r["real_residual"]["one_step_srmse_mean"] < r["residual"]["one_step_srmse_mean"] for r in rows)
     return out
 
 
 def summary_lines(med: dict) -> list[str]:
     fmt = lambda v: "-" if v is None else f"{v:.3f}"  # noqa: E731
     lines = []
-    for name in ("residual", "dynamics"):
+    for name in [k for k in ("residual", "dynamics", "real_residual") if k in med]:
         m = med[name]
-        lines.append(f"median {name:8s}: one-step sRMSE {fmt(m['one_step_srmse_mean'])} (near nominal "
+        lines.append(f"median {name:13s}: one-step sRMSE {fmt(m['one_step_srmse_mean'])} (near nominal "
                      f"{fmt(m['one_step_srmse_near'])}, far {fmt(m['one_step_srmse_far'])}), NLPD "
                      f"{fmt(m['nlpd'])}, long-term RMS {fmt(m['long_term_rms'])}")
     n = med["fits"]
     lines.append(f"residual GP lower: one-step in {med['residual_lower_one_step']}/{n} fits, long-term in "
                  f"{med['residual_lower_long_term']}/{n} (2x lower in {med['residual_2x_lower_long_term']}, "
                  f"2x higher in {med['residual_2x_higher_long_term']})")
+    if "real_residual" in med:
+        lines.append(f"real-state residual lower one-step than the dynamics GP in "
+                     f"{med['real_residual_lower_one_step_than_dynamics']}/{n} fits, than eq. (7)'s in "
+                     f"{med['real_residual_lower_one_step_than_residual']}/{n}")
     return lines
 
 
@@ -200,15 +232,20 @@ def plot(results: list[tuple[str, dict]], path: str) -> None:
             ("long_term_rms", "long-term prediction RMS error (state units)"))
     for ax, (key, title) in zip(axes, keys):
         lo, hi = np.inf, 0.0
-        for label, res in results:
+        for i, (label, res) in enumerate(results):
             x = np.array([r["dynamics"][key] for r in res["rows"]])
             y = np.array([r["residual"][key] for r in res["rows"]])
-            ax.loglog(x, y, "o", ms=5, alpha=0.8, label=label)
+            ax.loglog(x, y, "o", ms=5, alpha=0.8, color=f"C{i}", label=label)
             lo, hi = min(lo, x.min(), y.min()), max(hi, x.max(), y.max())
+            if key == "one_step_srmse_mean" and all("real_residual" in r for r in res["rows"]):
+                yr = np.array([r["real_residual"][key] for r in res["rows"]])
+                ax.loglog(x, yr, "x", ms=5, alpha=0.8, color=f"C{i}")
+                lo, hi = min(lo, yr.min()), max(hi, yr.max())
         ax.loglog([lo, hi], [lo, hi], "k--", lw=1)
         ax.set_xlabel("PILCO's dynamics GP"); ax.set_ylabel("PI-REM's residual GP (eq. 7)")
         ax.set_title(title, fontsize=10)
-    axes[0].legend(fontsize=8)
+    axes[0].set_ylabel("a residual GP")
+    axes[0].legend(fontsize=8, title="o: eq. (7)'s residual GP\nx: a real-state residual GP", title_fontsize=8)
     fig.suptitle("Same rollouts, same fitting: below the diagonal the residual GP predicts better", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)

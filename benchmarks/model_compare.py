@@ -5,7 +5,7 @@ CELLS_DIR is a grid's ``cells/<setting>`` directory (e.g. ``runs/paper/cells/car
 For each seed, the recorded real rollouts of one method (``--data-method``; PI-REM's and
 PILCO+pi^a's rollouts carry pi^a's nominal trajectory) are split: the models are fitted on
 rollouts 1..j and tested on rollout j + 1, for j = 1..``--fits``. Both models see exactly the
-same rollouts and the same fitting (``pirem.learn.fit_model``, the run's GP settings), so the
+same rollouts and the same fitting (``pirem.train.fit_gp`` with the run's GP settings), so the
 only difference is what the GP models:
 
 * residual (PI-REM, eq. 7): inputs (x^a_t, u^a_t, Delta x_t, Delta u_t), targets
@@ -43,9 +43,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pirem import gp, learn, plant as plants, runs
+from pirem import gp, plant as plants, runs
 from pirem.predict import Nominal, dynamics_gp_input, propagate, propagate_state
-from pirem.train import approx_problem, dynamics_data, gp_subset, residual_data, uses_sparse_gp
+from pirem.train import approx_problem, dynamics_data, fit_gp, residual_data
 from pirem.config import from_dict as config_from_dict
 from pirem.types import Gaussian
 
@@ -74,18 +74,6 @@ def real_residual_data(traj, fa):
 
 def as_traj(r: dict):
     return types.SimpleNamespace(u=r["u"], x_meas=r["x_meas"], x_true=r["x_true"])
-
-
-def fit(X, Y, cfg):
-    """The GP as ``pirem.train`` fits it: a full GP on at most ``gp_max_points`` (evidence
-    maximisation), and past them FITC over all the data with those points as inducing inputs."""
-    X_fit, Y_fit = gp_subset(X, Y, cfg.gp_max_points)
-    data = gp.make_data(X_fit, Y_fit, gp.capacity_for(len(X_fit), cfg.gp_min_capacity))
-    post, hyper, _ = learn.fit_model(data, cfg.gp_steps)
-    if uses_sparse_gp(cfg, len(X)):
-        every = gp.make_data(X, Y, gp.capacity_for(len(X), cfg.gp_min_capacity))
-        post = gp.sparse_posterior(every, data, hyper)
-    return post, hyper
 
 
 def one_step(post, hyper, X, Y):
@@ -131,10 +119,10 @@ def compare(cells: str, data_method: str, seeds: list[int], fits: int) -> list[d
             if fa is not None:
                 models.append(("real_residual", lambda t: real_residual_data(t, fa)))
             for name, make in models:
-                X = np.concatenate([make(t)[0] for t in train])
-                Y = np.concatenate([make(t)[1] for t in train])
+                parts = [make(t) for t in train]
+                X, Y = np.concatenate([x for x, _ in parts]), np.concatenate([y for _, y in parts])
                 row["n_train"] = len(X)
-                post, hyper = fit(X, Y, cfg)
+                post, hyper = fit_gp(X, Y, cfg)      # the run's own line 6
                 Xt, Yt = make(test)
                 err, nlpd = one_step(post, hyper, Xt, Yt)
                 srmse = np.sqrt(np.mean(err ** 2, axis=0)) / inc_rms
@@ -269,6 +257,7 @@ def main(argv=None) -> int:
         if args.reuse and os.path.isfile(file):
             with open(file) as f:
                 res = json.load(f)
+            res["medians"] = medians(res["rows"])    # a file from an older version lacks newer counts
             print(f"== {cells}: {file}")
         else:
             if not os.path.isdir(cells):
@@ -282,7 +271,6 @@ def main(argv=None) -> int:
             res = {"data_method": args.data_method, "rows": rows, "medians": medians(rows)}
             with open(file, "w") as f:
                 json.dump(res, f, indent=1)
-        res["medians"] = medians(res["rows"])
         print("\n".join(summary_lines(res["medians"])))
         results.append((os.path.basename(os.path.normpath(cells)), res))
     if args.figure:

@@ -70,6 +70,20 @@ def uses_sparse_gp(cfg: Config, n_points: int) -> bool:
     return cfg.gp_sparse and n_points > cfg.gp_max_points
 
 
+def fit_gp(X, Y, cfg: Config):
+    """Algorithm 1, line 6: the GP on every rollout's data so far, (posterior, hyperparameters).
+    Evidence maximisation on at most ``gp_max_points`` (:func:`gp_subset`); past them (with
+    ``gp_sparse``) FITC over all the data, the subset as inducing inputs and its hyperparameters,
+    so the prediction keeps the subset's size (no recompilation)."""
+    X_fit, Y_fit = gp_subset(X, Y, cfg.gp_max_points)
+    data = gp.make_data(X_fit, Y_fit, gp.capacity_for(len(X_fit), cfg.gp_min_capacity))
+    post, hyper, _ = learn.fit_model(data, cfg.gp_steps)
+    if uses_sparse_gp(cfg, len(X)):
+        every = gp.make_data(X, Y, gp.capacity_for(len(X), cfg.gp_min_capacity))
+        post = gp.sparse_posterior(every, data, hyper)
+    return post, hyper
+
+
 def random_policy(rng: np.random.Generator, u_max: float):
     """PILCO's first rollout: controls drawn uniformly from [-u_max, u_max] each step."""
     return lambda x: float(rng.uniform(-u_max, u_max))
@@ -309,14 +323,7 @@ def run(plant: plants.Plant, cfg: Config, out: str | None, plots: bool = True,
         state["Y"] = Y if state["Y"] is None else np.concatenate([state["Y"], Y])
         # Line 6: the GP model.
         t = time.perf_counter()
-        X_fit, Y_fit = gp_subset(state["X"], state["Y"], cfg.gp_max_points)
-        data = gp.make_data(X_fit, Y_fit, gp.capacity_for(len(X_fit), cfg.gp_min_capacity))
-        post, hyper, _ = learn.fit_model(data, cfg.gp_steps)
-        if uses_sparse_gp(cfg, len(state["X"])):
-            # Past gp_max_points: FITC over all the data, the subset as inducing inputs and its
-            # hyperparameters; the prediction keeps the subset's size (no recompilation).
-            every = gp.make_data(state["X"], state["Y"], gp.capacity_for(len(state["X"]), cfg.gp_min_capacity))
-            post = gp.sparse_posterior(every, data, hyper)
+        post, _ = fit_gp(state["X"], state["Y"], cfg)
         jax.block_until_ready(post)
         times = {"gp_fit_s": time.perf_counter() - t}
         # Lines 7-10: policy improvement on the learned model.

@@ -51,53 +51,52 @@ def _mean_terms(X, beta, ls, sf2, m, S):
     return mean, io_cov
 
 
-def _exponent_parts(X, m, c0, Pa, Pb):
-    """nu = X - m and the row and column parts p, q of log Q_ij = p_i + q_j + (nu C nu^T)_ij."""
-    V = X - m[None, :]
-    p = c0 + 0.5 * jnp.sum((V @ Pa) * V, axis=1)
-    q = 0.5 * jnp.sum((V @ Pb) * V, axis=1)
-    return V, p, q
-
-
 def _log_q(X, m, c0, Pa, Pb, C):
-    """The N x N exponent log Q_ij, built as one product [nu C, p, 1] [nu, 1, q]^T.
+    """nu = X - m (N, D) and the exponents log Q^p_ij (P, N, N) of every pair p.
 
-    Measured with XLA on this CPU (n = 160, 6 output pairs), exp of that product is 1.5x
-    faster than exp of the broadcast sum p_i + q_j + (nu C nu^T)_ij when only the sum of
-    W o Q is wanted, while the forward pass of the VJP, which also reduces G = W o Q by rows,
-    columns and against nu, is ~8 % faster with the broadcast sum (see _qes_fwd)."""
-    V, p, q = _exponent_parts(X, m, c0, Pa, Pb)
-    one = jnp.ones_like(p)[:, None]
-    return jnp.concatenate([V @ C, p[:, None], one], axis=1) @ jnp.concatenate([V, one, q[:, None]], axis=1).T
+    The bilinear part nu_i^T C^p nu_j of all P pairs is one plain (P N, D) x (D, N) product, not
+    P small batched ones: measured with XLA on this CPU (n = 160, D = 4, 6 pairs), the stacked
+    product, exp and the VJP's statistics take 0.89 ms against 1.16 ms for the same work vmapped
+    pair by pair (the batched dot with an inner dimension of 4 was as slow as the exp itself)."""
+    V = X - m[None, :]
+    P, N = c0.shape[0], V.shape[0]
+    p = c0[:, None] + 0.5 * jnp.einsum("nd,pde,ne->pn", V, Pa, V)
+    q = 0.5 * jnp.einsum("nd,pde,ne->pn", V, Pb, V)
+    U = jnp.einsum("nd,pde->pne", V, C).reshape(P * N, -1)
+    return V, p[:, :, None] + q[:, None, :] + (U @ V.T).reshape(P, N, N)
 
 
 @jax.custom_vjp
 def quadratic_exp_sum(W, X, m, c0, Pa, Pb, C):
-    r"""s = sum_ij W_ij Q_ij, log Q_ij = c0 + nu_i^T Pa nu_i / 2 + nu_j^T Pb nu_j / 2 + nu_i^T C nu_j,
-    nu_i = x_i - m. W: (N, N), X: (N, D), m: (D,), c0: (), Pa, Pb, C: (D, D), Pa and Pb symmetric.
+    r"""s_p = sum_ij W^p_ij Q^p_ij for P pairs at once, log Q^p_ij = c0_p + nu_i^T Pa_p nu_i / 2
+    + nu_j^T Pb_p nu_j / 2 + nu_i^T C_p nu_j, nu_i = x_i - m. W: (P, N, N), X: (N, D), m: (D,),
+    c0: (P,), Pa, Pb, C: (P, D, D), Pa and Pb symmetric. Returns s: (P,).
 
     The backward pass is hand-written and never stores or recomputes an N x N array
-    (unless W or X themselves are differentiated). With G = W o Q, r = G 1, c = G^T 1 and V
-    the rows nu_i, every derivative the policy gradient needs is a D x D or D statistic of G,
-    taken in the same forward pass as s itself (one N x N x D product, V^T G V):
+    (unless W or X themselves are differentiated). With G = W o Q (per pair), r = G 1,
+    c = G^T 1 and V the rows nu_i, every derivative the policy gradient needs is a D x D or D
+    statistic of G, taken in the same forward pass as s itself (one (P N, N) x (N, D) product,
+    G V):
 
     ds/dc0 = sum G,  ds/dPa = V^T diag(r) V / 2,  ds/dPb = V^T diag(c) V / 2,  ds/dC = V^T G V,
     ds/dm = -(Pa V^T r + C V^T c + Pb V^T c + C^T V^T r);
     and, only when they are perturbed, ds/dx_i = r_i Pa nu_i + C (G V)_i + c_i Pb nu_i + C^T (G^T V)_i,
     ds/dW = Q (Q recomputed).
     """
-    return jnp.sum(W * jnp.exp(_log_q(X, m, c0, Pa, Pb, C)))
+    return jnp.sum(W * jnp.exp(_log_q(X, m, c0, Pa, Pb, C)[1]), axis=(1, 2))
 
 
 def _qes_fwd(W, X, m, c0, Pa, Pb, C):
     w_perturbed, x_perturbed = W.perturbed, X.perturbed
     W, X, m, c0, Pa, Pb, C = (a.value for a in (W, X, m, c0, Pa, Pb, C))
-    V, p, q = _exponent_parts(X, m, c0, Pa, Pb)
-    G = W * jnp.exp(p[:, None] + q[None, :] + (V @ C) @ V.T)
-    r, c = jnp.sum(G, axis=1), jnp.sum(G, axis=0)
-    GV = G @ V
-    stats = (jnp.sum(r), V.T @ (r[:, None] * V), V.T @ (c[:, None] * V), V.T @ GV, V.T @ r, V.T @ c)
-    per_point = (V, r, c, GV, G.T @ V) if x_perturbed else None
+    V, log_q = _log_q(X, m, c0, Pa, Pb, C)
+    G = W * jnp.exp(log_q)
+    P, N, D = G.shape[0], G.shape[1], V.shape[1]
+    r, c = jnp.sum(G, axis=2), jnp.sum(G, axis=1)                      # (P, N)
+    GV = (G.reshape(P * N, N) @ V).reshape(P, N, D)
+    stats = (jnp.sum(r, axis=1), jnp.einsum("pn,nd,ne->pde", r, V, V), jnp.einsum("pn,nd,ne->pde", c, V, V),
+             jnp.einsum("nd,pne->pde", V, GV), r @ V, c @ V)
+    per_point = (V, r, c, GV, jnp.einsum("pij,id->pjd", G, V)) if x_perturbed else None
     recompute = (X, m, c0) if w_perturbed else None
     return stats[0], (stats, (Pa, Pb, C), per_point, recompute)
 
@@ -106,16 +105,19 @@ def _qes_bwd(res, g):
     (s0, Ma, Mb, Mab, va, vb), (Pa, Pb, C), per_point, recompute = res
     if isinstance(g, SymbolicZero):
         return (None,) * 7
-    dm = -g * (Pa @ va + C @ vb + Pb @ vb + C.T @ va)
+    dm = -(jnp.einsum("p,pde,pe->d", g, Pa, va) + jnp.einsum("p,pde,pe->d", g, C, vb)
+           + jnp.einsum("p,pde,pe->d", g, Pb, vb) + jnp.einsum("p,ped,pe->d", g, C, va))
     dX = None
     if per_point is not None:
         V, r, c, GV, GtV = per_point
-        dX = g * (r[:, None] * (V @ Pa) + GV @ C.T + c[:, None] * (V @ Pb) + GtV @ C)
+        dX = (jnp.einsum("p,pn,nd,pde->ne", g, r, V, Pa) + jnp.einsum("p,pnd,ped->ne", g, GV, C)
+              + jnp.einsum("p,pn,nd,pde->ne", g, c, V, Pb) + jnp.einsum("p,pnd,pde->ne", g, GtV, C))
     dW = None
     if recompute is not None:
         X, m, c0 = recompute
-        dW = g * jnp.exp(_log_q(X, m, c0, Pa, Pb, C))
-    return dW, dX, dm, g * s0, 0.5 * g * Ma, 0.5 * g * Mb, g * Mab
+        dW = g[:, None, None] * jnp.exp(_log_q(X, m, c0, Pa, Pb, C)[1])
+    gg = g[:, None, None]
+    return dW, dX, dm, g * s0, 0.5 * gg * Ma, 0.5 * gg * Mb, gg * Mab
 
 
 quadratic_exp_sum.defvjp(_qes_fwd, _qes_bwd, symbolic_zeros=True)
@@ -158,9 +160,16 @@ def _quadratic_coefficients(ls_a, ls_b, sf2_a, sf2_b, S):
     return c0, Pa, Pb, ia[:, None] * T * ib[None, :]
 
 
+def _second_moments(X, W, ls_a, ls_b, sf2_a, sf2_b, m, S):
+    """sum_ij W^p_ij Q^{a_p b_p}_ij under x ~ N(m, S) for P pairs (Q of the module docstring).
+    W: (P, N, N), ls_a, ls_b: (P, D), sf2_a, sf2_b: (P,)."""
+    coeffs = jax.vmap(_quadratic_coefficients, in_axes=(0, 0, 0, 0, None))(ls_a, ls_b, sf2_a, sf2_b, S)
+    return quadratic_exp_sum(W, X, m, *coeffs)
+
+
 def _second_moment(X, W, ls_a, ls_b, sf2_a, sf2_b, m, S):
-    """sum_ij W_ij Q^{ab}_ij under x ~ N(m, S) (Q of the module docstring)."""
-    return quadratic_exp_sum(W, X, m, *_quadratic_coefficients(ls_a, ls_b, sf2_a, sf2_b, S))
+    """One pair of :func:`_second_moments`: W (N, N), ls (D,), sf2 ()."""
+    return _second_moments(X, W[None], ls_a[None], ls_b[None], sf2_a[None], sf2_b[None], m, S)[0]
 
 
 def gp_moments(post: GPPosterior, m, S, latent: bool = True, weights=None):
@@ -179,7 +188,7 @@ def gp_moments(post: GPPosterior, m, S, latent: bool = True, weights=None):
     E = mean.shape[0]
     ia, ib = pair_indices(E)
     W = second_moment_weights(post, latent) if weights is None else weights
-    upper = jax.vmap(_second_moment, in_axes=(None, 0, 0, 0, 0, 0, None, None))(
+    upper = _second_moments(
         post.X, W, post.lengthscale[ia], post.lengthscale[ib],
         post.signal_var[ia], post.signal_var[ib], m, S)
     if latent:

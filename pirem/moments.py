@@ -66,6 +66,20 @@ def _log_q(X, m, c0, Pa, Pb, C):
     return V, p[:, :, None] + q[:, None, :] + (U @ V.T).reshape(P, N, N)
 
 
+def _log_q_augmented(X, m, c0, Pa, Pb, C):
+    """log Q^p (P, N, N) as P products [nu C_p, p_p, 1] [nu, 1, q_p]^T, for the primal alone
+    (no gradient): measured on this CPU (J without its gradient, n = 160), this is 30.8 ms
+    against 36.4 ms with :func:`_log_q`'s broadcast sum, which the VJP needs anyway."""
+    V = X - m[None, :]
+    P, N = c0.shape[0], V.shape[0]
+    p = c0[:, None] + 0.5 * jnp.einsum("nd,pde,ne->pn", V, Pa, V)
+    q = 0.5 * jnp.einsum("nd,pde,ne->pn", V, Pb, V)
+    one = jnp.ones((P, N, 1))
+    left = jnp.concatenate([jnp.einsum("nd,pde->pne", V, C), p[:, :, None], one], axis=2)
+    right = jnp.concatenate([jnp.broadcast_to(V, (P,) + V.shape), one, q[:, :, None]], axis=2)
+    return jnp.einsum("pnk,pmk->pnm", left, right)
+
+
 @jax.custom_vjp
 def quadratic_exp_sum(W, X, m, c0, Pa, Pb, C):
     r"""s_p = sum_ij W^p_ij Q^p_ij for P pairs at once, log Q^p_ij = c0_p + nu_i^T Pa_p nu_i / 2
@@ -83,7 +97,7 @@ def quadratic_exp_sum(W, X, m, c0, Pa, Pb, C):
     and, only when they are perturbed, ds/dx_i = r_i Pa nu_i + C (G V)_i + c_i Pb nu_i + C^T (G^T V)_i,
     ds/dW = Q (Q recomputed).
     """
-    return jnp.sum(W * jnp.exp(_log_q(X, m, c0, Pa, Pb, C)[1]), axis=(1, 2))
+    return jnp.sum(W * jnp.exp(_log_q_augmented(X, m, c0, Pa, Pb, C)), axis=(1, 2))
 
 
 def _qes_fwd(W, X, m, c0, Pa, Pb, C):

@@ -225,6 +225,31 @@ def test_second_moment_vjp_matches_the_naive_formula_and_finite_differences():
     _fd_check(f_S, jnp.asarray(0.01))
 
 
+def test_second_moments_of_several_pairs_in_one_call_match_each_pair_alone():
+    """moments._second_moments takes every output pair in one custom-VJP call (one stacked
+    product for all pairs): 3 pairs with their own W, lengthscales and signal variances against
+    the naive formula pair by pair, value to 1e-12 and the gradient in (m, S) of a weighted sum
+    to 1e-9 relative."""
+    from pirem.moments import _second_moments
+    k = jax.random.split(jax.random.PRNGKey(22), 6)
+    P, n, D = 3, 11, 3
+    W = jax.random.normal(k[0], (P, n, n))
+    X = jax.random.normal(k[1], (n, D))
+    ls_a, ls_b = 0.6 + jax.random.uniform(k[2], (P, D)), 0.8 + jax.random.uniform(k[3], (P, D))
+    sf2_a, sf2_b = jnp.array([1.3, 0.7, 1.1]), jnp.array([0.7, 0.9, 1.1])
+    m, S = random_gaussian(k[4], D)
+    weights = jax.random.normal(k[5], (P,))
+    naive = lambda m, S: jnp.stack([_naive_second_moment(X, W[p], ls_a[p], ls_b[p], sf2_a[p], sf2_b[p], m, S)  # noqa: E731
+                                    for p in range(P)])
+    batched = lambda m, S: _second_moments(X, W, ls_a, ls_b, sf2_a, sf2_b, m, S)  # noqa: E731
+    np.testing.assert_allclose(batched(m, S), naive(m, S), rtol=1e-12)
+    got = jax.grad(lambda m, S: weights @ batched(m, S), argnums=(0, 1))(m, S)
+    want = jax.grad(lambda m, S: weights @ naive(m, S), argnums=(0, 1))(m, S)
+    for g, w in zip(got, want):
+        g, w = (0.5 * (g + g.T), 0.5 * (w + w.T)) if g.ndim == 2 else (g, w)
+        np.testing.assert_allclose(g, w, rtol=1e-9, atol=1e-12 * float(jnp.max(jnp.abs(w))))
+
+
 def _fitc(key, m_inducing):
     """A FITC posterior on random_gp's data with the first ``m_inducing`` points as inducing
     inputs (padded to 16 rows, so the inducing mask is exercised), and the full GP."""

@@ -1,4 +1,4 @@
-"""The floor under PILCO's J + gradient on this CPU: ``python benchmarks/exp_floor.py [--repeats 100]``.
+"""The floor under PILCO's J + gradient on this CPU: ``python benchmarks/exp_floor.py [--repeats 200]``.
 
 Issue 6 asks for one expected return and gradient in <= 16 ms at the GPflow peer's sizes
 (n = 160 GP points, E = 3 outputs, D = 4 inputs, H = 40 steps). Nearly all of the work that
@@ -55,7 +55,7 @@ def child(cores: str, repeats: int) -> dict:
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--repeats", type=int, default=100)
+    p.add_argument("--repeats", type=int, default=200)
     p.add_argument("--child", choices=("1", "all"))
     args = p.parse_args(argv)
     if args.child:

@@ -51,6 +51,15 @@ def _mean_terms(X, beta, ls, sf2, m, S):
     return mean, io_cov
 
 
+def _exponent_parts(X, m, c0, Pa, Pb, C):
+    """nu = X - m (N, D), and per pair p the row and column parts p_i, q_j (P, N) and
+    U = nu C_p (P, N, D) of log Q^p_ij = p_i + q_j + (U nu^T)_ij."""
+    V = X - m[None, :]
+    p = c0[:, None] + 0.5 * jnp.einsum("nd,pde,ne->pn", V, Pa, V)
+    q = 0.5 * jnp.einsum("nd,pde,ne->pn", V, Pb, V)
+    return V, p, q, jnp.einsum("nd,pde->pne", V, C)
+
+
 def _log_q(X, m, c0, Pa, Pb, C):
     """nu = X - m (N, D) and the exponents log Q^p_ij (P, N, N) of every pair p.
 
@@ -58,25 +67,19 @@ def _log_q(X, m, c0, Pa, Pb, C):
     P small batched ones: measured with XLA on this CPU (n = 160, D = 4, 6 pairs), the stacked
     product, exp and the VJP's statistics take 0.89 ms against 1.16 ms for the same work vmapped
     pair by pair (the batched dot with an inner dimension of 4 was as slow as the exp itself)."""
-    V = X - m[None, :]
-    P, N = c0.shape[0], V.shape[0]
-    p = c0[:, None] + 0.5 * jnp.einsum("nd,pde,ne->pn", V, Pa, V)
-    q = 0.5 * jnp.einsum("nd,pde,ne->pn", V, Pb, V)
-    U = jnp.einsum("nd,pde->pne", V, C).reshape(P * N, -1)
-    return V, p[:, :, None] + q[:, None, :] + (U @ V.T).reshape(P, N, N)
+    V, p, q, U = _exponent_parts(X, m, c0, Pa, Pb, C)
+    P, N, D = U.shape
+    return V, p[:, :, None] + q[:, None, :] + (U.reshape(P * N, D) @ V.T).reshape(P, N, N)
 
 
 def _log_q_augmented(X, m, c0, Pa, Pb, C):
     """log Q^p (P, N, N) as P products [nu C_p, p_p, 1] [nu, 1, q_p]^T, for the primal alone
     (no gradient): measured on this CPU (J without its gradient, n = 160), this is 30.8 ms
     against 36.4 ms with :func:`_log_q`'s broadcast sum, which the VJP needs anyway."""
-    V = X - m[None, :]
-    P, N = c0.shape[0], V.shape[0]
-    p = c0[:, None] + 0.5 * jnp.einsum("nd,pde,ne->pn", V, Pa, V)
-    q = 0.5 * jnp.einsum("nd,pde,ne->pn", V, Pb, V)
-    one = jnp.ones((P, N, 1))
-    left = jnp.concatenate([jnp.einsum("nd,pde->pne", V, C), p[:, :, None], one], axis=2)
-    right = jnp.concatenate([jnp.broadcast_to(V, (P,) + V.shape), one, q[:, :, None]], axis=2)
+    V, p, q, U = _exponent_parts(X, m, c0, Pa, Pb, C)
+    one = jnp.ones(p.shape + (1,))
+    left = jnp.concatenate([U, p[:, :, None], one], axis=2)
+    right = jnp.concatenate([jnp.broadcast_to(V, U.shape), one, q[:, :, None]], axis=2)
     return jnp.einsum("pnk,pmk->pnm", left, right)
 
 

@@ -134,7 +134,8 @@ def test_expected_cost_matches_monte_carlo():
 
 
 def _fd_check(f, x, eps=1e-6, rtol=1e-4, atol=1e-7):
-    g = jax.grad(f)(x)
+    g = jax.jit(jax.grad(f))(x)
+    f = jax.jit(f)            # one compilation for the 2 x x.size evaluations, not op-by-op dispatch
     flat = np.asarray(x).ravel()
     fd = np.zeros_like(flat)
     for i in range(flat.size):
@@ -201,8 +202,8 @@ def test_second_moment_vjp_matches_the_naive_formula_and_finite_differences():
     args = (X, W, ls_a, ls_b, sf2_a, sf2_b, m, S)
     np.testing.assert_allclose(_second_moment(*args), _naive_second_moment(*args), rtol=1e-12)
     for argnums in (range(8), (6, 7), (1,), (0,)):       # all at once, and the policy-gradient case
-        got = jax.grad(_second_moment, argnums=tuple(argnums))(*args)
-        want = jax.grad(_naive_second_moment, argnums=tuple(argnums))(*args)
+        got = jax.jit(jax.grad(_second_moment, argnums=tuple(argnums)))(*args)
+        want = jax.jit(jax.grad(_naive_second_moment, argnums=tuple(argnums)))(*args)
         for i, g, w in zip(argnums, got, want):
             if i == 7:   # S is symmetric: only the symmetric part of dS is defined
                 g, w = 0.5 * (g + g.T), 0.5 * (w + w.T)
@@ -243,8 +244,8 @@ def test_second_moments_of_several_pairs_in_one_call_match_each_pair_alone():
                                     for p in range(P)])
     batched = lambda m, S: _second_moments(X, W, ls_a, ls_b, sf2_a, sf2_b, m, S)  # noqa: E731
     np.testing.assert_allclose(batched(m, S), naive(m, S), rtol=1e-12)
-    got = jax.grad(lambda m, S: weights @ batched(m, S), argnums=(0, 1))(m, S)
-    want = jax.grad(lambda m, S: weights @ naive(m, S), argnums=(0, 1))(m, S)
+    got = jax.jit(jax.grad(lambda m, S: weights @ batched(m, S), argnums=(0, 1)))(m, S)
+    want = jax.jit(jax.grad(lambda m, S: weights @ naive(m, S), argnums=(0, 1)))(m, S)
     for g, w in zip(got, want):
         g, w = (0.5 * (g + g.T), 0.5 * (w + w.T)) if g.ndim == 2 else (g, w)
         np.testing.assert_allclose(g, w, rtol=1e-9, atol=1e-12 * float(jnp.max(jnp.abs(w))))

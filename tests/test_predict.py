@@ -32,7 +32,8 @@ def test_expected_return_gradient_matches_finite_differences():
         return expected_return(params._replace(targets=targets, log_lengthscale=log_ls),
                                post, nominal, dx0, goal, width, u_max)
 
-    g_t, g_l = jax.grad(J, argnums=(0, 1))(params.targets, params.log_lengthscale)
+    g_t, g_l = jax.jit(jax.grad(J, argnums=(0, 1)))(params.targets, params.log_lengthscale)
+    J = jax.jit(J)            # one compilation for the finite differences
     eps = 1e-5
     for i in range(params.targets.shape[0]):
         e = jnp.zeros_like(params.targets).at[i].set(eps)
@@ -113,7 +114,8 @@ def test_pilco_expected_return_gradient_matches_finite_differences():
     def J(targets):
         return expected_return_state(params._replace(targets=targets), post, x0, goal, width, u_max, 10)
 
-    g = jax.grad(J)(params.targets)
+    g = jax.jit(jax.grad(J))(params.targets)
+    J = jax.jit(J)            # one compilation for the finite differences
     eps = 1e-5
     for i in range(params.targets.shape[0]):
         e = jnp.zeros_like(params.targets).at[i].set(eps)

@@ -122,8 +122,8 @@ def _qes_bwd(res, g):
     (s0, Ma, Mb, Mab, va, vb), (Pa, Pb, C), per_point, recompute = res
     if isinstance(g, SymbolicZero):
         return (None,) * 7
-    dm = -(jnp.einsum("p,pde,pe->d", g, Pa, va) + jnp.einsum("p,pde,pe->d", g, C, vb)
-           + jnp.einsum("p,pde,pe->d", g, Pb, vb) + jnp.einsum("p,ped,pe->d", g, C, va))
+    Ct = jnp.swapaxes(C, 1, 2)
+    dm = -(jnp.einsum("p,pde,pe->d", g, Pa + Ct, va) + jnp.einsum("p,pde,pe->d", g, Pb + C, vb))
     dX = None
     if per_point is not None:
         V, r, c, GV, GtV = per_point

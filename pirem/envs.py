@@ -18,8 +18,6 @@ turns NaN or explodes terminates the episode (``info["status"]`` says why).
 """
 from __future__ import annotations
 
-import os
-
 import gymnasium
 import mujoco
 import numpy as np
@@ -27,7 +25,6 @@ from gymnasium import spaces
 
 from pirem import plant as plants
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 REGISTERED = {
     "pirem/PendulumWall-v0": "models/pendulum_wall.xml",
     "pirem/PendulumWall200-v0": "models/pendulum_wall_200.xml",
@@ -130,13 +127,23 @@ def make(path: str, **kwargs) -> PlantEnv:
     return PlantEnv(path, **kwargs)
 
 
+def _horizon_steps(path: str) -> int:
+    """horizon_s / ctrl_dt read from the file's <custom> block as text (no MuJoCo compile:
+    registering the shipped plants at import stays cheap; ``make`` loads the plant)."""
+    import xml.etree.ElementTree as ET
+
+    nums = {e.get("name"): float(e.get("data")) for e in ET.parse(path).iter("numeric")
+            if e.get("name") in ("pirem.horizon_s", "pirem.ctrl_dt")}
+    return int(round(nums["pirem.horizon_s"] / nums["pirem.ctrl_dt"]))
+
+
 def _register():
+    ships = plants.shipped()
     for env_id, rel in REGISTERED.items():
-        if env_id not in gymnasium.registry:
-            plant_path = os.path.join(ROOT, rel)
-            horizon = plants.load(plant_path).horizon
-            gymnasium.register(env_id, entry_point="pirem.envs:PlantEnv", kwargs={"path": plant_path},
-                               max_episode_steps=horizon)
+        name = rel[len("models/"):-len(".xml")]
+        if env_id not in gymnasium.registry and name in ships:
+            gymnasium.register(env_id, entry_point="pirem.envs:PlantEnv", kwargs={"path": ships[name]},
+                               max_episode_steps=_horizon_steps(ships[name]))
 
 
 _register()

@@ -30,6 +30,7 @@ u_max is the actuator's ``ctrlrange``; the simulation timestep is the MJCF's
 """
 from __future__ import annotations
 
+import importlib.resources
 import os
 from dataclasses import dataclass, field
 from typing import Callable, NamedTuple
@@ -140,10 +141,34 @@ def _parse_success(text, state_names, path):
     return tol
 
 
+def shipped() -> dict[str, str]:
+    """The plants that ship with the package (``models/*.xml``, package data): name -> path."""
+    root = importlib.resources.files("pirem") / "models"
+    if not root.is_dir():
+        return {}
+    return {os.path.splitext(f.name)[0]: str(f) for f in sorted(root.iterdir(), key=lambda f: f.name)
+            if f.name.endswith(".xml")}
+
+
+def resolve(path: str) -> str:
+    """An MJCF path as given, or a shipped plant: its name (``pendulum_wall``), its file name
+    (``pendulum_wall.xml``) or its repository path (``models/pendulum_wall.xml``) where that
+    path is not a file from the current directory. Bad input raises UserError (one line)."""
+    if os.path.isfile(path):
+        return path
+    head, base = os.path.split(path)
+    name = base[:-4] if base.endswith(".xml") else base
+    ships = shipped()
+    if head in ("", "models") and name in ships:
+        return ships[name]
+    raise UserError(f"{path}: no such file; pass the path of an MJCF plant or the name of a shipped "
+                    f"one ({', '.join(ships) or 'none installed'}), e.g. models/pendulum_wall.xml")
+
+
 def load(path: str) -> Plant:
-    """Load an MJCF plant and its task. Bad input raises UserError (one line)."""
-    if not os.path.isfile(path):
-        raise UserError(f"{path}: no such file; pass the path of an MJCF plant, e.g. models/pendulum_wall.xml")
+    """Load an MJCF plant and its task (a path, or a shipped plant's name: :func:`resolve`).
+    Bad input raises UserError (one line)."""
+    path = resolve(path)
     try:
         mj = mujoco.MjModel.from_xml_path(path)
     except ValueError as err:

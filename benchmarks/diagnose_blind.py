@@ -1,11 +1,11 @@
 """The blind suite of ``pirem.diagnose``: ``python benchmarks/diagnose_blind.py [--draws 24] [--seed 2026]``.
 
-Each draw hides physics in a MuJoCo plant (``pirem.hidden``: kind, joint,
+Each draw hides physics in a MuJoCo plant (``benchmarks/hidden.py``: kind, joint,
 magnitude, location at random), writes 8 training and 4 held-out recordings of
 10 s at 50 Hz from it, runs ``python -m pirem.diagnose`` on them in a fresh
 process that is told nothing about the draw, and then scores its report.json:
 the right effect and coordinate first, parameters within 25 %, and a held-out
-error drop of at least 2x (``pirem.hidden.score``). The draws mix one effect
+error drop of at least 2x (``hidden.score``). The draws mix one effect
 (most), no effect, two effects at once, and an effect barely excited in the
 training data. Prints each draw, the accuracy per category and overall, the
 coverage of the 95 % intervals, and the diagnosis times (median, max);
@@ -25,7 +25,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from pirem import hidden
+import hidden  # benchmarks/hidden.py, beside this script
 
 
 def plan(n: int, rng: np.random.Generator):

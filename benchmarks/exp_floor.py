@@ -11,7 +11,7 @@ This script measures, in two child processes, one pinned to a single core
     of W o exp(.) that the VJP's forward pass takes, for n = 160 and 320;
 (b) the cost per J + gradient that does not grow with n: J + gradient at n = 10 (the policy's
     own moment matching, the small Cholesky factors, the cost, XLA's per-op runtime);
-(c) J + gradient itself at n = 160 and 320 (``pirem.bench.bench_pilco``, full GP);
+(c) J + gradient itself at n = 160 and 320 (``bench.bench_pilco``, full GP);
 
 and prints floor = (b) + H x (a) next to (c) and the target. The floor leaves out all the
 other n-dependent work (the exponent's product, the reductions, G V), so the real time is
@@ -38,7 +38,7 @@ def child(cores: str, repeats: int) -> dict:
     import jax.numpy as jnp
 
     import pirem  # noqa: F401  (float64)
-    from pirem import bench
+    import bench  # benchmarks/bench.py, beside this script
 
     out = {"cores": len(os.sched_getaffinity(0)), "exp_ns": {}, "exp_rowsum_ns": {}, "jgrad_ms": {}}
     exp = jax.jit(jnp.exp)

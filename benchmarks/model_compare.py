@@ -5,7 +5,7 @@ CELLS_DIR is a grid's ``cells/<setting>`` directory (e.g. ``runs/paper/cells/car
 For each seed, the recorded real rollouts of one method (``--data-method``; PI-REM's and
 PILCO+pi^a's rollouts carry pi^a's nominal trajectory) are split: the models are fitted on
 rollouts 1..j and tested on rollout j + 1, for j = 1..``--fits``. Both models see exactly the
-same rollouts and the same fitting (``pirem.train.fit_gp`` with the run's GP settings), so the
+same rollouts and the same fitting (``pirem.dataset.fit_gp`` with the run's GP settings), so the
 only difference is what the GP models:
 
 * residual (PI-REM, eq. 7): inputs (x^a_t, u^a_t, Delta x_t, Delta u_t), targets
@@ -43,10 +43,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pirem import gp, plant as plants, runs
-from pirem.predict import Nominal, dynamics_gp_input, propagate, propagate_state
-from pirem.train import approx_problem, dynamics_data, fit_gp, residual_data
+from pirem import gp, runs, system
+from pirem import plant as plants
 from pirem.config import from_dict as config_from_dict
+from pirem.dataset import dynamics_data, fit_gp, residual_data
+from pirem.loop import task_arrays
+from pirem.predict import Nominal, dynamics_gp_input, propagate, propagate_state
 from pirem.types import Gaussian
 
 
@@ -99,9 +101,9 @@ def compare(cells: str, data_method: str, seeds: list[int], fits: int) -> list[d
         if plant is None:
             plant = plants.load(runs.plant_file(config, run_dir))
             cfg = config_from_dict(config.get("config", {}))   # the run's GP settings
-            sim, jtask = approx_problem(plant, cfg)
+            sim, jtask = system.for_plant(plant, cfg.approx_max_substep_s), task_arrays(plant)
             # f^a over one control period, batched: the real-state residual's known part
-            fa = None if sim is None else jax.jit(jax.vmap(sim.step))
+            fa = jax.jit(jax.vmap(sim.step)) if sim.differentiable else None
             d = len(plant.state_names)
             noise_cov = jnp.diag(jnp.asarray(plant.task.noise_std) ** 2)
             width = np.broadcast_to(np.asarray(plant.task.cost_width, dtype=float), (d,))

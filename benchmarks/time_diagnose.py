@@ -1,7 +1,7 @@
 """Time ``python -m pirem.diagnose`` on 8 training trajectories x 500 samples (+ 4 held-out):
 ``python benchmarks/time_diagnose.py [--repeats 3] [--base pendulum|cartpole]``.
 
-Records a pendulum (or cart-pole) with a concealed one-sided wall spring (pirem.hidden),
+Records a pendulum (or cart-pole) with a concealed one-sided wall spring (benchmarks/hidden.py),
 then runs the whole CLI ``--repeats`` times, each a fresh process, one at a time, and
 prints the median wall time of the command and the diagnosis time it reports (without
 Python and JAX start-up). Writes runs/bench/time_diagnose.json.
@@ -20,7 +20,7 @@ import time
 
 import numpy as np
 
-from pirem import hidden
+import hidden  # benchmarks/hidden.py, beside this script
 
 
 def main(argv=None):

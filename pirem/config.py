@@ -23,6 +23,9 @@ class Config:
     pia_attempts: int = 3           # fresh batches of restarts while pi^a fails the approximate task
     pia_starts: int = 8             # start states averaged over, N(start, pia_start_std^2)
     pia_start_std: float = 0.05
+    # the cost-width continuation (multiples of sigma_c, widest first) of the pi^a search, and of
+    # a policy search whose expected return starts saturated; --set width_schedule=4,2,1
+    width_schedule: tuple = (4.0, 2.0, 1.0)
     approx_max_substep_s: float = 0.02  # RK4 substep of the approximate model
     pia_sim_rollouts: int = 15      # derived ('mjcf') models: PILCO rollouts on the simulated model for pi^a
     # residual GP (line 6)
@@ -44,10 +47,18 @@ def from_dict(d: dict) -> Config:
     """The Config a run recorded in its config.json ('config'); keys this version does not
     know are ignored."""
     known = {f.name for f in dataclasses.fields(Config)}
-    return Config(**{k: v for k, v in d.items() if k in known})
+    return Config(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items() if k in known})
 
 
 def _coerce(name: str, typ, text: str):
+    if typ is tuple or typ == "tuple":
+        try:
+            values = tuple(float(v) for v in text.split(","))
+        except ValueError:
+            raise UserError(f"--set {name}={text}: expected comma-separated numbers, e.g. 4,2,1") from None
+        if not values or any(not v > 0 for v in values):
+            raise UserError(f"--set {name}={text}: expected positive numbers, e.g. 4,2,1")
+        return values
     if typ is bool or typ == "bool":
         if text.lower() in ("1", "true", "yes", "on"):
             return True

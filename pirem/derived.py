@@ -32,7 +32,6 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import mujoco
-import numpy as np
 
 from pirem.approx import ApproxModel
 from pirem.errors import UserError

@@ -19,11 +19,13 @@ turns NaN or explodes terminates the episode (``info["status"]`` says why).
 from __future__ import annotations
 
 import gymnasium
+import jax
 import mujoco
 import numpy as np
 from gymnasium import spaces
 
 from pirem import plant as plants
+from pirem.cost import saturating_cost
 
 REGISTERED = {
     "pirem/PendulumWall-v0": "models/pendulum_wall.xml",
@@ -52,13 +54,14 @@ class PlantEnv(gymnasium.Env):
         self.render_mode, self._size, self._renderer = render_mode, (width, height), None
         self.data = mujoco.MjData(self.plant.model)
         self._goal = np.asarray(task.goal, float)
-        self._w2 = 1.0 / np.broadcast_to(np.asarray(task.cost_width, float), (d,)) ** 2
+        self._width = np.broadcast_to(np.asarray(task.cost_width, float), (d,))
+        self._saturating_cost = jax.jit(saturating_cost)
         self._t, self._xs = 0, []
 
     # the task's pieces
     def _cost(self, x):
-        r = x - self._goal
-        return float(1.0 - np.exp(-0.5 * np.sum(r * r * self._w2)))
+        """c(x) of eq. (10), :func:`pirem.cost.saturating_cost` (NumPy in, a float out)."""
+        return float(self._saturating_cost(x, self._goal, self._width))
 
     def _observe(self, x):
         if not self.noise:
@@ -83,16 +86,13 @@ class PlantEnv(gymnasium.Env):
 
     def step(self, action):
         u = float(np.clip(np.asarray(action, float).reshape(-1)[0], -self.plant.task.u_max, self.plant.task.u_max))
-        self.data.ctrl[0] = u
-        for _ in range(self.plant.n_substeps):
-            mujoco.mj_step(self.plant.model, self.data)
+        plants.advance(self.plant.model, self.data, u, self.plant.n_substeps)
         self._t += 1
         x = self.plant.state(self.data)
-        finite = bool(np.all(np.isfinite(x)) and np.max(np.abs(x)) < 1e3)
         t = self._t * self.plant.task.ctrl_dt
-        info = {"x_true": x, "t": t, "status": "ok"}
-        if not finite:
-            info["status"] = f"state diverged at t={t:.3f}s"
+        why = plants.diverged(x, t)
+        info = {"x_true": x, "t": t, "status": why or "ok"}
+        if why:
             obs = np.nan_to_num(x, nan=0.0, posinf=1e3, neginf=-1e3)
             return obs, -1.0, True, False, info
         self._xs.append(x)

@@ -7,7 +7,6 @@ chunks with a progress bar between them.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
 from functools import partial
 from typing import NamedTuple
 
@@ -17,29 +16,12 @@ import numpy as np
 import optax
 from tqdm.auto import tqdm
 
-from pirem import approx, gp, policy
+from pirem import gp, policy
+from pirem.config import Config
 from pirem.cost import saturating_cost
 from pirem.predict import Nominal, expected_return, expected_return_state
+from pirem.system import Analytic
 from pirem.types import Gaussian, GPData, GPParams, GPPosterior, PolicyParams
-
-
-@dataclass(frozen=True)
-class ApproxSim:
-    """The approximate model, discretised: f^a(x, u) over one control period."""
-
-    model: approx.ApproxModel
-    params: dict
-    ctrl_dt: float
-    n_sub: int
-
-    def step(self, x, u):
-        return approx.rk4_step(self.model.dynamics, self.params, x, u, self.ctrl_dt, self.n_sub)
-
-    def __hash__(self):
-        return hash((self.model.name, tuple(sorted(self.params.items())), self.ctrl_dt, self.n_sub))
-
-    def __eq__(self, other):
-        return isinstance(other, ApproxSim) and hash(self) == hash(other)
 
 
 class Task(NamedTuple):
@@ -56,19 +38,8 @@ class Task(NamedTuple):
 # the bound: leaving the bound by 30 % costs about one saturated step of eq. (10).
 BOUND_WEIGHT = 10.0
 
-
-def closed_loop(sim: ApproxSim, params: PolicyParams, x0, horizon: int, u_max):
-    """Deterministic rollout of pi on the approximate model: xs (N+1, d), us (N,)."""
-
-    pi = policy.as_posterior(params)
-
-    def step(x, _):
-        u = policy.action(pi, x, u_max)
-        x_next = sim.step(x, u)
-        return x_next, (x_next, u)
-
-    _, (xs, us) = jax.lax.scan(step, x0, None, length=horizon)
-    return jnp.concatenate([x0[None], xs]), us
+# The cost-width continuation of the pi^a search and of a saturated policy search, by default
+WIDTH_SCHEDULE = Config.width_schedule
 
 
 # --- Algorithm 1, line 1: pi^a on the approximate model -------------------------------
@@ -84,7 +55,7 @@ def _approx_return(params, sim, task, x0s, horizon):
     plus :func:`bound_penalty` where the task bounds the search (``pirem.pia_bounds``)."""
 
     def one(x0):
-        xs, _ = closed_loop(sim, params, x0, horizon, task.u_max)
+        xs, _ = sim.closed_loop(params, x0, horizon, task.u_max)
         J = jnp.sum(jax.vmap(saturating_cost, in_axes=(0, None, None))(xs, task.goal, task.width))
         return J if task.bound is None else J + bound_penalty(xs, task.bound)
 
@@ -142,9 +113,9 @@ def _pia_chunk(states, sim, task, x0s, horizon, n_steps, lr):
     return jax.vmap(lambda s: _chunk(loss, lr, n_steps, s))(states)
 
 
-def find_initial_policy(sim: ApproxSim, task: Task, horizon: int, key, *, n_basis: int,
+def find_initial_policy(sim: Analytic, task: Task, horizon: int, key, *, n_basis: int,
                         restarts: int, iters: int, lr: float, n_starts: int,
-                        start_std, spread, width_schedule=(4.0, 2.0, 1.0), chunk: int = 50,
+                        start_std, spread, width_schedule=WIDTH_SCHEDULE, chunk: int = 50,
                         progress: bool = True):
     """pi^a: gradient descent on the approximate model's return from ``restarts``
     random policies at once (vmapped), averaged over ``n_starts`` start states
@@ -175,13 +146,6 @@ def find_initial_policy(sim: ApproxSim, task: Task, horizon: int, key, *, n_basi
     return jax.tree.map(lambda a: a[best], params), np.asarray(states.best_value)
 
 
-@partial(jax.jit, static_argnames=("sim", "horizon"))
-def nominal_trajectory(sim: ApproxSim, params: PolicyParams, task: Task, horizon: int) -> Nominal:
-    """(x^a_t, u^a_t) of pi^a on the approximate model from the start state."""
-    xs, us = closed_loop(sim, params, task.start, horizon, task.u_max)
-    return Nominal(xs, us)
-
-
 # --- Algorithm 1, line 6: the residual GP ----------------------------------------------
 
 def fit_model(data: GPData, steps: int) -> tuple[GPPosterior, GPParams, np.ndarray]:
@@ -200,7 +164,7 @@ def _pirem_chunk(state, post, nominal, dx0, task, n_steps, lr):
 
 
 def _improve(chunk_fn, params, task: Task, n_terms: int, iters: int, lr: float, chunk: int,
-             desc: str, progress: bool, saturated_schedule=(4.0, 2.0, 1.0)):
+             desc: str, progress: bool, saturated_schedule=WIDTH_SCHEDULE):
     """Adam on a model's expected return, keeping the best parameters.
 
     When the first chunk finds the expected return saturated (every one of the
@@ -231,11 +195,13 @@ def _improve(chunk_fn, params, task: Task, n_terms: int, iters: int, lr: float, 
 
 
 def improve_policy(params: PolicyParams, post: GPPosterior, nominal: Nominal, dx0: Gaussian,
-                   task: Task, *, iters: int, lr: float, chunk: int = 50, progress: bool = True):
+                   task: Task, *, iters: int, lr: float, chunk: int = 50, progress: bool = True,
+                   saturated_schedule=WIDTH_SCHEDULE):
     """Gradient-based minimisation of the PI-REM expected return (eqs. 11-12).
     Returns the best parameters and the J history."""
     fn = lambda s, t: _pirem_chunk(s, post, nominal, dx0, t, chunk, lr)  # noqa: E731
-    return _improve(fn, params, task, nominal.xa.shape[0], iters, lr, chunk, "policy (PI-REM)", progress)
+    return _improve(fn, params, task, nominal.xa.shape[0], iters, lr, chunk, "policy (PI-REM)", progress,
+                    saturated_schedule)
 
 
 @partial(jax.jit, static_argnames=("horizon", "n_steps", "lr"))
@@ -246,8 +212,9 @@ def _pilco_chunk(state, post, x0, task, horizon, n_steps, lr):
 
 def improve_policy_pilco(params: PolicyParams, post: GPPosterior, x0: Gaussian, task: Task,
                          horizon: int, *, iters: int, lr: float, chunk: int = 50,
-                         progress: bool = True):
+                         progress: bool = True, saturated_schedule=WIDTH_SCHEDULE):
     """The PILCO baseline's policy improvement: the same optimizer, chunks, best-keeping
     and saturation rule as :func:`improve_policy`, on the full-dynamics GP's expected return."""
     fn = lambda s, t: _pilco_chunk(s, post, x0, t, horizon, chunk, lr)  # noqa: E731
-    return _improve(fn, params, task, horizon + 1, iters, lr, chunk, "policy (PILCO)", progress)
+    return _improve(fn, params, task, horizon + 1, iters, lr, chunk, "policy (PILCO)", progress,
+                    saturated_schedule)

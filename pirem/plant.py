@@ -102,7 +102,8 @@ class Plant:
         return self.approx.state_names
 
 
-def _custom(mj, path):
+def custom_fields(mj: mujoco.MjModel) -> dict:
+    """The model's <custom> block: text fields as str, numeric fields as float arrays."""
     out = {}
     for i in range(mj.ntext):
         name = mujoco.mj_id2name(mj, mujoco.mjtObj.mjOBJ_TEXT, i)
@@ -174,7 +175,7 @@ def load(path: str) -> Plant:
     except ValueError as err:
         first = str(err).strip().splitlines()
         raise UserError(f"{path}: not a valid MJCF model: {' '.join(first[:2])}") from None
-    custom = _custom(mj, path)
+    custom = custom_fields(mj)
     if "pirem.approx" not in custom:
         raise UserError(f"{path}: no task: add <custom><text name=\"pirem.approx\" data=\"pendulum\"/> "
                         f"and the other pirem.* fields (see pirem/plant.py)")
@@ -278,7 +279,7 @@ def load(path: str) -> Plant:
 def without_unmodeled(plant: Plant) -> mujoco.MjModel:
     """A copy of the plant's MjModel with the elements named in pirem.unmodeled made
     inert (pirem.derived.without): what the approximate model assumes."""
-    text = _custom(plant.model, plant.path).get("pirem.unmodeled", "")
+    text = custom_fields(plant.model).get("pirem.unmodeled", "")
     return derived_models.without(plant.model, derived_models.parse_marks(plant.model, text, plant.path))
 
 
@@ -294,14 +295,44 @@ class Trajectory(NamedTuple):
     status: str
 
 
+DIVERGENCE_LIMIT = 1e3   # |x| beyond this (rad, m, rad/s, m/s) counts as a diverged simulation
+
+
+def diverged(x: np.ndarray, t: float) -> str | None:
+    """Why the state x at time t (s) ends a simulation (NaN, or beyond DIVERGENCE_LIMIT), or None.
+    The one divergence rule of every MuJoCo loop: rollouts, recordings, environments."""
+    if not np.all(np.isfinite(x)):
+        return f"state diverged at t={t:.3f}s (NaN)"
+    if np.max(np.abs(x)) > DIVERGENCE_LIMIT:
+        return f"state diverged at t={t:.3f}s (beyond {DIVERGENCE_LIMIT})"
+    return None
+
+
+def advance(mj: mujoco.MjModel, data: mujoco.MjData, u: float, n_sub: int,
+            applied: Callable | None = None, qpos: list | None = None) -> None:
+    """The one MuJoCo stepping function: hold control u for n_sub MJCF timesteps.
+    ``applied(data) -> (nv,)``, if given, sets qfrc_applied before every step (for physics
+    MJCF cannot express, or extra generalized forces on an approximate model); ``qpos``, if
+    given, gets a copy of qpos after every step (for videos)."""
+    data.ctrl[0] = u
+    for _ in range(n_sub):
+        if applied is not None:
+            data.qfrc_applied[:] = applied(data)
+        mujoco.mj_step(mj, data)
+        if qpos is not None:
+            qpos.append(data.qpos.copy())
+
+
 def rollout(plant: Plant, policy: Callable[[np.ndarray], float], rng: np.random.Generator,
             x0: np.ndarray | None = None, noise: bool = True, model: mujoco.MjModel | None = None,
-            limit: float = 1e3) -> Trajectory:
-    """Run ``policy`` (measured state -> control) on the MuJoCo plant for one horizon.
+            applied: Callable | None = None, horizon: int | None = None) -> Trajectory:
+    """Run ``policy`` (measured state -> control) on the MuJoCo plant for ``horizon`` control
+    steps (default: the task's).
 
     The controller sees x + w, w ~ N(0, diag(noise_std^2)) (the paper's w), and
-    holds u for ctrl_dt. A state that turns NaN or exceeds ``limit`` ends the
-    rollout early with the reason in ``status``; the arrays then stop there.
+    holds u for ctrl_dt. A state that :func:`diverged` ends the rollout early with the
+    reason in ``status``; the arrays then stop there. ``model``: another MjModel with the
+    same joints (an approximate model derived from the plant); ``applied``: see :func:`advance`.
     """
     mj = plant.model if model is None else model
     data = mujoco.MjData(mj)
@@ -310,29 +341,21 @@ def rollout(plant: Plant, policy: Callable[[np.ndarray], float], rng: np.random.
     plant.set_state(data, np.asarray(x0, dtype=np.float64))
     mujoco.mj_forward(mj, data)
     sd = plant.task.noise_std if noise else np.zeros(d)
-    N, n_sub = plant.horizon, plant.n_substeps
+    N, n_sub = plant.horizon if horizon is None else horizon, plant.n_substeps
     x_true, x_meas, us, qpos = [], [], [], [data.qpos.copy()]
     status = "ok"
-
-    def state():
-        return plant.state(data)
-
     for _ in range(N):
-        x = state()
+        x = plant.state(data)
         x_true.append(x)
         x_meas.append(x + sd * rng.standard_normal(d))
         u = float(np.clip(policy(x_meas[-1]), -plant.task.u_max, plant.task.u_max))
         us.append(u)
-        data.ctrl[0] = u
-        for _ in range(n_sub):
-            mujoco.mj_step(mj, data)
-            qpos.append(data.qpos.copy())
-        x = state()
-        if not np.all(np.isfinite(x)) or np.max(np.abs(x)) > limit:
-            status = f"state diverged at t={data.time:.3f}s ({'NaN' if not np.all(np.isfinite(x)) else 'beyond ' + str(limit)})"
+        advance(mj, data, u, n_sub, applied, qpos)
+        status = diverged(plant.state(data), data.time) or "ok"
+        if status != "ok":
             break
     if status == "ok":
-        x = state()
+        x = plant.state(data)
         x_true.append(x)
         x_meas.append(x + sd * rng.standard_normal(d))
     n = len(x_true)

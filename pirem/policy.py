@@ -32,6 +32,13 @@ def as_posterior(params: PolicyParams) -> GPPosterior:
     return GPPosterior(params.centers, beta[None, :], jnp.zeros((1, M, M)), ls[None, :], jnp.ones(1))
 
 
+def controller(params: PolicyParams, u_max):
+    """pi as a controller for MuJoCo loops: measured state (d,) -> control (a float), compiled once."""
+    pi = as_posterior(params)
+    act = jax.jit(lambda x: action(pi, x, u_max))
+    return lambda x: float(act(jnp.asarray(x)))
+
+
 def squash(a, u_max):
     """sigma(a) = u_max (9 sin a + sin 3a) / 8, elementwise."""
     return u_max * (9.0 * jnp.sin(a) + jnp.sin(3.0 * a)) / 8.0

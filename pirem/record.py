@@ -26,7 +26,7 @@ from typing import Callable
 import mujoco
 import numpy as np
 
-from pirem import plant as plants, recordings
+from pirem import jax_cache, plant as plants, policy, recordings, runs
 from pirem.errors import UserError, exits_cleanly
 
 
@@ -78,14 +78,11 @@ def simulate(plant: plants.Plant, x0, controls: np.ndarray | Callable, n: int, d
     for k in range(n):
         u = float(np.clip(controls[k] if not callable(controls) else controls(xm[-1]), -u_max, u_max))
         us.append(u)
-        data.ctrl[0] = u
-        for _ in range(n_sub):
-            if applied is not None:
-                data.qfrc_applied[:] = applied(data)
-            mujoco.mj_step(mj, data)
+        plants.advance(mj, data, u, n_sub, applied)
         x = plant.state(data)
-        if not np.all(np.isfinite(x)) or np.max(np.abs(x)) > 1e4:
-            raise UserError(f"{plant.path}: the simulation diverged at t = {data.time:.3f} s; "
+        why = plants.diverged(x, data.time)
+        if why:
+            raise UserError(f"{plant.path}: the simulation diverged ({why}); "
                             f"check the MJCF's stiffness and timestep")
         xs.append(x)
         xm.append(x + sd * rng.standard_normal(d))
@@ -94,13 +91,10 @@ def simulate(plant: plants.Plant, x0, controls: np.ndarray | Callable, n: int, d
 
 
 def load_policy(run_dir: str, plant: plants.Plant):
-    from pirem.runs import load_policy_file
-    from pirem.train import policy_fn
-
     path = os.path.join(run_dir, "policies", "final.npz")
     if not os.path.isfile(path):
         raise UserError(f"--policy {run_dir}: no policies/final.npz; pass 'random' or a finished pirem.train run")
-    return policy_fn(load_policy_file(path), plant.task.u_max)
+    return policy.controller(runs.load_policy_file(path), plant.task.u_max)
 
 
 def record(plant: plants.Plant, out: str, n: int = 8, seconds: float = 10.0, dt: float = 0.02,
@@ -163,6 +157,7 @@ def parse_args(argv):
 @exits_cleanly
 def main(argv=None):
     args = parse_args(argv)
+    jax_cache.enable()
     plant = plants.load(args.plant)
     if os.path.exists(args.out) and (not os.path.isdir(args.out) or os.listdir(args.out)):
         raise UserError(f"--out {args.out}: exists and is not an empty directory; pass a new one")

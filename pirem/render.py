@@ -180,35 +180,17 @@ def ghost_states(run: Run, plant, k: int, r, kind: str):
     if kind == "prediction":
         pred = r["pred_x_mean"] if "pred_x_mean" in r.files else np.zeros((0,))
         return np.asarray(pred) if pred.size else None
-    import jax
-    import jax.numpy as jnp
-
-    from pirem import approx, learn, runs, train
+    from pirem import runs, system   # lazily: MuJoCo binds its GL backend at import
     from pirem.config import from_dict
 
-    x0 = jnp.asarray(r["x_true"][0])
+    x0 = np.asarray(r["x_true"][0])
     method = str(r["method"]) if "method" in r.files else run.config.get("method", "pirem")
     pol_file = os.path.join(run.path, "policies", f"policy_{k:02d}.npz")
-    if plant.derived is not None:
-        # A derived ('mjcf') approximate model is simulated by MuJoCo, as in training.
-        from pirem import plant as plants
-
-        if method == "pilco" and k == 1 or not os.path.isfile(pol_file):
-            it = iter(np.asarray(r["u"]))
-            act = lambda x: next(it, 0.0)  # noqa: E731
-        else:
-            act = train.policy_fn(runs.load_policy_file(pol_file), plant.task.u_max)
-        return plants.rollout(plant, act, np.random.default_rng(0), x0=np.asarray(x0), noise=False,
-                              model=plant.derived).x_true
-    sim, jtask = train.approx_problem(plant, from_dict(run.config.get("config", {})))
+    sim = system.for_plant(plant, from_dict(run.config.get("config", {})).approx_max_substep_s)
     if method == "pilco" and k == 1 or not os.path.isfile(pol_file):
         # Random controls (PILCO's first rollout): the approximate model under the same controls.
-        xs = approx.open_loop(plant.approx, plant.approx_params, x0, jnp.asarray(r["u"]), plant.task.ctrl_dt,
-                              sim.n_sub)
-    else:
-        params = runs.load_policy_file(pol_file)
-        rollout = jax.jit(learn.closed_loop, static_argnums=(0, 3))   # compiled once, then cached on disk
-        xs, _ = rollout(sim, params, x0, len(r["u"]), jtask.u_max)
+        return np.asarray(sim.open_loop(x0, np.asarray(r["u"])))
+    xs, _ = sim.rollout(runs.load_policy_file(pol_file), x0, len(r["u"]), plant.task.u_max)
     return np.asarray(xs)
 
 

@@ -50,7 +50,7 @@ def test_past_the_cap_the_sparse_gp_keeps_the_policy_search_compiled():
     posterior compiles, once per doubling of the data's capacity)."""
     X, Y, nominal, task, params, start = _problem(seed=1, n=300)
     D = X.shape[1]
-    from pirem.train import gp_subset
+    from pirem.dataset import gp_subset
 
     def one_rollout(n):
         Xs, Ys = gp_subset(X[:n], Y[:n], 64)

@@ -15,7 +15,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from pirem import approx, derived, plant as plants, train
+from pirem import approx, derived, plant as plants, runs, system
 from pirem.errors import UserError
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -140,9 +140,9 @@ def test_the_nominal_is_pi_a_simulated_on_the_derived_model():
 
     p = plants.load(ARM)
     params = policy.init_params(jax.random.PRNGKey(0), jnp.zeros(2), jnp.array([1.0, 4.0]), 10)
-    nom = train.derived_nominal(p, params)
+    nom = system.for_plant(p, 0.02).nominal(params, p.task.start, p.horizon, p.task.u_max)
     assert nom.xa.shape == (p.horizon + 1, 2) and nom.ua.shape == (p.horizon,)
-    act = train.policy_fn(params, p.task.u_max)
+    act = policy.controller(params, p.task.u_max)
     by_hand = plants.rollout(p, act, np.random.default_rng(5), noise=False, model=p.derived)
     np.testing.assert_allclose(nom.xa, by_hand.x_true, atol=1e-12)
     assert np.abs(np.asarray(nom.xa) - plants.rollout(p, act, np.random.default_rng(5), noise=False).x_true).max() > 1e-3
@@ -188,9 +188,9 @@ def test_a_new_plant_trains_by_route_b_through_the_cli(tmp_path):
     inner = json.loads((out / "pia_search" / "summary.json").read_text())
     assert inner["method"] == "pilco" and 1 <= inner["rollouts"] <= 2
     p = plants.load(str(path))
-    pia = train.runs.load_policy_file(str(out / "pia_search" / "policies" / "final.npz"))
+    pia = runs.load_policy_file(str(out / "pia_search" / "policies" / "final.npz"))
     r1 = np.load(out / "rollouts" / "rollout_01.npz")
-    np.testing.assert_allclose(r1["xa"], train.derived_nominal(p, pia).xa, atol=1e-9)
+    np.testing.assert_allclose(r1["xa"], system.for_plant(p, 0.02).nominal(pia, p.task.start, p.horizon, p.task.u_max).xa, atol=1e-9)
     assert list(r1["state_names"]) == ["joint0", "joint0_dot"]
     # 15 points per rollout > gp_max_points = 8: the learning before rollout 2 used the sparse GP
     rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]

@@ -63,7 +63,7 @@ def test_capacity_doubles():
 
 
 def test_gp_subset_caps_the_data_evenly_over_all_rollouts():
-    from pirem.train import gp_subset
+    from pirem.dataset import gp_subset
 
     X = np.arange(300.0)[:, None]
     Y = 2 * X

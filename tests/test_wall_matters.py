@@ -7,9 +7,10 @@ import jax
 import numpy as np
 import pytest
 
-from pirem import learn, plant as plants
+from pirem import plant as plants, system
 from pirem.config import Config
-from pirem.train import approx_problem, initial_policy, policy_fn
+from pirem.loop import initial_policy, task_arrays
+from pirem.policy import controller as policy_fn
 
 PENDULUMS = ["models/pendulum_wall.xml", "models/pendulum_wall_200.xml", "models/pendulum_wall_500.xml"]
 CARTPOLES = ["models/cartpole_spring.xml", "models/cartpole_spring_50.xml", "models/cartpole_spring_120.xml"]
@@ -17,9 +18,9 @@ CARTPOLES = ["models/cartpole_spring.xml", "models/cartpole_spring_50.xml", "mod
 
 def find_pia(p, seed=0):
     cfg = Config(progress=False)
-    sim, task = approx_problem(p, cfg)
+    sim, task = system.for_plant(p, cfg.approx_max_substep_s), task_arrays(p)
     params = initial_policy(p, cfg, sim, task, jax.random.PRNGKey(seed))
-    return params, learn.nominal_trajectory(sim, params, task, p.horizon)
+    return params, sim.nominal(params, task.start, p.horizon, task.u_max)
 
 
 @pytest.mark.parametrize("path", PENDULUMS + CARTPOLES)

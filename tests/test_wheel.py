@@ -4,6 +4,7 @@ repository on the path. The shipped plants come with it as package data, so a pl
 is enough for `pirem.train`, and the registered gymnasium environments load from it."""
 import json
 import os
+import shutil
 import subprocess
 import sys
 
@@ -17,10 +18,13 @@ def installed(tmp_path_factory):
     """(site, env, cwd): the wheel installed with pip into ``site``; run with PYTHONPATH=site
     from the empty directory ``cwd`` (the dependencies come from this interpreter's own)."""
     tmp = tmp_path_factory.mktemp("wheel")
-    wheels, site, cwd = tmp / "wheels", tmp / "site", tmp / "empty"
+    src, wheels, site, cwd = tmp / "src", tmp / "wheels", tmp / "site", tmp / "empty"
     cwd.mkdir()
+    # a copy, so that the build's own build/ and egg-info never land in (or come from) the checkout
+    shutil.copytree(ROOT, src, symlinks=True, ignore=shutil.ignore_patterns(
+        ".git", ".venv", "runs", "render", "build", "*.egg-info", "__pycache__", ".pytest_cache"))
     pip = [sys.executable, "-m", "pip", "-q", "--disable-pip-version-check"]
-    subprocess.run(pip + ["wheel", "--no-deps", "-w", str(wheels), ROOT], check=True, cwd=cwd,
+    subprocess.run(pip + ["wheel", "--no-deps", "-w", str(wheels), str(src)], check=True, cwd=cwd,
                    capture_output=True, timeout=600)
     (wheel,) = list(wheels.glob("pirem-*.whl"))
     subprocess.run(pip + ["install", "--no-deps", "--target", str(site), str(wheel)], check=True,

@@ -1,4 +1,4 @@
-"""``python -m pirem.bench [--quick]``: how fast the policy search's inner loop is.
+"""``python benchmarks/bench.py [--quick]``: how fast the policy search's inner loop is.
 
 Times, as medians over repeats after compilation (compile time reported apart):
 
@@ -190,7 +190,7 @@ def matmul_gflops(size: int = 1024, repeats: int = 5) -> float:
 
 
 def main(argv=None):
-    p = argparse.ArgumentParser(prog="python -m pirem.bench", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="python benchmarks/bench.py", description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true")
     p.add_argument("--repeats", type=int, default=None)
     args = p.parse_args(argv)

@@ -176,7 +176,7 @@ def apply(plant: plants.Plant, hidden) -> tuple[mujoco.MjModel, Callable | None]
 def _tendon_for(plant, mj, joint):
     """The plant's own (inert) tendon that measures ``joint`` linearly: (id, coef, offset) with
     length = offset + coef * q, or (None, ...) if there is none."""
-    names = plants._custom(plant.model, plant.path).get("pirem.unmodeled", "").split()
+    names = plants.custom_fields(plant.model).get("pirem.unmodeled", "").split()
     for n in names:
         tid = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_TENDON, n)
         d = mujoco.MjData(mj)

@@ -26,12 +26,17 @@ constant_force         F                                           force F
 """
 from __future__ import annotations
 
+import json
+import os
 from typing import NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
 from jax.scipy.special import ndtr as jax_ndtr
 from scipy.special import ndtr as scipy_ndtr
+
+from pirem import approx
+from pirem.errors import UserError
 
 COULOMB_EPS = 0.05   # rad/s or m/s: the velocity over which Coulomb friction's sign is smoothed
 KINDS = ("spring", "unilateral_spring", "viscous_damping", "coulomb_friction", "quadratic_drag",
@@ -174,3 +179,50 @@ def mjcf(e: Effect, joint_damping: float = 0.0) -> str:
 def natural_variable(kind: str) -> str:
     """What the effect's force is a function of, for plots: 'q', 'qd' or 'u'."""
     return {"spring": "q", "unilateral_spring": "q", "actuator_gain": "u", "constant_force": "q"}.get(kind, "qd")
+
+
+# --- effects on an approximate model ---------------------------------------------------------
+
+def effect_forces(model: approx.ApproxModel, effs, x, u, smooth=None):
+    """Q (n_joints,) of a list of effects at state x, control u. ``smooth``: per joint, the noise
+    std of a measured state, for unilateral springs' expected force (fitting only)."""
+    Q = [jnp.zeros((), dtype=x.dtype) for _ in model.joints]
+    for e in effs:
+        j = model.joints.index(e.joint)
+        q = x[model.state_names.index(model.position_of(e.joint))]
+        qd = x[model.state_names.index(model.velocity_of(e.joint))]
+        s = (smooth or {}).get(e.joint) if e.kind == "unilateral_spring" else None
+        Q[j] = Q[j] + force(e, q[None], qd[None], jnp.asarray(u)[None], smooth=s)[0]
+    return jnp.stack(Q)
+
+
+def load_effects(path: str, model: approx.ApproxModel) -> list[Effect]:
+    """The accepted effects of a report.json, checked against the approximate model."""
+    if not os.path.isfile(path):
+        raise UserError(f"--approx-effects {path}: no such file; pass a report.json written by pirem.diagnose")
+    try:
+        with open(path) as f:
+            rep = json.load(f)
+        items = rep["effects"]
+    except (json.JSONDecodeError, KeyError, TypeError):
+        raise UserError(f"--approx-effects {path}: not a pirem.diagnose report (no 'effects' list)") from None
+    if rep.get("approx") not in (None, model.name):
+        raise UserError(f"--approx-effects {path}: the report is for approximate model '{rep.get('approx')}', "
+                        f"the plant's is '{model.name}'")
+    out = []
+    for k, e in enumerate(items):
+        joint = e.get("joint")
+        if joint not in model.joints:
+            raise UserError(f"--approx-effects {path}: effect {k + 1} acts on joint '{joint}', which model "
+                            f"'{model.name}' does not have ({', '.join(model.joints)})")
+        try:
+            out.append(from_params(e.get("effect"), joint, e.get("params", {})))
+        except (KeyError, ValueError, TypeError) as err:
+            raise UserError(f"--approx-effects {path}: effect {k + 1} ('{e.get('effect')}') is malformed: "
+                            f"{err}") from None
+    return out
+
+
+def corrected_model(model: approx.ApproxModel, effs: list[Effect], tag: str) -> approx.ApproxModel:
+    """The approximate model with the effects' forces in its equations of motion."""
+    return approx.with_forces(model, f"{model.name}+{tag}", lambda x, u: effect_forces(model, effs, x, u))

@@ -1,0 +1,144 @@
+"""The whole diagnosis: select, refine, bound and score the effects; a :class:`Diagnosis`."""
+from __future__ import annotations
+
+import time
+from typing import NamedTuple
+
+import jax.numpy as jnp
+import numpy as np
+
+from pirem import gp
+from pirem.diagnose import effects as fx
+from pirem.diagnose.criteria import (
+    BIC_MIN,
+    HORIZON_S,
+    PARAM_FLOORS,
+    SHARE_MIN,
+    WINDOW,
+    Z2_MIN,
+)
+from pirem.diagnose.heldout import multistep_error, residual_gp
+from pirem.diagnose.problem import (
+    Problem,
+    Transitions,
+    n_substeps,
+    one_step_residual,
+    robust_sigma,
+    step_fn,
+    transitions,
+)
+from pirem.diagnose.refine import (
+    profile_intervals,
+    refine,
+    standard_intervals,
+    union_intervals,
+)
+from pirem.diagnose.selection import Design, Spec, fitted, n_params, select
+from pirem.diagnose.uncertainty import (
+    bootstrap,
+    excited_trajectories,
+    mismatch_windows,
+)
+
+# --- the whole diagnosis ---------------------------------------------------------------------
+
+class Diagnosis(NamedTuple):
+    """What :func:`diagnose` found: ``report`` (report.json's contents, JSON-ready) and what the
+    figures draw from: the training transitions, the least-squares design, the refined effects,
+    the noise level sigma (per joint's velocity) and the corrected model's velocity residual."""
+
+    report: dict
+    transitions: Transitions
+    design: Design
+    effects: list
+    sigma: np.ndarray
+    resid_vel: np.ndarray
+
+
+def diagnose(prob: Problem, train, test, seed: int = 0, log=print, with_gp: bool = True) -> Diagnosis:
+    """Steps 1-5 of the method (:mod:`pirem.diagnose`) on training and held-out recordings."""
+    t0 = time.perf_counter()
+    tr = transitions(prob, train)
+    names = [r.name for r in train]
+    sigma0 = robust_sigma(tr.r[:, prob.vel_idx])
+    design = Design(prob, tr, sigma0)
+    log(f"{len(train)} training recordings, {len(tr.t)} transitions; {len(test)} test recordings")
+    specs, tried, evidence, rss0 = select(design, log=log)
+    effs_linear = fitted(design, specs)
+    effs, cov, kappa = refine(prob, tr, effs_linear, design.w, design.stuck, design.pos_noise)
+    specs = [Spec(e.kind, e.joint, e.nl, e.side) for e in effs]
+    # Noise level: the corrected model's one-step residual (robust).
+    resid_vel = one_step_residual(prob, tr, effs)[:, prob.vel_idx] if effs else tr.r[:, prob.vel_idx]
+    sigma = robust_sigma(resid_vel)
+    windows = mismatch_windows(prob, tr, tr.r[:, prob.vel_idx], sigma, names)
+    leftover = mismatch_windows(prob, tr, resid_vel, sigma, names)
+    # 95 % intervals: the union of the bootstrap over trajectories (shifted from the linear to the
+    # refined estimate), the delta-method interval of the exact fit (autocorrelation-corrected) and,
+    # for a unilateral spring, the profile-likelihood interval over its position.
+    boot = bootstrap(prob, tr, sigma0, [Spec(e.kind, e.joint, e.nl, e.side) for e in effs_linear],
+                     len(train), np.random.default_rng(seed))
+    std = standard_intervals(effs, cov)
+    intervals = []
+    for k, (el, e) in enumerate(zip(effs_linear, effs)):
+        lin, ref = fx.params(el), fx.params(e)
+        shift = {key: ref[key] - lin[key] for key in ref if not isinstance(ref[key], str)}
+        iv = union_intervals(boot[k], std[k], shift)
+        if e.kind == "unilateral_spring":
+            iv = union_intervals(iv, profile_intervals(design, specs, k, kappa), {})
+        for key in iv:      # physical bounds (a stiffness or a friction force is not negative)
+            if key in PARAM_FLOORS or (key == "force" and e.kind == "coulomb_friction"):
+                iv[key][0] = max(iv[key][0], 0.0)
+        intervals.append(iv)
+    _, rss_final = design.fit(specs)
+    effects_out = []
+    for k, (s, e) in enumerate(zip(specs, effs)):
+        others = specs[:k] + specs[k + 1:]
+        drop = design.bic(design.fit(others)[1], n_params(others)) - design.bic(rss_final, n_params(specs))
+        effects_out.append({
+            "effect": e.kind, "coordinate": prob.model.position_of(e.joint), "joint": e.joint,
+            "params": fx.params(e), "units": fx.units(e.kind, prob.is_slide(e.joint)),
+            "interval_95": intervals[k], "excited_trajectories": excited_trajectories(design, effs, e, len(train)),
+            "of_trajectories": len(train),
+            "evidence": {**evidence[k], "bic_gain_drop_one": float(drop)},
+            "mjcf": fx.mjcf(e, prob.damping(e.joint)),
+        })
+    t_fit = time.perf_counter() - t0
+
+    dt_max = max(float(np.max(np.diff(r.t))) for r in test)
+    n_sub = n_substeps(dt_max)
+    zero = jnp.zeros(len(prob.joints))
+    base_step = step_fn(prob, n_sub)
+    corr_step = step_fn(prob, n_sub, tuple(effs))
+    fit = {"metric": f"normalized multi-step prediction RMSE: open-loop predictions over {HORIZON_S:g} s "
+                     f"segments of the test recordings under their recorded controls, error / std of each "
+                     f"state coordinate in the test data, RMS over segments, steps and coordinates",
+           "before": multistep_error(prob, test, lambda x, u, dt: base_step(x, u, zero, dt)),
+           "after": multistep_error(prob, test, lambda x, u, dt: corr_step(x, u, zero, dt))}
+    if with_gp:
+        post = residual_gp(tr)
+
+        def gp_step(x, u, dt):
+            mean, _ = gp.predict(post, jnp.concatenate([x, jnp.atleast_1d(u)]))
+            return base_step(x, u, zero, dt) + mean
+
+        fit["residual_gp"] = multistep_error(prob, test, gp_step)
+    fit["improvement"] = fit["before"] / max(fit["after"], 1e-12)
+    unexplained = []
+    if leftover:
+        unexplained = [{"windows": leftover[:20], "n_windows": len(leftover),
+                        "model": "residual GP (no named effect fits these)"}]
+    report = {
+        "approx": prob.model.name, "approx_source": prob.source, "approx_params": prob.params,
+        "train": names, "test": [r.name for r in test], "n_transitions": int(len(tr.t)),
+        "one_step_residual_sigma": {prob.model.velocity_of(j): float(s) for j, s in zip(prob.joints, sigma)},
+        "effects": effects_out,
+        "mismatch": windows[:50], "n_mismatch_windows": len(windows),
+        "unexplained": unexplained,
+        "fit": fit,
+        "candidates": sorted(tried, key=lambda c: (c["round"], -c["bic_gain"])),
+        "criteria": {"bic_min": BIC_MIN, "share_min": SHARE_MIN, "window_samples": WINDOW, "z2_min": Z2_MIN},
+        "seconds": {"fit": t_fit, "total": time.perf_counter() - t0},
+    }
+    return Diagnosis(report, tr, design, effs, sigma, resid_vel)
+
+

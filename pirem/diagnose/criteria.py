@@ -1,0 +1,15 @@
+"""The thresholds of the diagnosis (see :mod:`pirem.diagnose` for where each acts)."""
+
+BIC_MIN = 30.0          # accept an effect only above this information-criterion gain ...
+SHARE_MIN = 0.005       # ... and if it explains at least this share of the residual
+MAX_EFFECTS = 3
+GRID = 60               # grid points for the unilateral spring's position
+HORIZON_S = 1.0         # held-out multi-step prediction horizon
+SUBSTEP_S = 0.005       # RK4 substep of the approximate model
+WINDOW = 5              # samples averaged when locating mismatch
+Z2_MIN = 9.0            # mean squared noise-scaled residual that counts as mismatch
+EXCITED_CHI2 = 10.0     # chi^2 improvement that counts a trajectory as exciting an effect
+BOOTSTRAP = 100
+PARAM_FLOORS = ("stiffness", "coefficient", "gain")
+
+

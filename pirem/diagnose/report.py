@@ -1,0 +1,43 @@
+"""The diagnosis in words: the summary printed on stdout."""
+from __future__ import annotations
+
+from pirem.diagnose.criteria import HORIZON_S
+
+# --- report -----------------------------------------------------------------------------------
+
+def summary_text(rep: dict) -> str:
+    lines = [f"approximate model '{rep['approx']}' ({rep['approx_source']}): "
+             f"{len(rep['train'])} training / {len(rep['test'])} test recordings, "
+             f"{rep['n_transitions']} training transitions"]
+    if rep["mismatch"]:
+        w = rep["mismatch"][0]
+        lines.append(f"mismatch: {rep['n_mismatch_windows']} windows beyond noise; strongest in {w['trajectory']} "
+                     f"{w['t_start']:.2f}-{w['t_end']:.2f} s on {w['coordinate']} "
+                     f"(in [{w['region'][0]:.3g}, {w['region'][1]:.3g}])")
+    else:
+        lines.append("mismatch: none beyond the noise")
+    if not rep["effects"]:
+        lines.append("effects: none (the approximate model explains the training data)")
+    for k, e in enumerate(rep["effects"], 1):
+        ps = []
+        for key, v in e["params"].items():
+            if isinstance(v, str):
+                ps.append(f"{key} {v}")
+            else:
+                iv = e["interval_95"].get(key)
+                unit = e["units"].get(key, "")
+                ps.append(f"{key} {v:.4g} {unit}" + (f" [{iv[0]:.4g}, {iv[1]:.4g}]" if iv else ""))
+        lines.append(f"effect {k}: {e['effect']} on {e['coordinate']}: {', '.join(ps)}; excited in "
+                     f"{e['excited_trajectories']}/{e['of_trajectories']} trajectories; BIC gain "
+                     f"{e['evidence']['bic_gain']:.0f}, explains {e['evidence']['share_explained']:.0%} of the residual")
+        lines.append(f"  MJCF: {e['mjcf']}")
+    if rep["unexplained"]:
+        lines.append(f"unexplained: {rep['unexplained'][0]['n_windows']} windows still beyond noise after the "
+                     f"correction (left to the residual GP)")
+    f = rep["fit"]
+    gp = f" ; residual GP only {f['residual_gp']:.3f}" if "residual_gp" in f else ""
+    lines.append(f"held-out {HORIZON_S:g} s prediction error (normalized RMSE): approximate {f['before']:.3f} -> "
+                 f"corrected {f['after']:.3f} ({f['improvement']:.1f}x){gp}")
+    return "\n".join(lines)
+
+

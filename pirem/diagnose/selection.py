@@ -1,0 +1,228 @@
+"""Effect selection: linear least squares over hypotheses, scored by the BIC gain
+(step 3 of the method in :mod:`pirem.diagnose`)."""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from scipy.optimize import lsq_linear, minimize_scalar
+
+from pirem.diagnose import effects as fx
+from pirem.diagnose.criteria import BIC_MIN, GRID, MAX_EFFECTS, SHARE_MIN
+from pirem.diagnose.effects import Effect
+from pirem.diagnose.problem import Problem, Transitions, robust_sigma
+
+# --- least squares over hypotheses ----------------------------------------------------------
+
+class Spec(NamedTuple):
+    kind: str
+    joint: str
+    nl: float | None = None
+    side: str | None = None
+
+    @property
+    def label(self):
+        side = f" ({self.side})" if self.side else ""
+        return f"{self.kind}{side} on {self.joint}"
+
+
+class Design:
+    """Whitened velocity residuals y and the columns of candidate effects."""
+
+    def __init__(self, prob: Problem, tr: Transitions, sigma: np.ndarray, rows: np.ndarray | None = None):
+        self.prob, self.tr = prob, tr
+        self.vel = prob.vel_idx
+        self.w = 1.0 / sigma                                   # (n_joints,) per velocity component
+        self.rows = np.arange(len(tr.t)) if rows is None else rows
+        self.y = (tr.r[self.rows][:, self.vel] * self.w).ravel()
+        self.N = self.y.size
+        # Stiction: a joint is stuck over a step when its measured velocity stays within
+        # 3 noise levels of 0 at both ends; the force that holds it there is the one that
+        # cancels the approximate model's predicted velocity change.
+        self.stuck, self.hold, self.pos_noise = {}, {}, {}
+        for j, joint in enumerate(prob.joints):
+            # measurement noise of the midpoint position: the one-step position residual's noise
+            # is n_{k+1} - n_k (std sqrt(2) sigma_q); the midpoint's is sigma_q / sqrt(2)
+            self.pos_noise[joint] = float(robust_sigma(tr.r[self.rows, prob.pos_idx[j]][:, None])[0] / 2.0)
+            v = prob.vel_idx[j]
+            v_s = 3.0 * sigma[j] / np.sqrt(2.0)
+            x1 = 2.0 * tr.xm[self.rows, v] - tr.x0[self.rows, v]
+            self.stuck[joint] = (np.abs(tr.x0[self.rows, v]) < v_s) & (np.abs(x1) < v_s)
+            g = tr.G[self.rows, v, j]
+            self.hold[joint] = -(tr.pred[self.rows, v] - tr.x0[self.rows, v]) / np.where(np.abs(g) > 1e-12, g, 1e-12)
+
+    def columns(self, spec: Spec) -> np.ndarray:
+        tr, prob, rows = self.tr, self.prob, self.rows
+        j = prob.joints.index(spec.joint)
+        q = tr.xm[rows, prob.pos_idx[j]]
+        qd = tr.xm[rows, prob.vel_idx[j]]
+        f = np.asarray(fx.features(spec.kind, q, qd, tr.u[rows], spec.nl, spec.side, xp=np,
+                                   smooth=self.pos_noise[spec.joint]))   # (n, p)
+        if spec.kind == "coulomb_friction":   # stuck: whatever holds the joint, up to F
+            st = self.stuck[spec.joint]
+            f = f.copy()
+            f[st, 0] = np.clip(self.hold[spec.joint][st], -spec.nl, spec.nl)
+        g = tr.G[rows][:, self.vel, j] * self.w                                                 # (n, nv)
+        return (g[:, :, None] * f[:, None, :]).reshape(self.N, f.shape[1])
+
+    def fit(self, specs: list[Spec]):
+        """Bounded linear least squares: coefficients per spec, RSS."""
+        if not specs:
+            return [], float(self.y @ self.y)
+        A = np.concatenate([self.columns(s) for s in specs], axis=1)
+        lb = np.concatenate([fx.lower_bounds(s.kind) for s in specs])
+        scale = np.maximum(np.sqrt((A ** 2).sum(axis=0)), 1e-12)
+        res = lsq_linear(A / scale, self.y, bounds=(lb * scale, np.full_like(lb, np.inf)), method="bvls")
+        coef = res.x / scale
+        resid = self.y - A @ coef
+        out, i = [], 0
+        for s in specs:
+            k = fx.n_coef(s.kind)
+            out.append(tuple(float(c) for c in coef[i:i + k]))
+            i += k
+        return out, float(resid @ resid)
+
+    def bic(self, rss: float, n_params: int) -> float:
+        return self.N * np.log(max(rss, 1e-300) / self.N) + n_params * np.log(self.N)
+
+
+def n_params(specs) -> int:
+    return sum(fx.n_coef(s.kind) + (s.nl is not None) for s in specs)
+
+
+def best_nl(design: Design, fixed: list[Spec], spec: Spec) -> float:
+    """The nonlinear parameter of a candidate: a unilateral spring's position, or Coulomb
+    friction's level (a log grid around the level a stiction-free fit gives, then refined)."""
+    if spec.kind == "unilateral_spring":
+        return best_position(design, fixed, spec.kind, spec.joint, spec.side)
+    j = design.prob.joints.index(spec.joint)
+    qd = design.tr.xm[design.rows, design.prob.vel_idx[j]]
+    # the stiction-free level: least squares on -tanh(qd/eps) alone
+    g = design.tr.G[design.rows][:, design.vel, j] * design.w
+    f = -np.tanh(qd / fx.COULOMB_EPS)
+    a = (g * f[:, None]).ravel()
+    F0 = max(float(a @ design.y) / max(float(a @ a), 1e-300), 1e-6)
+    grid = F0 * np.geomspace(0.3, 3.0, 25)
+    rss = np.array([design.fit(fixed + [spec._replace(nl=F)])[1] for F in grid])
+    i = int(np.argmin(rss))
+    a_, b_ = grid[max(i - 1, 0)], grid[min(i + 1, len(grid) - 1)]
+    res = minimize_scalar(lambda F: design.fit(fixed + [spec._replace(nl=F)])[1], bounds=(a_, b_),
+                          method="bounded", options={"xatol": 1e-4 * F0})
+    return float(res.x) if res.fun <= rss[i] else float(grid[i])
+
+
+def best_position(design: Design, fixed: list[Spec], kind: str, joint: str, side: str, lo=None, hi=None):
+    """The unilateral spring's position: grid over the visited range, then a bounded refinement."""
+    j = design.prob.joints.index(joint)
+    q = design.tr.xm[design.rows, design.prob.pos_idx[j]]
+    if lo is None:
+        # the visited range, plus knots just inside the most extreme samples on each side, so a
+        # spring touched by a few samples only (barely excited) is on the grid too
+        srt = np.sort(q)
+        lo, hi = srt[0], srt[-1]
+        edge = 0.5 * (srt[1:21] + srt[:20])
+        grid = np.unique(np.concatenate([np.linspace(lo, hi, GRID), edge, 0.5 * (srt[-21:-1] + srt[-20:])]))
+    else:
+        grid = np.linspace(lo, hi, GRID)
+    rss = np.array([design.fit(fixed + [Spec(kind, joint, g, side)])[1] for g in grid])
+    i = int(np.argmin(rss))
+    a, b = grid[max(i - 1, 0)], grid[min(i + 1, len(grid) - 1)]
+    res = minimize_scalar(lambda g: design.fit(fixed + [Spec(kind, joint, g, side)])[1], bounds=(a, b),
+                          method="bounded", options={"xatol": 1e-4 * max(hi - lo, 1e-9)})
+    return float(res.x) if res.fun <= rss[i] else float(grid[i])
+
+
+def candidates(prob: Problem) -> list[Spec]:
+    out = []
+    for j in prob.joints:
+        for kind in fx.KINDS:
+            if kind == "actuator_gain" and j != prob.model.actuated:
+                continue
+            if kind == "unilateral_spring":
+                out += [Spec(kind, j, 0.0, "above"), Spec(kind, j, 0.0, "below")]
+            elif kind == "coulomb_friction":
+                out.append(Spec(kind, j, 1.0))
+            else:
+                out.append(Spec(kind, j))
+    return out
+
+
+def select(design: Design, log=None):
+    """Greedy forward selection by BIC gain. Returns accepted specs (with nl), a table of every
+    hypothesis tried, and the per-effect evidence."""
+    prob = design.prob
+    chosen: list[Spec] = []
+    rss0 = design.fit([])[1]
+    rss_cur = rss0
+    bic_cur = design.bic(rss0, 0)
+    tried, evidence = [], []
+    for rnd in range(MAX_EFFECTS):
+        results = []
+        taken = {(s.kind, s.joint, s.side) for s in chosen}
+        for cand in candidates(prob):
+            if (cand.kind, cand.joint, cand.side) in taken:
+                continue
+            if cand.nl is not None:
+                cand = cand._replace(nl=best_nl(design, chosen, cand))
+            coefs, rss = design.fit(chosen + [cand])
+            gain = bic_cur - design.bic(rss, n_params(chosen + [cand]))
+            share = (rss_cur - rss) / rss0
+            e = Effect(cand.kind, cand.joint, coefs[-1], cand.nl, cand.side)
+            results.append((gain, share, cand, e, rss))
+            tried.append({"round": rnd + 1, "hypothesis": cand.label, "effect": cand.kind, "joint": cand.joint,
+                          "coordinate": prob.model.position_of(cand.joint), "params": fx.params(e),
+                          "bic_gain": float(gain), "share_explained": float(share)})
+        if not results:
+            break
+        gain, share, cand, e, rss = max(results, key=lambda r: r[0])
+        if log:
+            log(f"  round {rnd + 1}: best {cand.label}: BIC gain {gain:.1f}, explains {share:.1%}")
+        if gain < BIC_MIN or share < SHARE_MIN:
+            break
+        chosen.append(cand)
+        evidence.append({"bic_gain": float(gain), "share_explained": float(share)})
+        rss_cur, bic_cur = rss, design.bic(rss, n_params(chosen))
+        # Swaps: greedy selection can take an effect that stands in for a better pair (e.g. an actuator
+        # gain for viscous damping on a motor-driven joint, next to Coulomb friction); replace any
+        # accepted effect by any other candidate while that lowers the criterion.
+        if len(chosen) > 1:
+            chosen, rss_cur, bic_cur, evidence = _swaps(design, chosen, evidence, bic_cur, rss_cur, rss0, log)
+    return chosen, tried, evidence, rss0
+
+
+def _swaps(design: Design, chosen, evidence, bic_cur, rss_cur, rss0, log):
+    prob = design.prob
+    improved = True
+    while improved:
+        improved = False
+        for i in range(len(chosen)):
+            others = chosen[:i] + chosen[i + 1:]
+            taken = {(s.kind, s.joint, s.side) for s in chosen}
+            best = None
+            for cand in candidates(prob):
+                if (cand.kind, cand.joint, cand.side) in taken:
+                    continue
+                if cand.nl is not None:
+                    cand = cand._replace(nl=best_nl(design, others, cand))
+                trial = others[:i] + [cand] + others[i:]
+                _, rss = design.fit(trial)
+                b = design.bic(rss, n_params(trial))
+                if b < bic_cur - 1e-9 and (best is None or b < best[0]):
+                    best = (b, rss, trial, cand)
+            if best is not None:
+                if log:
+                    log(f"  swap: {chosen[i].label} -> {best[3].label} (BIC {bic_cur - best[0]:.1f} better)")
+                evidence = evidence[:i] + [{"bic_gain": float(bic_cur - best[0]) + evidence[i]["bic_gain"],
+                                            "share_explained": float((rss_cur - best[1]) / rss0)
+                                            + evidence[i]["share_explained"]}] + evidence[i + 1:]
+                bic_cur, rss_cur, chosen = best[0], best[1], best[2]
+                improved = True
+                break
+    return chosen, rss_cur, bic_cur, evidence
+
+
+def fitted(design: Design, specs: list[Spec]) -> list[Effect]:
+    coefs, _ = design.fit(specs)
+    return [Effect(s.kind, s.joint, c, s.nl, s.side) for s, c in zip(specs, coefs)]
+
+

@@ -1,0 +1,114 @@
+"""Uncertainty, excitation and mismatch: the bootstrap, which trajectories excite an effect,
+the robust noise level and the mismatch windows (steps 2 and 4 of :mod:`pirem.diagnose`)."""
+from __future__ import annotations
+
+import numpy as np
+from scipy.optimize import minimize_scalar
+
+from pirem.diagnose import effects as fx
+from pirem.diagnose.criteria import BOOTSTRAP, EXCITED_CHI2, WINDOW, Z2_MIN
+from pirem.diagnose.effects import Effect
+from pirem.diagnose.problem import Problem, Transitions
+from pirem.diagnose.selection import Design, Spec, fitted
+
+# --- uncertainty, excitation, mismatch ---------------------------------------------------------
+
+def _touched(design: Design, spec: Spec) -> bool:
+    """Whether the data excite the effect at all (a one-sided spring: some sample beyond its
+    position by more than twice the position noise)."""
+    if spec.kind != "unilateral_spring":
+        return bool(np.any(design.columns(spec)))
+    j = design.prob.joints.index(spec.joint)
+    q = design.tr.xm[design.rows, design.prob.pos_idx[j]]
+    depth = q - spec.nl if spec.side == "above" else spec.nl - q
+    return bool(np.any(depth > 2.0 * design.pos_noise[spec.joint]))
+
+
+def bootstrap(prob, tr, sigma, specs, n_traj, rng, n_boot=BOOTSTRAP):
+    """Percentile intervals of every numeric parameter, resampling whole trajectories."""
+    if not specs:
+        return []
+    draws = []
+    for _ in range(n_boot):
+        pick = rng.integers(0, n_traj, n_traj)
+        rows = np.concatenate([np.flatnonzero(tr.traj == i) for i in pick])
+        d = Design(prob, tr, sigma, rows)
+        cur = list(specs)
+        for i, s in enumerate(cur):
+            if s.nl is not None:
+                j = prob.joints.index(s.joint)
+                q = tr.xm[:, prob.pos_idx[j]]
+                span = 0.1 * (np.quantile(q, 0.998) - np.quantile(q, 0.002)) if s.kind != "coulomb_friction" \
+                    else 0.5 * s.nl
+                others = cur[:i] + cur[i + 1:]
+                res = minimize_scalar(lambda g: d.fit(others + [s._replace(nl=g)])[1],
+                                      bounds=(s.nl - span, s.nl + span), method="bounded")
+                cur[i] = s._replace(nl=float(res.x))
+        ps = []
+        for s_, e in zip(cur, fitted(d, cur)):
+            p_ = fx.params(e)
+            if not _touched(d, s_):      # not excited at all in this resample: unidentified
+                p_ = {key: (v if isinstance(v, str) else np.nan) for key, v in p_.items()}
+            ps.append(p_)
+        draws.append(ps)
+    out = []
+    for i in range(len(specs)):
+        iv = {}
+        for key, v in draws[0][i].items():
+            if isinstance(v, str):
+                continue
+            vals = np.array([dr[i][key] for dr in draws], dtype=float)
+            iv[key] = [float(np.nanpercentile(vals, 2.5)), float(np.nanpercentile(vals, 97.5))]
+        out.append(iv)
+    return out
+
+
+def contribution(design: Design, e: Effect) -> np.ndarray:
+    spec = Spec(e.kind, e.joint, e.nl, e.side)
+    return design.columns(spec) @ np.asarray(e.coef)
+
+
+def excited_trajectories(design: Design, effs: list[Effect], e: Effect, n_traj: int) -> int:
+    """Trajectories whose fit improves by more than EXCITED_CHI2 (noise units) with the effect."""
+    res = design.y - sum((contribution(design, f) for f in effs), np.zeros(design.N))
+    s2 = res @ res / design.N
+    c = contribution(design, e)
+    row_traj = np.repeat(design.tr.traj[design.rows], len(design.vel))
+    count = 0
+    for i in range(n_traj):
+        m = row_traj == i
+        gain = ((res[m] + c[m]) @ (res[m] + c[m]) - res[m] @ res[m]) / s2
+        count += int(gain > EXCITED_CHI2)
+    return count
+
+
+def mismatch_windows(prob: Problem, tr: Transitions, resid_vel: np.ndarray, sigma: np.ndarray, names):
+    """Windows where the smoothed squared noise-scaled velocity residual exceeds Z2_MIN."""
+    out = []
+    kernel = np.ones(WINDOW) / WINDOW
+    for i, name in enumerate(names):
+        m = tr.traj == i
+        t, dt = tr.t[m], tr.dt[m]
+        for j, joint in enumerate(prob.joints):
+            z2 = (resid_vel[m, j] / sigma[j]) ** 2
+            e = np.convolve(z2, kernel, mode="same")
+            flag = e > Z2_MIN
+            if not flag.any():
+                continue
+            idx = np.flatnonzero(flag)
+            starts = [idx[0]]
+            ends = []
+            for a, b in zip(idx[:-1], idx[1:]):
+                if b - a > 2:
+                    ends.append(a)
+                    starts.append(b)
+            ends.append(idx[-1])
+            q = tr.xm[m, prob.pos_idx[j]]
+            for a, b in zip(starts, ends):
+                out.append({"trajectory": name, "t_start": float(t[a]), "t_end": float(t[b] + dt[b]),
+                            "coordinate": prob.model.position_of(joint),
+                            "region": [float(q[a:b + 1].min()), float(q[a:b + 1].max())],
+                            "peak_z2": float(e[a:b + 1].max())})
+    return sorted(out, key=lambda w: -w["peak_z2"])
+
+

@@ -1,0 +1,423 @@
+"""Algorithm 1 of the paper as named phases over a loop state.
+
+    1: learn pi^a on the approximate model            -> find_pia
+    2: targets Delta x_g,t = x_g - x^a_t; pi^1 = pi^a  -> prepare (the nominal trajectory)
+    3: while the task is not learned:                 -> run
+    4:     apply pi^n to the real robot                -> real_rollout
+    5:     X^d = X^r - X^a                             -> Method.data
+    6:     learn the residual GP (eq. 7)               -> learn_from (dataset.fit_gp)
+    7-10:  improve pi by gradients on eqs. (11)-(12)   -> learn_from (Method.improve)
+
+A :class:`Method` is chosen once: PI-REM, or the baselines PILCO (a GP of the full dynamics,
+first rollout with random controls) and PILCO+pi^a (the same, first rollout with pi^a). They
+run through the same loop, optimizer, policy, cost, GP and stopping rule, so that only the
+model of the real system differs. The state between rollouts is a :class:`LoopState`;
+resuming a killed run restores one from the run directory (:func:`restore`).
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import sys
+import time
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pirem import dataset, learn, plant as plants, plots as plotting, policy, runs, system
+from pirem.config import Config
+from pirem.cost import saturating_cost
+from pirem.errors import UserError
+from pirem.predict import Nominal, propagate, propagate_state
+from pirem.types import Gaussian, PolicyParams
+
+
+# --- the methods ----------------------------------------------------------------------------
+
+class Method(NamedTuple):
+    """What differs between PI-REM and the baselines, chosen once per run.
+
+    name: as on the command line; uses_pia: the first rollout is pi^a's (else random
+    controls, and the policy search starts from a random RBF policy); residual: the GP
+    learns the residual of eq. (7) (else the full dynamics); data(traj, nominal) -> (X, Y):
+    Algorithm 1's line 5; improve(setup, params, post) -> (params, prediction): lines 7-10."""
+
+    name: str
+    uses_pia: bool
+    residual: bool
+    data: Callable
+    improve: Callable
+
+
+def _improve_pirem(setup, params, post):
+    """Lines 7-10 of PI-REM: eqs. (11)-(12) on the residual GP around the nominal trajectory."""
+    cfg, nom, x0, task = setup.cfg, setup.nominal, setup.start, setup.task
+    params, _ = learn.improve_policy(params, post, nom, x0, task, iters=cfg.policy_iters, lr=cfg.policy_lr,
+                                     progress=cfg.progress, saturated_schedule=cfg.width_schedule)
+    return params, propagate(params, post, nom, x0, task.goal, task.width, task.u_max)
+
+
+def _improve_pilco(setup, params, post):
+    """PILCO's policy improvement: the same optimizer on the full-dynamics GP's prediction."""
+    cfg, x0, task, H = setup.cfg, setup.start, setup.task, setup.plant.horizon
+    params, _ = learn.improve_policy_pilco(params, post, x0, task, H, iters=cfg.policy_iters, lr=cfg.policy_lr,
+                                           progress=cfg.progress, saturated_schedule=cfg.width_schedule)
+    return params, propagate_state(params, post, x0, task.goal, task.width, task.u_max, H)
+
+
+METHODS = {
+    "pirem": Method("pirem", True, True, dataset.residual_data, _improve_pirem),
+    "pilco": Method("pilco", False, False, dataset.dynamics_data, _improve_pilco),
+    "pilco+pia": Method("pilco+pia", True, False, dataset.dynamics_data, _improve_pilco),
+}
+
+
+def get_method(name: str) -> Method:
+    if name not in METHODS:
+        raise UserError(f"--method {name}: unknown method; valid: {', '.join(METHODS)}")
+    return METHODS[name]
+
+
+# --- what a run holds fixed, and what it carries from rollout to rollout -----------------------
+
+class Setup(NamedTuple):
+    """Fixed for a whole run once lines 1-2 are done."""
+
+    plant: plants.Plant
+    cfg: Config
+    method: Method
+    rundir: runs.RunDir
+    sim: object                  # the approximate model (pirem.system)
+    task: learn.Task
+    nominal: Nominal | None      # pi^a's (x^a, u^a); None for PILCO
+    start: Gaussian              # the prediction's start: Delta x_0 (PI-REM) or x_0 (PILCO)
+    first_policy: Callable       # the controller of rollout 1: pi^a, or random controls
+    simulation_time: float       # s spent finding pi^a (line 1)
+    label: str
+
+
+class LoopState(NamedTuple):
+    """What one rollout hands to the next."""
+
+    params: PolicyParams         # the policy of the next rollout
+    prediction: object           # its predicted trajectory (None before any data)
+    X: np.ndarray | None         # every rollout's GP data so far
+    Y: np.ndarray | None
+    learn_times: dict            # GP fit and policy optimisation seconds that produced params
+    learning_time: float         # their sum over the run
+    rows: tuple                  # the metrics rows of the rollouts done
+    solved: bool
+
+
+# --- lines 1-2: pi^a and the nominal trajectory -------------------------------------------------
+
+def task_arrays(plant: plants.Plant) -> learn.Task:
+    """The task as arrays for the optimisers."""
+    t = plant.task
+    return learn.Task(jnp.asarray(t.start), jnp.asarray(t.goal), jnp.asarray(t.cost_width), jnp.asarray(t.u_max))
+
+
+def policy_spread(plant: plants.Plant, task: learn.Task):
+    """Initial RBF center spread: the start-goal distance (>= 1) in positions, >= 4 in velocities."""
+    spread = jnp.maximum(jnp.abs(task.goal - task.start), 1.0)
+    return jnp.where(jnp.array(plant.approx.is_velocity), jnp.maximum(spread, 4.0), spread)
+
+
+def solves_approximate_task(plant: plants.Plant, nominal: Nominal) -> bool:
+    """The plant's success rule applied to pi^a's trajectory on the approximate model."""
+    xa = np.asarray(nominal.xa)
+    t = np.arange(len(xa)) * plant.task.ctrl_dt
+    return plants.succeeded(plant, plants.Trajectory(t, xa, xa, np.asarray(nominal.ua), xa[:1], "ok"))
+
+
+def initial_policy(plant: plants.Plant, cfg: Config, sim: system.Analytic, task: learn.Task, key):
+    """Algorithm 1, line 1, on a differentiable model: pi^a by gradient descent through it
+    (:func:`learn.find_initial_policy`). pi^a is meant to solve the approximate task: when the
+    best of a batch of restarts does not, a fresh batch is tried, up to ``cfg.pia_attempts``
+    batches; the best policy seen is returned either way."""
+    spread = policy_spread(plant, task)
+    if plant.task.pia_bounds:     # pirem.pia_bounds: the search only, not the task's own cost
+        bound = [plant.task.pia_bounds.get(s, np.inf) for s in plant.state_names]
+        task = task._replace(bound=jnp.asarray(bound, dtype=jnp.float64))
+    best, best_value = None, np.inf
+    for attempt in range(cfg.pia_attempts):
+        k = key if attempt == 0 else jax.random.fold_in(key, attempt)
+        pia, values = learn.find_initial_policy(
+            sim, task, plant.horizon, k, n_basis=cfg.n_basis, restarts=cfg.pia_restarts,
+            iters=cfg.pia_iters, lr=cfg.pia_lr, n_starts=cfg.pia_starts, start_std=cfg.pia_start_std,
+            spread=spread, width_schedule=cfg.width_schedule, progress=cfg.progress)
+        if float(np.min(values)) < best_value:
+            best, best_value = pia, float(np.min(values))
+        if solves_approximate_task(plant, sim.nominal(best, task.start, plant.horizon, task.u_max)):
+            break
+        if attempt + 1 < cfg.pia_attempts:
+            print(f"pi^a batch {attempt + 1} does not solve the approximate task; trying "
+                  f"{cfg.pia_restarts} more restarts", flush=True)
+    return best
+
+
+def simulated_plant(plant: plants.Plant) -> plants.Plant:
+    """A derived approximate model as a plant of its own (same task), so that any method can be
+    run on it in simulation."""
+    return dataclasses.replace(plant, model=plant.derived, derived=None, name=f"{plant.name}-derived")
+
+
+def pilco_in_simulation(plant: plants.Plant, cfg: Config, run_path: str):
+    """Algorithm 1, line 1, on a model that is not differentiable (MuJoCo): PILCO on the
+    simulated model (the seed's own route), at most ``cfg.pia_sim_rollouts`` simulated
+    rollouts, in ``RUN_DIR/pia_search`` (a run directory of its own). A search a kill
+    interrupted is resumed; one that finished is reused. Returns its final policy, which
+    solves the derived task unless the search ran out of rollouts (then said)."""
+    out = os.path.join(run_path, "pia_search")
+    inner = dataclasses.replace(cfg, max_rollouts=cfg.pia_sim_rollouts, eval_rollouts=0)
+    summary_file = os.path.join(out, "summary.json")
+    if os.path.isfile(summary_file):
+        with open(summary_file) as f:
+            s = json.load(f)
+    else:
+        print(f"pi^a: PILCO on the derived model (the plant without {plant.derived_marks}), "
+              f"at most {inner.max_rollouts} simulated rollouts, in {out}", flush=True)
+        resume = out if os.path.isfile(os.path.join(out, "config.json")) else None
+        s = run(simulated_plant(plant), inner, None if resume else out, plots=False, method="pilco",
+                resume=resume, label="  pi^a search: simulated rollout")
+    if not s["solved"]:
+        print(f"pi^a: PILCO did not solve the derived model in {s['rollouts']} simulated rollouts; "
+              f"using its last policy", flush=True)
+    return runs.load_policy_file(os.path.join(out, "policies", "final.npz"))
+
+
+def find_pia(plant: plants.Plant, cfg: Config, sim, task: learn.Task, run_path: str):
+    """Algorithm 1, line 1: gradient descent through a differentiable approximate model,
+    else PILCO in simulation on it."""
+    if sim.differentiable:
+        return initial_policy(plant, cfg, sim, task, jax.random.PRNGKey(cfg.seed))
+    return pilco_in_simulation(plant, cfg, run_path)
+
+
+def random_policy(rng: np.random.Generator, u_max: float):
+    """PILCO's first rollout: controls drawn uniformly from [-u_max, u_max] each step."""
+    return lambda x: float(rng.uniform(-u_max, u_max))
+
+
+def prepare(plant, cfg, method: Method, rundir: runs.RunDir, done, label: str) -> tuple[Setup, PolicyParams]:
+    """Lines 1-2 (for the methods that use pi^a): pi^a, its nominal trajectory, the first
+    controller. Returns the run's :class:`Setup` and the policy the search starts from."""
+    sim, task = system.for_plant(plant, cfg.approx_max_substep_s), task_arrays(plant)
+    noise_cov = jnp.diag(jnp.asarray(plant.task.noise_std) ** 2 + 1e-8)
+    d = len(plant.state_names)
+    if method.uses_pia:
+        t = time.perf_counter()
+        params = find_pia(plant, cfg, sim, task, rundir.path)
+        nominal = sim.nominal(params, task.start, plant.horizon, task.u_max)
+        simulation_time = done[0].get("simulation_time_s", 0.0) if done else time.perf_counter() - t
+        if not done:
+            print(f"pi^a found on the approximate model '{plant.approx.name}' in {simulation_time:.1f} s")
+        first = policy.controller(params, plant.task.u_max)
+    else:
+        params = policy.init_params(jax.random.fold_in(jax.random.PRNGKey(cfg.seed), 1), task.start,
+                                    policy_spread(plant, task), cfg.n_basis)
+        nominal, simulation_time = None, 0.0
+        first = random_policy(np.random.default_rng([cfg.seed, 1]), plant.task.u_max)
+    start = Gaussian(jnp.zeros(d), noise_cov) if method.residual else Gaussian(task.start, noise_cov)
+    return Setup(plant, cfg, method, rundir, sim, task, nominal, start, first, simulation_time, label), params
+
+
+# --- lines 4-10: one real rollout, and learning from it -----------------------------------------
+
+def real_cost(plant: plants.Plant, traj: plants.Trajectory) -> float:
+    """sum_t c(x_t) of eq. (1) on the true states of a real rollout."""
+    c = jax.vmap(saturating_cost, in_axes=(0, None, None))(
+        jnp.asarray(traj.x_true), jnp.asarray(plant.task.goal), jnp.asarray(plant.task.cost_width))
+    return float(jnp.sum(c))
+
+
+def predicted_states(setup: Setup, prediction):
+    """The real-state prediction (mean (N+1, d), cov) for the coming rollout, or (None, None).
+    PI-REM: x^a + Delta x (before any data, the approximate model itself, x^a);
+    PILCO: the state prediction of the dynamics GP (none before the first data)."""
+    if setup.method.residual:
+        xa = np.asarray(setup.nominal.xa)
+        if prediction is None:
+            return xa, None
+        return xa + np.asarray(prediction.mean), np.asarray(prediction.cov)
+    if prediction is None:
+        return None, None
+    return np.asarray(prediction.mean), np.asarray(prediction.cov)
+
+
+def _rms(a, b):
+    return float(np.sqrt(np.mean((np.asarray(a) - np.asarray(b)) ** 2)))
+
+
+def metrics_row(setup: Setup, state: LoopState, n: int, traj, x_pred) -> dict:
+    """The metrics.jsonl row of rollout n."""
+    cfg, X, pred = setup.cfg, state.X, state.prediction
+    return {"rollout": n, "real_cost": real_cost(setup.plant, traj), "success": plants.succeeded(setup.plant, traj),
+            "status": traj.status, "predicted_J": None if pred is None else float(jnp.sum(pred.cost)),
+            "rms_prediction_error": None if x_pred is None else _rms(traj.x_true, x_pred[: len(traj.x_true)]),
+            "n_data": 0 if X is None else int(X.shape[0]),
+            "n_gp_points": 0 if X is None else min(int(X.shape[0]), cfg.gp_max_points),
+            "gp": None if X is None else ("fitc" if dataset.uses_sparse_gp(cfg, X.shape[0]) else "full"),
+            **state.learn_times}
+
+
+def write_rollout(setup: Setup, n: int, traj, state: LoopState, row: dict, rng, x_pred, x_pred_cov) -> None:
+    """rollouts/rollout_NN.npz, atomically: the commit point of rollout n (with its metrics row
+    and the generator state after it, for resuming), then its metrics.jsonl row."""
+    empty, nom, pred = np.zeros((0,)), setup.nominal, state.prediction
+    residual_pred = setup.method.residual and pred is not None
+    meta = {"row": row, "rng_state": rng.bit_generator.state, "simulation_time_s": setup.simulation_time}
+    setup.rundir.write_npz(
+        f"rollouts/rollout_{n:02d}.npz", t=traj.t, x_true=traj.x_true, x_meas=traj.x_meas, u=traj.u,
+        qpos=traj.qpos, xa=empty if nom is None else nom.xa, ua=empty if nom is None else nom.ua,
+        pred_mean=pred.mean if residual_pred else empty, pred_cov=pred.cov if residual_pred else empty,
+        pred_x_mean=empty if x_pred is None else x_pred, pred_x_cov=empty if x_pred_cov is None else x_pred_cov,
+        state_names=np.array(setup.plant.state_names), status=traj.status, method=setup.method.name,
+        meta=json.dumps(runs.jsonable(meta)))
+    setup.rundir.append_metrics(row)
+
+
+def real_rollout(setup: Setup, state: LoopState, n: int, rng) -> tuple[plants.Trajectory, dict]:
+    """Line 4: apply pi^n to the real robot (its policy written first), and record it."""
+    plant = setup.plant
+    setup.rundir.write_npz(f"policies/policy_{n:02d}.npz", **state.params._asdict())   # before the rollout
+    act = setup.first_policy if n == 1 else policy.controller(state.params, plant.task.u_max)
+    traj = plants.rollout(plant, act, rng, noise=setup.cfg.noise)
+    x_pred, x_pred_cov = predicted_states(setup, state.prediction)
+    row = metrics_row(setup, state, n, traj, x_pred)
+    write_rollout(setup, n, traj, state, row, rng, x_pred, x_pred_cov)
+    if n == 1:
+        src = "pi^a" if setup.method.uses_pia else "random controls"
+    else:
+        src = f"GP fit {row['gp_fit_s']:.1f} s, policy opt {row['policy_opt_s']:.1f} s"
+    print(f"{setup.label} {n}: {'real ' if setup.label == 'rollout' else ''}cost {row['real_cost']:6.2f}  "
+          f"success {'yes' if row['success'] else 'no '}  [{src}]"
+          + ("" if traj.status == "ok" else f"  ({traj.status})"), flush=True)
+    if traj.status != "ok":
+        raise UserError(f"{plant.path}: the real plant's {traj.status} in rollout {n} "
+                        f"(recorded in {setup.rundir.path}); check the MJCF's stiffness and timestep")
+    return traj, row
+
+
+def learn_from(setup: Setup, state: LoopState, traj: plants.Trajectory) -> LoopState:
+    """Lines 5-10 after a real rollout: its data, the GP on all data so far, the improved
+    policy and its prediction."""
+    X, Y = dataset.append(state.X, state.Y, setup.method.data(traj, setup.nominal))   # line 5
+    t = time.perf_counter()
+    post, _ = dataset.fit_gp(X, Y, setup.cfg)                                         # line 6
+    jax.block_until_ready(post)
+    times = {"gp_fit_s": time.perf_counter() - t}
+    t = time.perf_counter()
+    params, prediction = setup.method.improve(setup, state.params, post)               # lines 7-10
+    jax.block_until_ready(prediction)
+    times["policy_opt_s"] = time.perf_counter() - t
+    return state._replace(params=params, prediction=prediction, X=X, Y=Y, learn_times=times,
+                          learning_time=state.learning_time + times["gp_fit_s"] + times["policy_opt_s"])
+
+
+# --- the run directory: open, resume, finish ----------------------------------------------------
+
+def open_rundir(plant, cfg: Config, method: Method, out, resume) -> tuple[runs.RunDir, list]:
+    """A new run directory with its config.json, or the one to resume and its completed rollouts."""
+    if resume is not None:
+        rundir, done = runs.RunDir(resume), runs.completed_rollouts(resume)
+        rundir.rewrite_metrics([d["row"] for d in done])
+        return rundir, done
+    rundir = runs.RunDir.create(out, plant.name, method.name, cfg.seed)
+    rundir.write_json("config.json", {
+        "plant": plant.path, "plant_abspath": os.path.abspath(plant.path), "cwd": os.getcwd(),
+        "approx_model": plant.approx.name, "method": method.name, "config": dataclasses.asdict(cfg),
+        "task": plant.task._asdict(), "approx_params": plant.approx_params, "sim_dt": plant.sim_dt,
+        "n_substeps": plant.n_substeps, "horizon_steps": plant.horizon, "code_version": runs.code_version(),
+        "argv": sys.argv})
+    return rundir, []
+
+
+def restore(setup: Setup, params: PolicyParams, done: list, rng) -> tuple[LoopState, plants.Trajectory | None]:
+    """The loop state after the last completed rollout of a killed run (the data of every one
+    before it, the policy it ran, the generator state after it), and that rollout's trajectory
+    if learning from it is still to do (redone: every step is deterministic given the seed)."""
+    rows = tuple(d["row"] for d in done)
+    X = Y = None
+    for d in done[:-1]:
+        X, Y = dataset.append(X, Y, setup.method.data(d["traj"], setup.nominal))
+    if len(done) > 1:
+        params = runs.load_policy(setup.rundir.path, len(done))
+    rng.bit_generator.state = done[-1]["rng_state"]
+    learning = sum(r.get("gp_fit_s", 0.0) + r.get("policy_opt_s", 0.0) for r in rows[1:])
+    solved = bool(rows[-1]["success"])
+    print(f"resuming {setup.rundir.path}: {len(done)} real rollout(s) completed"
+          + ("; the last one solved the task" if solved else ""), flush=True)
+    state = LoopState(params, None, X, Y, {"gp_fit_s": 0.0, "policy_opt_s": 0.0}, learning, rows, solved)
+    redo = not solved and len(done) < setup.cfg.max_rollouts
+    return state, done[-1]["traj"] if redo else None
+
+
+def evaluate(plant: plants.Plant, params, cfg: Config, rng) -> list[bool]:
+    """Success of ``cfg.eval_rollouts`` rollouts from start + N(0, eval_start_std^2 I)
+    (not counted as experience)."""
+    act = policy.controller(params, plant.task.u_max)
+    out = []
+    for _ in range(cfg.eval_rollouts):
+        x0 = plant.task.start + cfg.eval_start_std * rng.standard_normal(len(plant.task.start))
+        out.append(plants.succeeded(plant, plants.rollout(plant, act, rng, x0=x0, noise=cfg.noise)))
+    return out
+
+
+def finish(setup: Setup, state: LoopState, rng, wall0: float, plots: bool, resumed: bool,
+           extended: dict | None) -> dict:
+    """After the last rollout: the evaluation, the final policy, the plots, summary.json (last)."""
+    plant, cfg, rows = setup.plant, setup.cfg, state.rows
+    evals = evaluate(plant, state.params, cfg, rng) if state.solved else []
+    summary = {
+        "solved": state.solved, "rollouts": len(rows), "real_experience_s": len(rows) * plant.task.horizon_s,
+        "simulation_time_s": setup.simulation_time, "learning_time_s": state.learning_time,
+        "wall_time_s": time.perf_counter() - wall0, "method": setup.method.name, "plant": plant.path,
+        "seed": cfg.seed, "eval_success_rate": float(np.mean(evals)) if evals else None,
+        "final_real_cost": rows[-1]["real_cost"], "max_rollouts": cfg.max_rollouts, "resumed": resumed,
+    }
+    if extended is not None:
+        summary["extended_from_max_rollouts"] = extended["max_rollouts"]
+    setup.rundir.write_npz("policies/final.npz", **state.params._asdict())
+    if plots:
+        plotting.run_plots(setup.rundir.path)
+    summary["wall_time_s"] = time.perf_counter() - wall0 + (extended or {}).get("wall_time_s", 0.0)
+    setup.rundir.write_json("summary.json", summary)
+    return summary | {"run_dir": setup.rundir.path}
+
+
+# --- Algorithm 1 ------------------------------------------------------------------------------
+
+def run(plant: plants.Plant, cfg: Config, out: str | None, plots: bool = True, method: str = "pirem",
+        resume: str | None = None, label: str = "rollout", extended: dict | None = None) -> dict:
+    """Algorithm 1 with ``method`` ('pirem', 'pilco' or 'pilco+pia'), into the run directory
+    ``out`` (or continuing the killed run ``resume``). Returns summary.json's contents.
+
+    Crash safety: the policy of rollout n is written before the rollout, and the rollout (with
+    the generator state after it and its metrics row) atomically after it; ``summary.json`` is
+    written last, so a killed run is never mistaken for a finished one. ``extended``: the
+    summary of a finished run that stopped unsolved at a smaller max_rollouts and is continued
+    to ``cfg.max_rollouts`` (its wall time is carried over)."""
+    m = get_method(method)
+    wall0 = time.perf_counter()
+    rundir, done = open_rundir(plant, cfg, m, out, resume)
+    rng = np.random.default_rng(cfg.seed)
+    setup, params = prepare(plant, cfg, m, rundir, done, label)                       # lines 1-2
+    no_time = {"gp_fit_s": 0.0, "policy_opt_s": 0.0}
+    state, redo = LoopState(params, None, None, None, no_time, 0.0, (), False), None
+    if done:
+        state, redo = restore(setup, params, done, rng)
+    if redo is not None:
+        state = learn_from(setup, state, redo)
+    for n in range(len(state.rows) + 1, cfg.max_rollouts + 1):                        # line 3
+        if state.solved:
+            break
+        traj, row = real_rollout(setup, state, n, rng)                                # line 4
+        state = state._replace(rows=state.rows + (row,), solved=bool(row["success"]))
+        if state.solved or n == cfg.max_rollouts:
+            break
+        state = learn_from(setup, state, traj)                                        # lines 5-10
+    return finish(setup, state, rng, wall0, plots, resume is not None, extended)

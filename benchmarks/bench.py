@@ -120,7 +120,7 @@ def bench_policy_opt(n: int, iters: int, repeats: int, H: int = 40, d: int = 3, 
     params = policy.init_params(jax.random.fold_in(key, 1), jnp.zeros(d), jnp.ones(d), n_basis)
     # the goal at the start state, so the expected return is not saturated and the optimisation
     # runs exactly ``iters`` steps (a saturated one adds train.py's 3 annealing stages)
-    task = learn.Task(jnp.zeros(d), jnp.zeros(d), jnp.asarray(0.5), jnp.asarray(2.0))
+    task = learn.TaskArrays(jnp.zeros(d), jnp.zeros(d), jnp.asarray(0.5), jnp.asarray(2.0))
     return _time(lambda: learn.improve_policy_pilco(params, post, x0, task, H, iters=iters, lr=0.01,
                                                     progress=False)[0], repeats)
 

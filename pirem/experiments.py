@@ -34,8 +34,9 @@ from typing import NamedTuple
 from tqdm.auto import tqdm
 
 from pirem.errors import UserError, exits_cleanly
+from pirem.loop import METHODS as LOOP_METHODS
 
-METHODS = ("pirem", "pilco", "pilco+pia")
+METHODS = tuple(LOOP_METHODS)   # as pirem.loop defines them
 METHOD_LABEL = {"pirem": "PI-REM", "pilco": "PILCO", "pilco+pia": "PILCO+π^a"}
 
 

@@ -24,7 +24,7 @@ from pirem.system import Analytic
 from pirem.types import Gaussian, GPData, GPParams, GPPosterior, PolicyParams
 
 
-class Task(NamedTuple):
+class TaskArrays(NamedTuple):
     """What the optimisers need of the task, as arrays (a pytree, traced)."""
 
     start: jnp.ndarray
@@ -113,7 +113,7 @@ def _pia_chunk(states, sim, task, x0s, horizon, n_steps, lr):
     return jax.vmap(lambda s: _chunk(loss, lr, n_steps, s))(states)
 
 
-def find_initial_policy(sim: Analytic, task: Task, horizon: int, key, *, n_basis: int,
+def find_initial_policy(sim: Analytic, task: TaskArrays, horizon: int, key, *, n_basis: int,
                         restarts: int, iters: int, lr: float, n_starts: int,
                         start_std, spread, width_schedule=WIDTH_SCHEDULE, chunk: int = 50,
                         progress: bool = True):
@@ -163,7 +163,7 @@ def _pirem_chunk(state, post, nominal, dx0, task, n_steps, lr):
     return _chunk(loss, lr, n_steps, state)
 
 
-def _improve(chunk_fn, params, task: Task, n_terms: int, iters: int, lr: float, chunk: int,
+def _improve(chunk_fn, params, task: TaskArrays, n_terms: int, iters: int, lr: float, chunk: int,
              desc: str, progress: bool, saturated_schedule=WIDTH_SCHEDULE):
     """Adam on a model's expected return, keeping the best parameters.
 
@@ -195,7 +195,7 @@ def _improve(chunk_fn, params, task: Task, n_terms: int, iters: int, lr: float, 
 
 
 def improve_policy(params: PolicyParams, post: GPPosterior, nominal: Nominal, dx0: Gaussian,
-                   task: Task, *, iters: int, lr: float, chunk: int = 50, progress: bool = True,
+                   task: TaskArrays, *, iters: int, lr: float, chunk: int = 50, progress: bool = True,
                    saturated_schedule=WIDTH_SCHEDULE):
     """Gradient-based minimisation of the PI-REM expected return (eqs. 11-12).
     Returns the best parameters and the J history."""
@@ -210,7 +210,7 @@ def _pilco_chunk(state, post, x0, task, horizon, n_steps, lr):
     return _chunk(loss, lr, n_steps, state)
 
 
-def improve_policy_pilco(params: PolicyParams, post: GPPosterior, x0: Gaussian, task: Task,
+def improve_policy_pilco(params: PolicyParams, post: GPPosterior, x0: Gaussian, task: TaskArrays,
                          horizon: int, *, iters: int, lr: float, chunk: int = 50,
                          progress: bool = True, saturated_schedule=WIDTH_SCHEDULE):
     """The PILCO baseline's policy improvement: the same optimizer, chunks, best-keeping

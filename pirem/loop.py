@@ -91,7 +91,7 @@ class Setup(NamedTuple):
     method: Method
     rundir: runs.RunDir
     sim: object                  # the approximate model (pirem.system)
-    task: learn.Task
+    task: learn.TaskArrays
     nominal: Nominal | None      # pi^a's (x^a, u^a); None for PILCO
     start: Gaussian              # the prediction's start: Delta x_0 (PI-REM) or x_0 (PILCO)
     first_policy: Callable       # the controller of rollout 1: pi^a, or random controls
@@ -114,13 +114,13 @@ class LoopState(NamedTuple):
 
 # --- lines 1-2: pi^a and the nominal trajectory -------------------------------------------------
 
-def task_arrays(plant: plants.Plant) -> learn.Task:
+def task_arrays(plant: plants.Plant) -> learn.TaskArrays:
     """The task as arrays for the optimisers."""
     t = plant.task
-    return learn.Task(jnp.asarray(t.start), jnp.asarray(t.goal), jnp.asarray(t.cost_width), jnp.asarray(t.u_max))
+    return learn.TaskArrays(jnp.asarray(t.start), jnp.asarray(t.goal), jnp.asarray(t.cost_width), jnp.asarray(t.u_max))
 
 
-def policy_spread(plant: plants.Plant, task: learn.Task):
+def policy_spread(plant: plants.Plant, task: learn.TaskArrays):
     """Initial RBF center spread: the start-goal distance (>= 1) in positions, >= 4 in velocities."""
     spread = jnp.maximum(jnp.abs(task.goal - task.start), 1.0)
     return jnp.where(jnp.array(plant.approx.is_velocity), jnp.maximum(spread, 4.0), spread)
@@ -133,7 +133,7 @@ def solves_approximate_task(plant: plants.Plant, nominal: Nominal) -> bool:
     return plants.succeeded(plant, plants.Trajectory(t, xa, xa, np.asarray(nominal.ua), xa[:1], "ok"))
 
 
-def initial_policy(plant: plants.Plant, cfg: Config, sim: system.Analytic, task: learn.Task, key):
+def initial_policy(plant: plants.Plant, cfg: Config, sim: system.Analytic, task: learn.TaskArrays, key):
     """Algorithm 1, line 1, on a differentiable model: pi^a by gradient descent through it
     (:func:`learn.find_initial_policy`). pi^a is meant to solve the approximate task: when the
     best of a batch of restarts does not, a fresh batch is tried, up to ``cfg.pia_attempts``
@@ -189,7 +189,7 @@ def pilco_in_simulation(plant: plants.Plant, cfg: Config, run_path: str):
     return runs.load_policy_file(os.path.join(out, "policies", "final.npz"))
 
 
-def find_pia(plant: plants.Plant, cfg: Config, sim, task: learn.Task, run_path: str):
+def find_pia(plant: plants.Plant, cfg: Config, sim, task: learn.TaskArrays, run_path: str):
     """Algorithm 1, line 1: gradient descent through a differentiable approximate model,
     else PILCO in simulation on it."""
     if sim.differentiable:

@@ -176,6 +176,30 @@ def load(path: str) -> Plant:
         first = str(err).strip().splitlines()
         raise UserError(f"{path}: not a valid MJCF model: {' '.join(first[:2])}") from None
     custom = custom_fields(mj)
+    name, model, derived_mj, marks = _approx_model(mj, custom, path)
+    _check_contract(mj, custom, model, name, path)
+    vals = _task_numbers(custom, model, name, path)
+    success = _parse_success(custom.get("pirem.success", ""), model.state_names, path)
+    pia_bounds = _parse_coord_values(custom.get("pirem.pia_bounds", ""), model.state_names, path,
+                                     "pirem.pia_bounds", "p:0.3")
+    u_max = _u_max(mj, path)
+    ctrl_dt, horizon_s = float(vals["ctrl_dt"][0]), float(vals["horizon_s"][0])
+    _check_periods(mj, ctrl_dt, horizon_s, path)
+    pos_idx, pos_adr, vel_idx, vel_adr, angle_idx = _state_map(mj, model, name, path)
+    try:
+        params = model.read_params(mj)
+    except KeyError as err:
+        raise UserError(f"{path}: approximate model '{name}' needs element {err}") from None
+    task = Task(name, vals["start"], vals["goal"], ctrl_dt, horizon_s,
+                vals["cost_width"].reshape(()) if vals["cost_width"].size == 1 else vals["cost_width"],
+                vals["noise_std"], success, u_max, pia_bounds)
+    return Plant(path, os.path.splitext(os.path.basename(path))[0], mj, task, model, params,
+                 np.array(pos_idx, int), np.array(pos_adr, int), np.array(vel_idx, int),
+                 np.array(vel_adr, int), tuple(angle_idx), derived_mj, " ".join(map(str, marks)))
+
+
+def _approx_model(mj, custom: dict, path: str):
+    """pirem.approx: (its name, the ApproxModel, the derived MjModel or None, the marks)."""
     if "pirem.approx" not in custom:
         raise UserError(f"{path}: no task: add <custom><text name=\"pirem.approx\" data=\"pendulum\"/> "
                         f"and the other pirem.* fields (see pirem/plant.py)")
@@ -191,7 +215,11 @@ def load(path: str) -> Plant:
             raise UserError(f"{path}: custom text 'pirem.approx' names unknown approximate model "
                             f"'{name}'; known: {', '.join(approx.names())}, or "
                             f"'{derived_models.NAME}' (derived from this file)") from None
-    # Everything the contract needs that is simply absent, one line per item, all at once.
+    return name, model, derived_mj, marks
+
+
+def _check_contract(mj, custom: dict, model, name: str, path: str) -> None:
+    """Everything the contract needs that is simply absent, one line per item, all at once."""
     missing = [f"{path}: task field <numeric name=\"pirem.{k}\"> is missing; add it to <custom>"
                for k in REQUIRED_NUMERIC if f"pirem.{k}" not in custom]
     if "pirem.success" not in custom:
@@ -209,6 +237,10 @@ def load(path: str) -> Plant:
                            f"{'slide' if j in model.slide_joints else 'hinge'} joint it reads \"{j}\"")
     if missing:
         raise UserError("\n".join(missing))
+
+
+def _task_numbers(custom: dict, model, name: str, path: str) -> dict:
+    """The numeric task fields, checked: start, goal, ctrl_dt, horizon_s, cost_width, noise_std."""
     d = len(model.state_names)
     vals = {}
     for key in REQUIRED_NUMERIC:
@@ -230,18 +262,20 @@ def load(path: str) -> Plant:
             raise UserError(f"{path}: task field 'pirem.{key}' must be one positive number")
     if np.any(vals["noise_std"] < 0):
         raise UserError(f"{path}: task field 'pirem.noise_std' must be >= 0")
-    success = _parse_success(custom.get("pirem.success", ""), model.state_names, path)
-    pia_bounds = _parse_coord_values(custom.get("pirem.pia_bounds", ""), model.state_names, path,
-                                     "pirem.pia_bounds", "p:0.3")
+    return vals
 
-    # (a missing camera, ctrlrange or joint was reported above, with the other missing items)
+
+def _u_max(mj, path: str) -> float:
+    """The actuator's symmetric ctrlrange (a missing one was reported by _check_contract)."""
     if mj.nu != 1:
         raise UserError(f"{path}: PI-REM here drives one actuator; the model has {mj.nu}")
     lo, hi = mj.actuator_ctrlrange[0]
     if not np.isclose(-lo, hi) or hi <= 0:
         raise UserError(f"{path}: actuator ctrlrange must be symmetric, -u_max to u_max; got {lo} {hi}")
+    return float(hi)
 
-    ctrl_dt, horizon_s = float(vals["ctrl_dt"][0]), float(vals["horizon_s"][0])
+
+def _check_periods(mj, ctrl_dt: float, horizon_s: float, path: str) -> None:
     n_sub = ctrl_dt / mj.opt.timestep
     if abs(n_sub - round(n_sub)) > 1e-6 or round(n_sub) < 1:
         raise UserError(f"{path}: pirem.ctrl_dt {ctrl_dt} is not a multiple of the timestep "
@@ -250,6 +284,10 @@ def load(path: str) -> Plant:
     if abs(steps - round(steps)) > 1e-6:
         raise UserError(f"{path}: pirem.horizon_s {horizon_s} is not a multiple of pirem.ctrl_dt {ctrl_dt}")
 
+
+def _state_map(mj, model, name: str, path: str):
+    """Where each state coordinate lives in MuJoCo: positions' and velocities' indices in x and
+    addresses in qpos / qvel, and which coordinates are hinge angles."""
     pos_idx, pos_adr, vel_idx, vel_adr, angle_idx = [], [], [], [], []
     for i, (j, kind) in enumerate(model.coords):
         jid = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_JOINT, j)
@@ -263,17 +301,7 @@ def load(path: str) -> Plant:
         else:
             vel_idx.append(i)
             vel_adr.append(mj.jnt_dofadr[jid])
-    try:
-        params = model.read_params(mj)
-    except KeyError as err:
-        raise UserError(f"{path}: approximate model '{name}' needs element {err}") from None
-
-    task = Task(name, vals["start"], vals["goal"], ctrl_dt, horizon_s,
-                vals["cost_width"].reshape(()) if vals["cost_width"].size == 1 else vals["cost_width"],
-                vals["noise_std"], success, float(hi), pia_bounds)
-    return Plant(path, os.path.splitext(os.path.basename(path))[0], mj, task, model, params,
-                 np.array(pos_idx, int), np.array(pos_adr, int), np.array(vel_idx, int),
-                 np.array(vel_adr, int), tuple(angle_idx), derived_mj, " ".join(map(str, marks)))
+    return pos_idx, pos_adr, vel_idx, vel_adr, angle_idx
 
 
 def without_unmodeled(plant: Plant) -> mujoco.MjModel:

@@ -20,7 +20,7 @@ def _problem(seed: int, n: int, d: int = 2, H: int = 20):
     X = rng.normal(size=(n, 2 * (d + 1)))
     Y = np.sin(X[:, :d])
     nominal = Nominal(jnp.zeros((H + 1, d)), jnp.zeros(H))
-    task = learn.Task(jnp.zeros(d), jnp.array([np.pi, 0.0]), jnp.asarray(0.5), jnp.asarray(5.0))
+    task = learn.TaskArrays(jnp.zeros(d), jnp.array([np.pi, 0.0]), jnp.asarray(0.5), jnp.asarray(5.0))
     params = policy.init_params(jax.random.PRNGKey(0), jnp.zeros(d), jnp.ones(d), 10)
     start = Gaussian(jnp.zeros(d), 1e-4 * jnp.eye(d))
     return X, Y, nominal, task, params, start

@@ -72,23 +72,10 @@ def diagnose(prob: Problem, train, test, seed: int = 0, log=print, with_gp: bool
     sigma = robust_sigma(resid_vel)
     windows = mismatch_windows(prob, tr, tr.r[:, prob.vel_idx], sigma, names)
     leftover = mismatch_windows(prob, tr, resid_vel, sigma, names)
-    # 95 % intervals: the union of the bootstrap over trajectories (shifted from the linear to the
-    # refined estimate), the delta-method interval of the exact fit (autocorrelation-corrected) and,
-    # for a unilateral spring, the profile-likelihood interval over its position.
+    # 95 % intervals (:func:`_intervals`)
     boot = bootstrap(prob, tr, sigma0, [Spec(e.kind, e.joint, e.nl, e.side) for e in effs_linear],
                      len(train), np.random.default_rng(seed))
-    std = standard_intervals(effs, cov)
-    intervals = []
-    for k, (el, e) in enumerate(zip(effs_linear, effs)):
-        lin, ref = fx.params(el), fx.params(e)
-        shift = {key: ref[key] - lin[key] for key in ref if not isinstance(ref[key], str)}
-        iv = union_intervals(boot[k], std[k], shift)
-        if e.kind == "unilateral_spring":
-            iv = union_intervals(iv, profile_intervals(design, specs, k, kappa), {})
-        for key in iv:      # physical bounds (a stiffness or a friction force is not negative)
-            if key in PARAM_FLOORS or (key == "force" and e.kind == "coulomb_friction"):
-                iv[key][0] = max(iv[key][0], 0.0)
-        intervals.append(iv)
+    intervals = _intervals(design, specs, effs_linear, effs, boot, standard_intervals(effs, cov), kappa)
     _, rss_final = design.fit(specs)
     effects_out = []
     for k, (s, e) in enumerate(zip(specs, effs)):
@@ -104,24 +91,7 @@ def diagnose(prob: Problem, train, test, seed: int = 0, log=print, with_gp: bool
         })
     t_fit = time.perf_counter() - t0
 
-    dt_max = max(float(np.max(np.diff(r.t))) for r in test)
-    n_sub = n_substeps(dt_max)
-    zero = jnp.zeros(len(prob.joints))
-    base_step = step_fn(prob, n_sub)
-    corr_step = step_fn(prob, n_sub, tuple(effs))
-    fit = {"metric": f"normalized multi-step prediction RMSE: open-loop predictions over {HORIZON_S:g} s "
-                     f"segments of the test recordings under their recorded controls, error / std of each "
-                     f"state coordinate in the test data, RMS over segments, steps and coordinates",
-           "before": multistep_error(prob, test, lambda x, u, dt: base_step(x, u, zero, dt)),
-           "after": multistep_error(prob, test, lambda x, u, dt: corr_step(x, u, zero, dt))}
-    if with_gp:
-        post = residual_gp(tr)
-
-        def gp_step(x, u, dt):
-            mean, _ = gp.predict(post, jnp.concatenate([x, jnp.atleast_1d(u)]))
-            return base_step(x, u, zero, dt) + mean
-
-        fit["residual_gp"] = multistep_error(prob, test, gp_step)
+    fit = _heldout_fit(prob, tr, effs, test, with_gp)
     fit["improvement"] = fit["before"] / max(fit["after"], 1e-12)
     unexplained = []
     if leftover:
@@ -142,3 +112,43 @@ def diagnose(prob: Problem, train, test, seed: int = 0, log=print, with_gp: bool
     return Diagnosis(report, tr, design, effs, sigma, resid_vel)
 
 
+def _intervals(design: Design, specs, effs_linear, effs, boot, std, kappa) -> list[dict]:
+    """95 % intervals: the union of the bootstrap over trajectories (shifted from the linear to the
+    refined estimate), the delta-method interval of the exact fit (autocorrelation-corrected) and,
+    for a unilateral spring, the profile-likelihood interval over its position."""
+    intervals = []
+    for k, (el, e) in enumerate(zip(effs_linear, effs)):
+        lin, ref = fx.params(el), fx.params(e)
+        shift = {key: ref[key] - lin[key] for key in ref if not isinstance(ref[key], str)}
+        iv = union_intervals(boot[k], std[k], shift)
+        if e.kind == "unilateral_spring":
+            iv = union_intervals(iv, profile_intervals(design, specs, k, kappa), {})
+        for key in iv:      # physical bounds (a stiffness or a friction force is not negative)
+            if key in PARAM_FLOORS or (key == "force" and e.kind == "coulomb_friction"):
+                iv[key][0] = max(iv[key][0], 0.0)
+        intervals.append(iv)
+    return intervals
+
+
+def _heldout_fit(prob: Problem, tr: Transitions, effs, test, with_gp: bool) -> dict:
+    """Step 5: the normalized multi-step error on the test recordings of the approximate model,
+    the corrected one and (``with_gp``) the approximate model plus a residual GP."""
+    dt_max = max(float(np.max(np.diff(r.t))) for r in test)
+    n_sub = n_substeps(dt_max)
+    zero = jnp.zeros(len(prob.joints))
+    base_step = step_fn(prob, n_sub)
+    corr_step = step_fn(prob, n_sub, tuple(effs))
+    fit = {"metric": f"normalized multi-step prediction RMSE: open-loop predictions over {HORIZON_S:g} s "
+                     f"segments of the test recordings under their recorded controls, error / std of each "
+                     f"state coordinate in the test data, RMS over segments, steps and coordinates",
+           "before": multistep_error(prob, test, lambda x, u, dt: base_step(x, u, zero, dt)),
+           "after": multistep_error(prob, test, lambda x, u, dt: corr_step(x, u, zero, dt))}
+    if with_gp:
+        post = residual_gp(tr)
+
+        def gp_step(x, u, dt):
+            mean, _ = gp.predict(post, jnp.concatenate([x, jnp.atleast_1d(u)]))
+            return base_step(x, u, zero, dt) + mean
+
+        fit["residual_gp"] = multistep_error(prob, test, gp_step)
+    return fit

@@ -1,0 +1,112 @@
+"""The package's shape, checked from its source: imports flow one way (no cycle between modules of
+`pirem/`, counting imports inside functions too), no function is longer than 80 lines
+(`pirem.loop.run`, Algorithm 1, under 60), and importing the package changes nothing outside
+the process (no compilation cache switched on)."""
+import ast
+import os
+import subprocess
+import sys
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+PKG = os.path.join(ROOT, "pirem")
+
+
+def _modules() -> dict[str, str]:
+    """pirem's module names -> their files (a package is its __init__.py)."""
+    out = {}
+    for base, dirs, files in os.walk(PKG, followlinks=False):
+        dirs[:] = [d for d in dirs if d != "__pycache__" and not os.path.islink(os.path.join(base, d))]
+        for f in files:
+            if f.endswith(".py"):
+                rel = os.path.relpath(os.path.join(base, f), ROOT)[:-3].split(os.sep)
+                if rel[-1] == "__init__":
+                    rel = rel[:-1]
+                out[".".join(rel)] = os.path.join(base, f)
+    return out
+
+
+def _imports(name: str, path: str, modules: set[str]) -> set[str]:
+    """Every pirem module that ``name`` imports anywhere in its file (top level or in a function).
+    ``from pirem import x`` counts as importing pirem.x where that is a module, else pirem."""
+    tree = ast.parse(open(path).read())
+    pkg = name if path.endswith("__init__.py") else name.rpartition(".")[0]
+    out = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            out |= {a.name for a in node.names if a.name in modules}
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                parts = pkg.split(".")
+                base = ".".join(parts[: len(parts) - node.level + 1] + ([base] if base else []))
+            for a in node.names:
+                full = f"{base}.{a.name}"
+                out.add(full if full in modules else base)
+    return {m for m in out if m in modules and m != name}
+
+
+def _with_parents(mods: set[str], modules: set[str]) -> set[str]:
+    """Importing a.b.c runs a/__init__ and a/b/__init__ first: those edges count too."""
+    out = set(mods)
+    for m in mods:
+        parts = m.split(".")
+        out |= {".".join(parts[:k]) for k in range(1, len(parts)) if ".".join(parts[:k]) in modules}
+    return out
+
+
+def test_no_import_cycles_in_the_package():
+    files = _modules()
+    mods = set(files)
+    graph = {m: _with_parents(_imports(m, f, mods), mods) - {m} for m, f in files.items()}
+    # a package's __init__ is run before its submodules: the edge parent -> child is not a cycle
+    # by itself, so drop edges from a module to the packages that contain it
+    graph = {m: {d for d in deps if not m.startswith(d + ".")} for m, deps in graph.items()}
+    assert "pirem.loop" in graph["pirem.train"], "the walker must see train's imports"
+    cycles, state = [], {}
+
+    def visit(m, stack):
+        state[m] = 1
+        for d in sorted(graph[m]):
+            if state.get(d) == 1:
+                cycles.append(stack[stack.index(d):] + [d])
+            elif d not in state:
+                visit(d, stack + [d])
+        state[m] = 2
+
+    for m in sorted(graph):
+        if m not in state:
+            visit(m, [m])
+    assert not cycles, "import cycles: " + "; ".join(" -> ".join(c) for c in cycles)
+
+
+def test_the_walker_finds_a_cycle_through_a_function_level_import(tmp_path):
+    """The check above would fail on a cycle hidden in a function (checked on a made-up pair)."""
+    a, b = tmp_path / "a.py", tmp_path / "b.py"
+    a.write_text("import pirem.b\n")
+    b.write_text("def f():\n    from pirem import a\n")
+    mods = {"pirem", "pirem.a", "pirem.b"}
+    assert _imports("pirem.a", str(a), mods) == {"pirem.b"}
+    assert _imports("pirem.b", str(b), mods) == {"pirem.a"}
+
+
+def _functions():
+    for name, path in _modules().items():
+        for node in ast.walk(ast.parse(open(path).read())):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                yield f"{name}.{node.name}", node.end_lineno - node.lineno + 1
+
+
+def test_no_function_is_longer_than_80_lines_and_run_is_under_60():
+    lengths = dict(_functions())
+    long = {f: n for f, n in lengths.items() if n > 80}
+    assert not long, f"functions over 80 lines: {long}"
+    assert lengths["pirem.loop.run"] < 60
+
+
+def test_importing_pirem_turns_on_no_compilation_cache():
+    code = ("import pirem, pirem.train, pirem.diagnose, pirem.envs, jax; "
+            "print(jax.config.jax_compilation_cache_dir)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
+                       env={k: v for k, v in os.environ.items() if k != "PIREM_JAX_CACHE"})
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() in ("None", ""), r.stdout

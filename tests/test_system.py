@@ -1,0 +1,75 @@
+"""pirem.system: the two kinds of approximate model answer the same calls alike. The analytic
+pendulum and the MuJoCo simulation of the same plant with its wall made inert integrate the
+same ODE (RK4 vs MuJoCo's RK4 at 0.5 ms), so the one is the other's independent reference:
+open-loop states, closed-loop rollouts, the model plus an extra force law, and the
+sensitivity of a step to a generalized force (autodiff vs finite differences through MuJoCo)."""
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from pirem import plant as plants, policy, system
+
+PLANT = "models/pendulum_wall.xml"
+
+
+@pytest.fixture(scope="module")
+def pair():
+    p = plants.load(PLANT)
+    analytic = system.for_plant(p, 0.004)
+    free = dataclasses.replace(p, derived=plants.without_unmodeled(p), derived_marks="wall")
+    simulated = system.for_plant(free, 0.004)
+    assert isinstance(analytic, system.Analytic) and isinstance(simulated, system.Simulated)
+    assert analytic.differentiable and not simulated.differentiable
+    return p, analytic, simulated
+
+
+def test_open_loop_agrees(pair):
+    """Same controls, same start: |d theta| < 1e-3 rad over 4 s (as tests/test_plants.py)."""
+    p, a, s = pair
+    us = 0.8 * p.task.u_max * np.sin(2.1 * np.arange(p.horizon) * p.task.ctrl_dt)
+    xa, xs = np.asarray(a.open_loop([0.1, 0.0], us)), np.asarray(s.open_loop([0.1, 0.0], us))
+    assert xa.shape == xs.shape == (p.horizon + 1, 2)
+    assert np.abs(xa[:, 0] - xs[:, 0]).max() < 1e-3
+
+
+def test_rollout_and_nominal_agree(pair):
+    p, a, s = pair
+    params = policy.init_params(jax.random.PRNGKey(3), jnp.zeros(2), jnp.array([1.0, 4.0]), 10)
+    xa, ua = a.rollout(params, p.task.start, p.horizon, p.task.u_max)
+    xs, us = s.rollout(params, p.task.start, p.horizon, p.task.u_max)
+    assert np.abs(np.asarray(xa) - xs).max() < 1e-3 and np.abs(np.asarray(ua) - us).max() < 1e-2
+    nom = s.nominal(params, p.task.start, p.horizon, p.task.u_max)
+    np.testing.assert_array_equal(np.asarray(nom.xa), xs)
+
+
+def test_with_forces_agree(pair):
+    """A spring -k (theta - 1) added to both kinds: the same open-loop states again, to 1e-3 rad and
+    5e-3 rad/s (MuJoCo holds qfrc_applied over each 0.5 ms step, an error first order in it:
+    3.7e-3 rad/s at most over 4 s here, against 4e-4 rad in the angle)."""
+    p, a, s = pair
+    k = 2.0
+    a2 = a.with_forces("test-spring", lambda x, u: jnp.array([-k * (x[0] - 1.0)]))
+    s2 = s.with_forces("test-spring", lambda x, u: np.array([-k * (x[0] - 1.0)]))
+    us = np.zeros(p.horizon)
+    xa, xs = np.asarray(a2.open_loop([0.0, 0.0], us)), np.asarray(s2.open_loop([0.0, 0.0], us))
+    assert np.abs(xa[:, 0] - xs[:, 0]).max() < 1e-3 and np.abs(xa[:, 1] - xs[:, 1]).max() < 5e-3
+    assert np.abs(xa - np.asarray(a.open_loop([0.0, 0.0], us))).max() > 0.1, "the spring must act"
+
+
+@pytest.mark.parametrize("x,u", [([0.3, -1.0], 1.0), ([2.0, 3.0], -4.0)])
+def test_force_sensitivity_autodiff_matches_mujoco_differences(pair, x, u):
+    """d x_{t+1} / d Q over one control period: autodiff through RK4 vs central differences
+    through MuJoCo, to 1 % of the largest entry (the two integrators differ at that level
+    far less; the differences' truncation error is O(h^2) with h = 1e-4 N m)."""
+    _, a, s = pair
+    ga, gs = a.force_sensitivity(np.array(x), u), s.force_sensitivity(np.array(x), u)
+    assert ga.shape == gs.shape == (2, 1)
+    np.testing.assert_allclose(ga, gs, atol=1e-2 * np.abs(ga).max())
+    # and the analytic one against its own finite differences
+    h = 1e-5
+    ends = [np.asarray(a.with_forces(f"const{sgn}", lambda x_, u_, q=sgn * h: jnp.array([q])).step(
+        jnp.asarray(x, jnp.float64), u)) for sgn in (1.0, -1.0)]
+    np.testing.assert_allclose(ga[:, 0], (ends[0] - ends[1]) / (2 * h), rtol=1e-6, atol=1e-9)

@@ -119,7 +119,7 @@ def _force_jacobian(sim: Analytic, x, u):
 class Simulated:
     """An approximate model that is an MJCF model simulated by MuJoCo: ``mj`` has the plant's
     joints, and the plant's state map, control period and substeps (``plant``). ``marks``:
-    what it leaves out of the plant, for messages. ``applied(x, u) -> Q`` (n_joints,), NumPy:
+    what it leaves out of the plant, for messages. ``forces(x, u) -> Q`` (n_joints,), NumPy:
     extra generalized forces, on the joints of the plant's state in their order."""
 
     plant: plants.Plant
@@ -134,7 +134,7 @@ class Simulated:
 
     @property
     def joints(self) -> tuple[str, ...]:
-        return tuple(dict.fromkeys(j for j, _ in self.plant.approx.coords))
+        return self.plant.approx.joints
 
     def _dofs(self) -> np.ndarray:
         return np.array([self.mj.jnt_dofadr[mujoco.mj_name2id(self.mj, mujoco.mjtObj.mjOBJ_JOINT, j)]
@@ -160,12 +160,16 @@ class Simulated:
         return plants.rollout(self.plant, act, np.random.default_rng(0), x0=np.asarray(x0, np.float64),
                               noise=False, model=self.mj, applied=self._applied(), horizon=horizon)
 
-    def step(self, x, u):
+    def _step(self, x, u, applied):
+        """One control period from state x under u, with qfrc_applied(data) ``applied``."""
         data = mujoco.MjData(self.mj)
         self.plant.set_state(data, np.asarray(x, np.float64))
         mujoco.mj_forward(self.mj, data)
-        plants.advance(self.mj, data, float(u), self.plant.n_substeps, self._applied())
+        plants.advance(self.mj, data, float(u), self.plant.n_substeps, applied)
         return self.plant.state(data)
+
+    def step(self, x, u):
+        return self._step(x, u, self._applied())
 
     def rollout(self, params: PolicyParams, x0, horizon: int, u_max):
         """xs (n+1, d), us (n,): n = horizon, or fewer where the simulation diverged."""
@@ -192,17 +196,9 @@ class Simulated:
     def force_sensitivity(self, x, u, h: float = 1e-4) -> np.ndarray:
         """d x_{t+1} / d Q by central differences through MuJoCo (step h in N m or N)."""
         cols = []
-        for j in range(len(self.joints)):
-            e = np.zeros(len(self.joints))
-            e[j] = h
-            ends = []
-            for sign in (1.0, -1.0):
-                data = mujoco.MjData(self.mj)
-                self.plant.set_state(data, np.asarray(x, np.float64))
-                mujoco.mj_forward(self.mj, data)
-                plants.advance(self.mj, data, float(u), self.plant.n_substeps, self._applied(sign * e))
-                ends.append(self.plant.state(data))
-            cols.append((ends[0] - ends[1]) / (2 * h))
+        for e in h * np.eye(len(self.joints)):
+            plus, minus = (self._step(x, u, self._applied(sign * e)) for sign in (1.0, -1.0))
+            cols.append((plus - minus) / (2 * h))
         return np.stack(cols, axis=1)
 
 

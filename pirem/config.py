@@ -28,6 +28,11 @@ class Config:
     width_schedule: tuple = (4.0, 2.0, 1.0)
     approx_max_substep_s: float = 0.02  # RK4 substep of the approximate model
     pia_sim_rollouts: int = 15      # derived ('mjcf') models: PILCO rollouts on the simulated model for pi^a
+    # discovery (pirem.discovery): after a failed rollout, diagnose, correct f^a, re-plan pi^a.
+    # auto: on for the methods that start from pi^a on an analytic model with pirem, off otherwise
+    discover: str = "auto"          # auto | on | off
+    replan_restarts: int = 8        # restarts of the re-planning search on the corrected model
+    replan_attempts: int = 3        # fresh batches while the re-planned pi^a fails the corrected task
     # residual GP (line 6)
     gp_steps: int = 100             # L-BFGS steps of evidence maximisation
     gp_min_capacity: int = 64       # dataset capacity, doubled as data grows
@@ -59,6 +64,8 @@ def _coerce(name: str, typ, text: str):
         if not values or any(not v > 0 for v in values):
             raise UserError(f"--set {name}={text}: expected positive numbers, e.g. 4,2,1")
         return values
+    if typ is str or typ == "str":
+        return text
     if typ is bool or typ == "bool":
         if text.lower() in ("1", "true", "yes", "on"):
             return True
@@ -83,8 +90,11 @@ def with_overrides(cfg: Config, items: list[str]) -> Config:
             raise UserError(f"--set {key}: unknown setting; known: {', '.join(fields)}")
         changes[key] = _coerce(key, fields[key], value)
     cfg = dataclasses.replace(cfg, **changes)
+    if cfg.discover not in ("auto", "on", "off"):
+        raise UserError(f"--set discover={cfg.discover}: expected auto, on or off")
     for key in ("max_rollouts", "n_basis", "pia_restarts", "pia_iters", "pia_starts", "gp_steps",
-                "policy_iters", "gp_min_capacity", "pia_attempts", "gp_max_points", "pia_sim_rollouts"):
+                "policy_iters", "gp_min_capacity", "pia_attempts", "gp_max_points", "pia_sim_rollouts",
+                "replan_restarts", "replan_attempts"):
         if getattr(cfg, key) < 1:
             raise UserError(f"--set {key}={getattr(cfg, key)}: must be at least 1")
     return cfg

@@ -8,6 +8,12 @@
     6:     learn the residual GP (eq. 7)               -> learn_from (dataset.fit_gp)
     7-10:  improve pi by gradients on eqs. (11)-(12)   -> learn_from (Method.improve)
 
+With discovery (``Config.discover``, on by default for PI-REM), a failed rollout is first
+diagnosed (:func:`discover_after`, :mod:`pirem.discovery`): if the data carries effects the
+approximate model lacks, they are added to it (f^a + effects), pi^a is re-planned on the
+corrected model (lines 1-2 again), every earlier rollout's data is re-expressed against the
+new nominal, and the next rollout is the new pi^a's; otherwise lines 5-10 run as usual.
+
 A :class:`Method` is chosen once: PI-REM, or the baselines PILCO (a GP of the full dynamics,
 first rollout with random controls) and PILCO+pi^a (the same, first rollout with pi^a). They
 run through the same loop, optimizer, policy, cost, GP and stopping rule, so that only the
@@ -27,9 +33,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pirem import dataset, learn, plant as plants, plots as plotting, policy, runs, system
+from pirem import dataset, discovery, learn, plant as plants, plots as plotting, policy, runs, system
 from pirem.config import Config
 from pirem.cost import saturating_cost
+from pirem.diagnose import Problem, corrected_model
+from pirem.diagnose.effects import from_params
 from pirem.errors import UserError
 from pirem.predict import Nominal, propagate, propagate_state
 from pirem.types import Gaussian, PolicyParams
@@ -97,6 +105,7 @@ class Setup(NamedTuple):
     first_policy: Callable       # the controller of rollout 1: pi^a, or random controls
     simulation_time: float       # s spent finding pi^a (line 1)
     label: str
+    discover: bool = False       # diagnose failed rollouts and correct the approximate model
 
 
 class LoopState(NamedTuple):
@@ -110,6 +119,10 @@ class LoopState(NamedTuple):
     learning_time: float         # their sum over the run
     rows: tuple                  # the metrics rows of the rollouts done
     solved: bool
+    trajs: tuple = ()            # the real rollouts learned from (their data: Method.data, current nominal)
+    effects: tuple = ()          # discovered effects in the approximate model (report.json entries)
+    discovery_time: float = 0.0  # s of diagnosis (learning time)
+    replan_time: float = 0.0     # s of re-planning pi^a on corrected models (simulation time)
 
 
 # --- lines 1-2: pi^a and the nominal trajectory -------------------------------------------------
@@ -222,7 +235,24 @@ def prepare(plant, cfg, method: Method, rundir: runs.RunDir, done, label: str) -
         nominal, simulation_time = None, 0.0
         first = random_policy(np.random.default_rng([cfg.seed, 1]), plant.task.u_max)
     start = Gaussian(jnp.zeros(d), noise_cov) if method.residual else Gaussian(task.start, noise_cov)
-    return Setup(plant, cfg, method, rundir, sim, task, nominal, start, first, simulation_time, label), params
+    setup = Setup(plant, cfg, method, rundir, sim, task, nominal, start, first, simulation_time, label,
+                  discovers(plant, cfg, method, sim, quiet=bool(done)))
+    return setup, params
+
+
+def discovers(plant, cfg: Config, method: Method, sim, quiet: bool = False) -> bool:
+    """Whether this run diagnoses its failed rollouts: ``cfg.discover`` (auto: PI-REM only), on
+    an analytic approximate model (the diagnosis fits effects to one) and from pi^a."""
+    want = cfg.discover == "on" or (cfg.discover == "auto" and method.name == "pirem")
+    if want and not method.uses_pia:
+        raise UserError(f"--discover with --method {method.name}: discovery re-plans pi^a, which this "
+                        f"method does not use; use pirem or pilco+pia")
+    if want and not sim.differentiable:
+        if not quiet:
+            print(f"discovery off: {plant.path} derives its approximate model from the file (pirem.approx "
+                  f"mjcf), and the diagnosis fits effects to an analytic model", flush=True)
+        return False
+    return want
 
 
 # --- lines 4-10: one real rollout, and learning from it -----------------------------------------
@@ -261,7 +291,8 @@ def metrics_row(setup: Setup, state: LoopState, n: int, traj, x_pred) -> dict:
             "n_data": 0 if X is None else int(X.shape[0]),
             "n_gp_points": 0 if X is None else min(int(X.shape[0]), cfg.gp_max_points),
             "gp": None if X is None else ("fitc" if dataset.uses_sparse_gp(cfg, X.shape[0]) else "full"),
-            **state.learn_times}
+            **state.learn_times,
+            **({"model_effects": [discovery.describe(e) for e in state.effects]} if setup.discover else {})}
 
 
 def write_rollout(setup: Setup, n: int, traj, state: LoopState, row: dict, rng, x_pred, x_pred_cov) -> None:
@@ -291,6 +322,8 @@ def real_rollout(setup: Setup, state: LoopState, n: int, rng) -> tuple[plants.Tr
     write_rollout(setup, n, traj, state, row, rng, x_pred, x_pred_cov)
     if n == 1:
         src = "pi^a" if setup.method.uses_pia else "random controls"
+    elif state.prediction is None:
+        src = "pi^a re-planned on the corrected model"
     else:
         src = f"GP fit {row['gp_fit_s']:.1f} s, policy opt {row['policy_opt_s']:.1f} s"
     print(f"{setup.label} {n}: {'real ' if setup.label == 'rollout' else ''}cost {row['real_cost']:6.2f}  "
@@ -305,7 +338,8 @@ def real_rollout(setup: Setup, state: LoopState, n: int, rng) -> tuple[plants.Tr
 def learn_from(setup: Setup, state: LoopState, traj: plants.Trajectory) -> LoopState:
     """Lines 5-10 after a real rollout: its data, the GP on all data so far, the improved
     policy and its prediction."""
-    X, Y = dataset.append(state.X, state.Y, setup.method.data(traj, setup.nominal))   # line 5
+    trajs = state.trajs + (traj,)
+    X, Y = all_data(setup, trajs)                                                     # line 5
     t = time.perf_counter()
     post, _ = dataset.fit_gp(X, Y, setup.cfg)                                         # line 6
     jax.block_until_ready(post)
@@ -314,8 +348,73 @@ def learn_from(setup: Setup, state: LoopState, traj: plants.Trajectory) -> LoopS
     params, prediction = setup.method.improve(setup, state.params, post)               # lines 7-10
     jax.block_until_ready(prediction)
     times["policy_opt_s"] = time.perf_counter() - t
-    return state._replace(params=params, prediction=prediction, X=X, Y=Y, learn_times=times,
+    return state._replace(params=params, prediction=prediction, X=X, Y=Y, learn_times=times, trajs=trajs,
                           learning_time=state.learning_time + times["gp_fit_s"] + times["policy_opt_s"])
+
+
+def all_data(setup: Setup, trajs):
+    """Line 5 over every rollout so far, against the current nominal: (X, Y), or (None, None)."""
+    X = Y = None
+    for tr in trajs:
+        X, Y = dataset.append(X, Y, setup.method.data(tr, setup.nominal))
+    return X, Y
+
+
+# --- discovery: diagnose a failed rollout, correct f^a, re-plan pi^a ----------------------------
+
+def after_rollout(setup: Setup, state: LoopState, traj: plants.Trajectory, n: int):
+    """After failed rollout n: discovery (if on), and unless it changed the model, lines 5-10."""
+    changed = False
+    if setup.discover:
+        setup, state, changed = discover_after(setup, state, traj, n)
+    return setup, state if changed else learn_from(setup, state, traj)
+
+
+def discover_after(setup: Setup, state: LoopState, traj: plants.Trajectory, n: int):
+    """After failed rollout n: diagnose every real rollout so far against the current approximate
+    model (:func:`pirem.discovery.discover`). If effects are accepted, correct the model and
+    re-plan pi^a on it (:func:`apply_finding`); the finding is written before the next rollout,
+    the re-planned pi^a with it. Returns (setup, state, whether the model changed)."""
+    plant = setup.plant
+    trajs = state.trajs + (traj,)
+    found = discovery.discover(Problem(plant.approx, plant.approx_params, plant.path), trajs, setup.cfg.seed)
+    print(f"  discovery after rollout {n} ({found.seconds:.1f} s): "
+          + (found.error or "; ".join(discovery.describe(e) for e in found.accepted) or "no effect the data carries"),
+          flush=True)
+    state = state._replace(discovery_time=state.discovery_time + found.seconds,
+                           learning_time=state.learning_time + found.seconds)
+    record = found.as_json()
+    if not found.accepted:
+        setup.rundir.write_json(f"discovery/after_{n:02d}.json", record)
+        return setup, state, False
+    t = time.perf_counter()
+    setup, state = apply_finding(setup, state, record, n)
+    record["replan_s"] = time.perf_counter() - t
+    setup.rundir.write_npz(f"policies/pia_{n:02d}.npz", **state.params._asdict())
+    setup.rundir.write_json(f"discovery/after_{n:02d}.json", record)
+    print(f"  pi^a re-planned on '{setup.plant.approx.name}' in {record['replan_s']:.1f} s", flush=True)
+    return setup, state._replace(trajs=trajs, replan_time=state.replan_time + record["replan_s"]), True
+
+
+def apply_finding(setup: Setup, state: LoopState, found: dict, n: int, replanned: PolicyParams | None = None):
+    """The approximate model plus the effects ``found`` accepted after rollout n, pi^a re-planned on
+    it (or ``replanned``, when resuming), its nominal, and the data re-expressed against it."""
+    plant = setup.plant
+    effs = [from_params(e["effect"], e["joint"], e["params"]) for e in found["accepted"]]
+    model = corrected_model(plant.approx, effs, f"after{n:02d}")
+    plant = dataclasses.replace(plant, approx=model)
+    sim = system.for_plant(plant, setup.cfg.approx_max_substep_s)
+    params = replanned
+    if params is None:
+        cfg = dataclasses.replace(setup.cfg, pia_restarts=setup.cfg.replan_restarts,
+                                  pia_attempts=setup.cfg.replan_attempts)
+        params = initial_policy(plant, cfg, sim, setup.task, jax.random.fold_in(jax.random.PRNGKey(setup.cfg.seed), 1000 + n))
+    nominal = sim.nominal(params, setup.task.start, plant.horizon, setup.task.u_max)
+    setup = setup._replace(plant=plant, sim=sim, nominal=nominal)
+    effects = state.effects + tuple({**e, "after_rollout": n} for e in found["accepted"])
+    X, Y = all_data(setup, state.trajs)
+    return setup, state._replace(params=params, prediction=None, X=X, Y=Y, effects=effects,
+                                 learn_times={"gp_fit_s": 0.0, "policy_opt_s": 0.0})
 
 
 # --- the run directory: open, resume, finish ----------------------------------------------------
@@ -336,14 +435,11 @@ def open_rundir(plant, cfg: Config, method: Method, out, resume) -> tuple[runs.R
     return rundir, []
 
 
-def restore(setup: Setup, params: PolicyParams, done: list, rng) -> tuple[LoopState, plants.Trajectory | None]:
+def restore(setup: Setup, params: PolicyParams, done: list, rng):
     """The loop state after the last completed rollout of a killed run (the data of every one
     before it, the policy it ran, the generator state after it), and that rollout's trajectory
     if learning from it is still to do (redone: every step is deterministic given the seed)."""
     rows = tuple(d["row"] for d in done)
-    X = Y = None
-    for d in done[:-1]:
-        X, Y = dataset.append(X, Y, setup.method.data(d["traj"], setup.nominal))
     if len(done) > 1:
         params = runs.load_policy(setup.rundir.path, len(done))
     rng.bit_generator.state = done[-1]["rng_state"]
@@ -351,9 +447,21 @@ def restore(setup: Setup, params: PolicyParams, done: list, rng) -> tuple[LoopSt
     solved = bool(rows[-1]["success"])
     print(f"resuming {setup.rundir.path}: {len(done)} real rollout(s) completed"
           + ("; the last one solved the task" if solved else ""), flush=True)
-    state = LoopState(params, None, X, Y, {"gp_fit_s": 0.0, "policy_opt_s": 0.0}, learning, rows, solved)
+    state = LoopState(params, None, None, None, {"gp_fit_s": 0.0, "policy_opt_s": 0.0}, learning, rows, solved,
+                      tuple(d["traj"] for d in done[:-1]))
+    for k in range(1, len(done)):          # what discovery found after rollouts 1 .. last - 1
+        found = runs.load_discovery(setup.rundir.path, k)
+        if found is None:
+            continue
+        state = state._replace(discovery_time=state.discovery_time + found["seconds"],
+                               learning_time=state.learning_time + found["seconds"],
+                               replan_time=state.replan_time + found.get("replan_s", 0.0))
+        if found["accepted"]:
+            setup, state = apply_finding(setup, state, found, k, replanned=runs.load_pia(setup.rundir.path, k))
+    X, Y = all_data(setup, state.trajs)
+    state = state._replace(params=params, X=X, Y=Y)   # params: the policy the last completed rollout ran
     redo = not solved and len(done) < setup.cfg.max_rollouts
-    return state, done[-1]["traj"] if redo else None
+    return setup, state, done[-1]["traj"] if redo else None
 
 
 def evaluate(plant: plants.Plant, params, cfg: Config, rng) -> list[bool]:
@@ -374,11 +482,14 @@ def finish(setup: Setup, state: LoopState, rng, wall0: float, plots: bool, resum
     evals = evaluate(plant, state.params, cfg, rng) if state.solved else []
     summary = {
         "solved": state.solved, "rollouts": len(rows), "real_experience_s": len(rows) * plant.task.horizon_s,
-        "simulation_time_s": setup.simulation_time, "learning_time_s": state.learning_time,
+        "simulation_time_s": setup.simulation_time + state.replan_time, "learning_time_s": state.learning_time,
         "wall_time_s": time.perf_counter() - wall0, "method": setup.method.name, "plant": plant.path,
         "seed": cfg.seed, "eval_success_rate": float(np.mean(evals)) if evals else None,
         "final_real_cost": rows[-1]["real_cost"], "max_rollouts": cfg.max_rollouts, "resumed": resumed,
     }
+    if setup.discover:
+        summary |= {"discovered_effects": list(state.effects), "discovery_time_s": state.discovery_time,
+                    "replan_time_s": state.replan_time}
     if extended is not None:
         summary["extended_from_max_rollouts"] = extended["max_rollouts"]
     setup.rundir.write_npz("policies/final.npz", **state.params._asdict())
@@ -409,9 +520,9 @@ def run(plant: plants.Plant, cfg: Config, out: str | None, plots: bool = True, m
     no_time = {"gp_fit_s": 0.0, "policy_opt_s": 0.0}
     state, redo = LoopState(params, None, None, None, no_time, 0.0, (), False), None
     if done:
-        state, redo = restore(setup, params, done, rng)
+        setup, state, redo = restore(setup, params, done, rng)
     if redo is not None:
-        state = learn_from(setup, state, redo)
+        setup, state = after_rollout(setup, state, redo, len(done))
     for n in range(len(state.rows) + 1, cfg.max_rollouts + 1):                        # line 3
         if state.solved:
             break
@@ -419,5 +530,5 @@ def run(plant: plants.Plant, cfg: Config, out: str | None, plots: bool = True, m
         state = state._replace(rows=state.rows + (row,), solved=bool(row["success"]))
         if state.solved or n == cfg.max_rollouts:
             break
-        state = learn_from(setup, state, traj)                                        # lines 5-10
+        setup, state = after_rollout(setup, state, traj, n)                          # lines 5-10
     return finish(setup, state, rng, wall0, plots, resume is not None, extended)

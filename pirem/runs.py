@@ -53,7 +53,7 @@ class RunDir:
         if os.path.exists(out) and os.listdir(out):
             raise UserError(f"{out}: run directory exists and is not empty; pass another --out")
         try:
-            for sub in ("", "rollouts", "policies", "plots"):
+            for sub in ("", "rollouts", "policies", "plots", "discovery"):
                 os.makedirs(os.path.join(out, sub), exist_ok=True)
         except OSError as err:
             raise UserError(f"{out}: cannot create run directory: {err.strerror}") from None
@@ -63,6 +63,7 @@ class RunDir:
         return os.path.join(self.path, *parts)
 
     def write_json(self, name: str, obj) -> None:
+        os.makedirs(os.path.dirname(self.file(name)), exist_ok=True)
         tmp = self.file(name + ".tmp")
         with open(tmp, "w") as f:
             json.dump(jsonable(obj), f, indent=2)
@@ -121,13 +122,27 @@ def load_policy(path: str, n: int):
     return load_policy_file(os.path.join(path, "policies", f"policy_{n:02d}.npz"))
 
 
+def load_discovery(path: str, n: int) -> dict | None:
+    """What discovery found after rollout n (discovery/after_NN.json), or None if it did not run."""
+    f = os.path.join(path, "discovery", f"after_{n:02d}.json")
+    if not os.path.isfile(f):
+        return None
+    with open(f) as fh:
+        return json.load(fh)
+
+
+def load_pia(path: str, n: int):
+    """pi^a re-planned after rollout n (policies/pia_NN.npz)."""
+    return load_policy_file(os.path.join(path, "policies", f"pia_{n:02d}.npz"))
+
+
 def completed_rollouts(path: str) -> list[dict]:
     """The rollouts a (possibly killed) run completed, in order: each file is the commit point of
     one rollout, written atomically, with the metrics row and the generator state after it.
     Leftover temporary files of an interrupted write are removed."""
     from pirem.plant import Trajectory
 
-    for sub in ("", "rollouts", "policies"):
+    for sub in ("", "rollouts", "policies", "discovery"):
         d = os.path.join(path, sub)
         for f in os.listdir(d) if os.path.isdir(d) else []:
             if ".tmp" in f:

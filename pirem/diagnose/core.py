@@ -17,7 +17,7 @@ from pirem.diagnose.criteria import (
     WINDOW,
     Z2_MIN,
 )
-from pirem.diagnose.heldout import multistep_error, residual_gp
+from pirem.diagnose.heldout import corrected_error, multistep_error, residual_gp
 from pirem.diagnose.problem import (
     Problem,
     Transitions,
@@ -133,18 +133,15 @@ def _intervals(design: Design, specs, effs_linear, effs, boot, std, kappa) -> li
 def _heldout_fit(prob: Problem, tr: Transitions, effs, test, with_gp: bool) -> dict:
     """Step 5: the normalized multi-step error on the test recordings of the approximate model,
     the corrected one and (``with_gp``) the approximate model plus a residual GP."""
-    dt_max = max(float(np.max(np.diff(r.t))) for r in test)
-    n_sub = n_substeps(dt_max)
-    zero = jnp.zeros(len(prob.joints))
-    base_step = step_fn(prob, n_sub)
-    corr_step = step_fn(prob, n_sub, tuple(effs))
     fit = {"metric": f"normalized multi-step prediction RMSE: open-loop predictions over {HORIZON_S:g} s "
                      f"segments of the test recordings under their recorded controls, error / std of each "
                      f"state coordinate in the test data, RMS over segments, steps and coordinates",
-           "before": multistep_error(prob, test, lambda x, u, dt: base_step(x, u, zero, dt)),
-           "after": multistep_error(prob, test, lambda x, u, dt: corr_step(x, u, zero, dt))}
+           "before": corrected_error(prob, test), "after": corrected_error(prob, test, effs)}
     if with_gp:
         post = residual_gp(tr)
+        n_sub = n_substeps(max(float(np.max(np.diff(r.t))) for r in test))
+        zero = jnp.zeros(len(prob.joints))
+        base_step = step_fn(prob, n_sub)
 
         def gp_step(x, u, dt):
             mean, _ = gp.predict(post, jnp.concatenate([x, jnp.atleast_1d(u)]))

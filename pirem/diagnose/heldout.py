@@ -8,7 +8,7 @@ import numpy as np
 
 from pirem import gp, learn
 from pirem.diagnose.criteria import HORIZON_S
-from pirem.diagnose.problem import Problem, Transitions
+from pirem.diagnose.problem import Problem, Transitions, n_substeps, step_fn
 
 # --- held-out prediction ---------------------------------------------------------------------
 
@@ -60,4 +60,9 @@ def residual_gp(tr: Transitions, max_points=128, steps=50):
     return post
 
 
-
+def corrected_error(prob: Problem, recs, effs=()) -> float:
+    """:func:`multistep_error` on ``recs`` of the approximate model plus the effects ``effs``."""
+    n_sub = n_substeps(max(float(np.max(np.diff(r.t))) for r in recs))
+    zero = jnp.zeros(len(prob.joints))
+    step = step_fn(prob, n_sub, tuple(effs))
+    return multistep_error(prob, recs, lambda x, u, dt: step(x, u, zero, dt))

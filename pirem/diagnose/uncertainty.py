@@ -24,15 +24,27 @@ def _touched(design: Design, spec: Spec) -> bool:
     return bool(np.any(depth > 2.0 * design.pos_noise[spec.joint]))
 
 
+def resample_rows(tr: Transitions, n_traj: int, rng) -> np.ndarray:
+    """One bootstrap resample of the transitions: whole trajectories drawn with replacement, or,
+    from a single recording, a moving-block bootstrap over time (blocks of ~n^(1/3) consecutive
+    transitions, at least 5, drawn with replacement until n are taken), so that the residuals'
+    serial correlation stays inside each block and the intervals are not degenerate."""
+    if n_traj > 1:
+        pick = rng.integers(0, n_traj, n_traj)
+        return np.concatenate([np.flatnonzero(tr.traj == i) for i in pick])
+    n = len(tr.t)
+    block = min(n, max(5, int(round(n ** (1 / 3)))))
+    starts = rng.integers(0, n - block + 1, int(np.ceil(n / block)))
+    return np.concatenate([np.arange(s, s + block) for s in starts])[:n]
+
+
 def bootstrap(prob, tr, sigma, specs, n_traj, rng, n_boot=BOOTSTRAP):
-    """Percentile intervals of every numeric parameter, resampling whole trajectories."""
+    """Percentile intervals of every numeric parameter over :func:`resample_rows` resamples."""
     if not specs:
         return []
     draws = []
     for _ in range(n_boot):
-        pick = rng.integers(0, n_traj, n_traj)
-        rows = np.concatenate([np.flatnonzero(tr.traj == i) for i in pick])
-        d = Design(prob, tr, sigma, rows)
+        d = Design(prob, tr, sigma, resample_rows(tr, n_traj, rng))
         cur = list(specs)
         for i, s in enumerate(cur):
             if s.nl is not None:

@@ -1,0 +1,126 @@
+"""Discovery inside Algorithm 1: after a failed real rollout, diagnose every real rollout so far
+against the current approximate model, and keep only the effects the data carries.
+
+The diagnosis is :mod:`pirem.diagnose` on the measured states and recorded controls of the
+real rollouts (one recording each, at the control period). With two or more rollouts the
+newest is held out of the fit and scores it; with one, the fit and the score use the same
+rollout. An effect the diagnosis reports is accepted only if
+
+1. it survives the drop-one BIC test against the other reported effects (gain > 0),
+2. its 95 % interval of its magnitude excludes no effect (0; a gain of 1),
+3. it is excited in at least one of the fitted rollouts,
+4. with a single rollout, it is the strongest (drop-one BIC gain) on its joint (at most one
+   effect per joint), and
+5. the accepted set predicts the scoring rollout (open loop under its recorded controls, 1 s
+   segments) better than the current model without it.
+
+A diagnosis that fails numerically (too few samples, a singular fit) accepts nothing and says
+why; it never ends the run.
+"""
+from __future__ import annotations
+
+import time
+from typing import NamedTuple
+
+import numpy as np
+
+from pirem import plant as plants, recordings
+from pirem.diagnose import Problem, diagnose
+from pirem.diagnose.effects import from_params
+from pirem.diagnose.heldout import corrected_error
+from pirem.errors import UserError
+
+# the parameter whose interval must exclude "no effect", and that value, per kind
+MAGNITUDE = {"spring": ("stiffness", 0.0), "unilateral_spring": ("stiffness", 0.0),
+             "viscous_damping": ("coefficient", 0.0), "coulomb_friction": ("force", 0.0),
+             "quadratic_drag": ("coefficient", 0.0), "actuator_gain": ("gain", 1.0),
+             "constant_force": ("force", 0.0)}
+
+
+class Finding(NamedTuple):
+    """What one diagnosis inside a run found: ``accepted`` (report.json effect entries),
+    ``rejected`` ({effect, joint, why}), the held-out errors of the current and the corrected
+    model, the seconds it took, and ``error`` (why the diagnosis could not run, or None)."""
+
+    accepted: list
+    rejected: list
+    error_before: float | None
+    error_after: float | None
+    seconds: float
+    error: str | None = None
+
+    def as_json(self) -> dict:
+        return self._asdict()
+
+
+def recording(traj: plants.Trajectory, name: str) -> recordings.Recording:
+    """A real rollout as a diagnosis recording: t, the measured states, u per row (the last unused)."""
+    return recordings.Recording(name, np.asarray(traj.t), np.asarray(traj.x_meas), np.append(traj.u, 0.0))
+
+
+def _why_not(e: dict, strongest: dict, single: bool) -> str | None:
+    """Rules 1-4 of the module docstring for one reported effect; None if it passes."""
+    drop = e["evidence"].get("bic_gain_drop_one", e["evidence"].get("bic_gain", 0.0))
+    if drop <= 0:
+        return f"drop-one BIC gain {drop:.1f} <= 0"
+    key, none = MAGNITUDE[e["effect"]]
+    lo, hi = e["interval_95"].get(key, [-np.inf, np.inf])
+    if lo <= none <= hi:
+        return f"95 % interval of {key} [{lo:.4g}, {hi:.4g}] includes {none:g}"
+    if e.get("excited_trajectories", 1) < 1:
+        return "not excited in any fitted rollout"
+    if single and strongest[e["joint"]] is not e:
+        return f"a stronger effect on {e['joint']} (one effect per joint from one rollout)"
+    return None
+
+
+def accept(effects: list[dict], n_fitted: int) -> tuple[list[dict], list[dict]]:
+    """Rules 1-4 over a report's effect entries: (accepted, rejected with the reason)."""
+    def gain(e):
+        return e["evidence"].get("bic_gain_drop_one", e["evidence"].get("bic_gain", 0.0))
+
+    strongest = {}
+    for e in effects:
+        if e["joint"] not in strongest or gain(e) > gain(strongest[e["joint"]]):
+            strongest[e["joint"]] = e
+    accepted, rejected = [], []
+    for e in effects:
+        why = _why_not(e, strongest, n_fitted == 1)
+        if why is None:
+            accepted.append(e)
+        else:
+            rejected.append({"effect": e["effect"], "joint": e["joint"], "why": why})
+    return accepted, rejected
+
+
+def discover(prob: Problem, trajs, seed: int) -> Finding:
+    """Diagnose the real rollouts ``trajs`` (oldest first) against ``prob``'s model; rules 1-5."""
+    t0 = time.perf_counter()
+    recs = [recording(tr, f"rollout_{k + 1:02d}") for k, tr in enumerate(trajs)]
+    train, test = (recs[:-1], recs[-1:]) if len(recs) >= 2 else (recs, recs)
+    try:
+        rep = diagnose(prob, train, test, seed=seed, log=lambda *a: None, with_gp=False).report
+        accepted, rejected = accept(rep["effects"], len(train))
+        before = corrected_error(prob, test)
+        after = corrected_error(prob, test, [from_params(e["effect"], e["joint"], e["params"]) for e in accepted])
+    except (UserError, np.linalg.LinAlgError, ValueError, FloatingPointError, IndexError) as err:
+        why = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        return Finding([], [], None, None, time.perf_counter() - t0, f"diagnosis failed: {why}")
+    if accepted and not after < before:
+        rejected += [{"effect": e["effect"], "joint": e["joint"],
+                      "why": f"held-out error {after:.4g} not below {before:.4g} without it"} for e in accepted]
+        accepted, after = [], before
+    return Finding(accepted, rejected, before, after, time.perf_counter() - t0)
+
+
+def describe(e: dict) -> str:
+    """One effect entry in words: kind on coordinate, values with intervals."""
+    vals = []
+    for key, v in e["params"].items():
+        if isinstance(v, str):
+            vals.append(f"{key} {v}")
+            continue
+        iv = e["interval_95"].get(key)
+        unit = e.get("units", {}).get(key, "")
+        vals.append(f"{key} {v:.4g} {unit}".rstrip() + (f" [{iv[0]:.4g}, {iv[1]:.4g}]" if iv else ""))
+    return f"{e['effect']} on {e['coordinate']}: " + ", ".join(vals)

@@ -37,6 +37,9 @@ MAGNITUDE = {"spring": ("stiffness", 0.0), "unilateral_spring": ("stiffness", 0.
              "constant_force": ("force", 0.0)}
 
 
+MIN_TRANSITIONS = 20   # fewer transitions to fit than this: no diagnosis
+
+
 class Finding(NamedTuple):
     """What one diagnosis inside a run found: ``accepted`` (report.json effect entries),
     ``rejected`` ({effect, joint, why}), the held-out errors of the current and the corrected
@@ -98,12 +101,16 @@ def discover(prob: Problem, trajs, seed: int) -> Finding:
     t0 = time.perf_counter()
     recs = [recording(tr, f"rollout_{k + 1:02d}") for k, tr in enumerate(trajs)]
     train, test = (recs[:-1], recs[-1:]) if len(recs) >= 2 else (recs, recs)
+    n_fit = sum(len(r.t) - 1 for r in train)
+    if n_fit < MIN_TRANSITIONS:
+        return Finding([], [], None, None, time.perf_counter() - t0,
+                       f"diagnosis skipped: {n_fit} transitions to fit, fewer than {MIN_TRANSITIONS}")
     try:
         rep = diagnose(prob, train, test, seed=seed, log=lambda *a: None, with_gp=False).report
         accepted, rejected = accept(rep["effects"], len(train))
         before = corrected_error(prob, test)
         after = corrected_error(prob, test, [from_params(e["effect"], e["joint"], e["params"]) for e in accepted])
-    except (UserError, np.linalg.LinAlgError, ValueError, FloatingPointError, IndexError) as err:
+    except (UserError, np.linalg.LinAlgError, ValueError, ArithmeticError, IndexError) as err:
         why = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
         return Finding([], [], None, None, time.perf_counter() - t0, f"diagnosis failed: {why}")
     if accepted and not after < before:

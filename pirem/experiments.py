@@ -36,8 +36,12 @@ from tqdm.auto import tqdm
 from pirem.errors import UserError, exits_cleanly
 from pirem.loop import METHODS as LOOP_METHODS
 
-METHODS = tuple(LOOP_METHODS)   # as pirem.loop defines them
-METHOD_LABEL = {"pirem": "PI-REM", "pilco": "PILCO", "pilco+pia": "PILCO+π^a"}
+# A grid column: a method of pirem.loop, with discovery off (the paper's methods) or on.
+COLUMNS = {m: (m, "off") for m in LOOP_METHODS} | {
+    "pirem+discovery": ("pirem", "on"), "pilco+pia+discovery": ("pilco+pia", "on")}
+METHODS = tuple(LOOP_METHODS)   # the paper's three, as pirem.loop defines them
+METHOD_LABEL = {"pirem": "PI-REM", "pilco": "PILCO", "pilco+pia": "PILCO+π^a",
+                "pirem+discovery": "PI-REM + discovery", "pilco+pia+discovery": "PILCO+π^a + discovery"}
 
 
 class Setting(NamedTuple):
@@ -81,7 +85,7 @@ class Grid(NamedTuple):
 
 
 GRIDS = {
-    "paper": Grid(tuple(SETTINGS), METHODS, (0, 1, 2, 3, 4)),
+    "paper": Grid(tuple(SETTINGS), METHODS + ("pirem+discovery",), (0, 1, 2, 3, 4)),
     # A minute-scale slice for CI: every method once on the 100 N/m pendulum, cut short.
     "smoke": Grid(("pendulum_100",), METHODS, (0,),
                   ("max_rollouts=2", "pia_iters=40", "pia_restarts=2", "pia_attempts=1",
@@ -122,8 +126,10 @@ def _seeds(text: str | None, default) -> tuple[int, ...]:
 
 
 def cell_command(cell: Cell, out: str, overrides) -> list[str]:
-    cmd = [sys.executable, "-m", "pirem.train", SETTINGS[cell.setting].plant, "--method", cell.method,
-           "--seed", str(cell.seed), "--out", cell.dir(out), "--quiet", "--no-plots"]
+    method, discover = COLUMNS[cell.method]
+    cmd = [sys.executable, "-m", "pirem.train", SETTINGS[cell.setting].plant, "--method", method,
+           f"--{'' if discover == 'on' else 'no-'}discover", "--seed", str(cell.seed), "--out", cell.dir(out),
+           "--quiet", "--no-plots"]
     for o in overrides:
         cmd += ["--set", o]
     return cmd
@@ -232,7 +238,7 @@ def parse_args(argv):
     p.add_argument("grid", help=f"which grid: {', '.join(GRIDS)}")
     p.add_argument("--out", default=None, help="output directory (default runs/<grid>)")
     p.add_argument("--settings", default=None, help=f"comma list, subset of: {', '.join(SETTINGS)}")
-    p.add_argument("--methods", default=None, help=f"comma list, subset of: {', '.join(METHODS)}")
+    p.add_argument("--methods", default=None, help=f"comma list, subset of: {', '.join(COLUMNS)}")
     p.add_argument("--seeds", default=None, help="e.g. 0-4 or 0,2")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="a pirem.config setting for every cell, e.g. --set max_rollouts=15")
@@ -262,7 +268,7 @@ def main(argv=None):
         raise UserError(f"unknown grid '{args.grid}'; valid: {', '.join(GRIDS)}")
     grid = GRIDS[args.grid]
     settings = _pick(args.settings, grid.settings, "setting")
-    methods = _pick(args.methods, METHODS if args.methods else grid.methods, "method")
+    methods = _pick(args.methods, tuple(COLUMNS) if args.methods else grid.methods, "method")
     seeds = _seeds(args.seeds, grid.seeds)
     overrides = tuple(grid.overrides) + tuple(args.set)
     cfg = with_overrides(Config(), list(overrides))    # bad --set fails here, before any run
@@ -274,7 +280,8 @@ def main(argv=None):
     out = args.out or os.path.join("runs", args.grid)
     # Method-major: every PI-REM cell first, then the baselines, so a grid cut short
     # still has the method's own rows complete.
-    order = sorted(methods, key=lambda m: ("pirem", "pilco+pia", "pilco").index(m))
+    order = sorted(methods, key=lambda m: ("pirem+discovery", "pilco+pia+discovery", "pirem", "pilco+pia",
+                                           "pilco").index(m))
     cells = [Cell(s, m, k) for m in order for s in settings for k in seeds]
     os.makedirs(out, exist_ok=True)
     t0 = time.perf_counter()

@@ -37,6 +37,11 @@ def parse_args(argv):
     p.add_argument("--method", default="pirem", metavar="{" + ",".join(METHODS) + "}",
                    help="pirem (default), or the baselines pilco / pilco+pia (PILCO from random "
                         "controls / from pi^a)")
+    p.add_argument("--discover", dest="discover", action="store_const", const="on", default=None,
+                   help="diagnose each failed rollout, add the effects the data carries to the approximate "
+                        "model and re-plan pi^a on it (default for --method pirem; allowed with pilco+pia)")
+    p.add_argument("--no-discover", dest="discover", action="store_const", const="off",
+                   help="the paper's method exactly: no diagnosis inside the loop")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--max-rollouts", type=int, default=None, help="real rollouts at most (pi^a's included)")
     p.add_argument("--out", default=None, help="run directory (default runs/<plant>-pirem-seed<N>-<time>)")
@@ -142,6 +147,8 @@ def main(argv=None):
         overrides.append(f"max_rollouts={args.max_rollouts}")
     if args.quiet:
         overrides.append("progress=false")
+    if args.discover is not None:
+        overrides.append(f"discover={args.discover}")
     cfg = with_overrides(Config(), overrides)
     backend = None
     if args.video:

@@ -83,7 +83,7 @@ def refine(prob: Problem, tr: Transitions, effs: list[Effect], w: np.ndarray, st
     def residual(vec):
         step = step_fn(prob, n_sub, tuple(_unpack(effs, vec)), smooth)
         pred = jax.vmap(lambda x, u, dt: step(x, u, zero, dt))(x0, u, dt)
-        return ((x1 - pred)[:, vel] * wj * keep).ravel()
+        return ((x1 - pred)[:, vel] * wj[None, :] * keep).ravel()
 
     f = jax.jit(residual)
     jac = jax.jit(jax.jacfwd(residual))

@@ -1,0 +1,148 @@
+"""Discovery inside Algorithm 1 (pirem.discovery, pirem.loop.discover_after): the acceptance rule,
+no false discovery on an exact model, the block bootstrap's coverage from one recording, the
+re-expression of earlier rollouts' data against a new nominal, and a short CLI run whose second
+rollout is pi^a re-planned on the corrected model."""
+import json
+import os
+import subprocess
+import sys
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from pirem import discovery, plant as plants, recordings
+from pirem.diagnose import Problem, transitions
+from pirem.diagnose.problem import robust_sigma
+from pirem.diagnose.selection import Spec
+from pirem.diagnose.uncertainty import bootstrap
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+PENDULUM = os.path.join(ROOT, "models", "pendulum_wall.xml")
+
+
+def _entry(kind, joint, drop, interval, excited=1, key="stiffness", value=10.0):
+    return {"effect": kind, "joint": joint, "coordinate": joint, "params": {key: value},
+            "interval_95": {key: interval}, "excited_trajectories": excited, "units": {},
+            "evidence": {"bic_gain": drop, "bic_gain_drop_one": drop}}
+
+
+def test_the_acceptance_rule_keeps_only_what_the_data_carries():
+    real = _entry("spring", "slider", 400.0, [24.0, 26.0])
+    spurious = _entry("unilateral_spring", "slider", 51.0, [0.56, 1013.0], excited=0)
+    same_joint = _entry("viscous_damping", "slider", 30.0, [0.1, 0.3], key="coefficient", value=0.2)
+    negative = _entry("coulomb_friction", "hinge", -8.2, [0.1, 0.4], key="force", value=0.2)
+    zero_in = _entry("constant_force", "hinge", 40.0, [-0.1, 0.3], key="force", value=0.1)
+    gain_one = _entry("actuator_gain", "hinge", 40.0, [0.9, 1.2], key="gain", value=1.05)
+    acc, rej = discovery.accept([real, spurious, same_joint, negative, zero_in, gain_one], n_fitted=1)
+    assert acc == [real]
+    why = {(r["effect"]): r["why"] for r in rej}
+    assert "excited" in why["unilateral_spring"] and "stronger" in why["viscous_damping"]
+    assert "drop-one" in why["coulomb_friction"] and "includes 0" in why["constant_force"]
+    assert "includes 1" in why["actuator_gain"]
+    # from two or more rollouts, two effects on one joint may both stay
+    acc, _ = discovery.accept([real, same_joint], n_fitted=2)
+    assert acc == [real, same_joint]
+
+
+def _closed_loop(p, mj, seed):
+    """A noisy real rollout of an energy-pumping controller, u = u_max sign(theta_dot): the
+    pendulum swings up and (with the wall) presses into it."""
+    return plants.rollout(p, lambda x: p.task.u_max * np.sign(x[1] + 1e-3), np.random.default_rng(seed), model=mj)
+
+
+def test_no_false_discovery_on_an_exact_model_and_the_wall_found_with_it():
+    p = plants.load(PENDULUM)
+    prob = Problem(p.approx, p.approx_params, p.path)
+    exact = discovery.discover(prob, [_closed_loop(p, plants.without_unmodeled(p), 1)], seed=0)
+    assert exact.error is None and exact.accepted == [], exact.accepted
+    real = _closed_loop(p, p.model, 1)
+    assert np.max(real.x_true[:, 0]) > 2.85, "the rollout must press into the wall"
+    found = discovery.discover(prob, [real], seed=0)
+    assert [e["effect"] for e in found.accepted] == ["unilateral_spring"], found
+    assert found.error_after < found.error_before
+
+
+def test_a_diagnosis_that_cannot_run_changes_nothing():
+    p = plants.load(PENDULUM)
+    short = plants.Trajectory(np.arange(3) * 0.1, np.zeros((3, 2)), np.zeros((3, 2)), np.zeros(2), np.zeros((1, 1)), "ok")
+    found = discovery.discover(Problem(p.approx, p.approx_params, p.path), [short], seed=0)
+    assert found.accepted == [] and found.error and "\n" not in found.error
+
+
+def test_block_bootstrap_from_one_recording_covers_the_true_stiffness():
+    """One 8 s recording of the analytic pendulum with a hidden spring of 2 N m/rad, measured with
+    the plants' noise (0.01), 20 noise draws: the 95 % interval of the block bootstrap covers 2 in
+    at least 16 (P(fewer | 95 % coverage) = 1.6 %), and no interval is degenerate."""
+    p = plants.load(PENDULUM)
+    prob = Problem(p.approx, p.approx_params, p.path)
+    k_true = 2.0
+    from pirem import approx
+
+    model = approx.with_forces(p.approx, "test-k2", lambda x, u: jnp.array([-k_true * x[0]]))
+    dt, n = 0.05, 160
+    us = 1.5 * np.sign(np.sin(np.arange(n) * dt * 1.3))
+    xs = np.asarray(approx.open_loop(model, p.approx_params, jnp.array([0.3, 0.0]), jnp.asarray(us), dt, 10))
+    covered, widths = 0, []
+    for seed in range(20):
+        rng = np.random.default_rng(seed)
+        rec = recordings.Recording("r", np.arange(n + 1) * dt, xs + 0.01 * rng.standard_normal(xs.shape),
+                                   np.append(us, 0.0))
+        tr = transitions(prob, [rec])
+        sigma = robust_sigma(tr.r[:, prob.vel_idx])
+        (iv,) = bootstrap(prob, tr, sigma, [Spec("spring", "hinge")], 1, rng, n_boot=60)
+        lo, hi = iv["stiffness"]
+        covered += lo <= k_true <= hi
+        widths.append(hi - lo)
+    assert covered >= 16, (covered, widths)
+    assert min(widths) > 0
+
+
+FAST = ["--set", "pia_iters=60", "--set", "pia_restarts=4", "--set", "pia_starts=2", "--set", "replan_restarts=4",
+        "--set", "policy_iters=20", "--set", "gp_steps=10", "--set", "eval_rollouts=2", "--quiet", "--no-plots"]
+
+
+@pytest.fixture(scope="module")
+def discovered_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("disc") / "run"
+    r = subprocess.run([sys.executable, "-m", "pirem.train", PENDULUM, "--max-rollouts", "2", "--out", str(out),
+                        *FAST], capture_output=True, text=True, timeout=600, cwd=ROOT)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    return out, r.stdout
+
+
+def test_rollout_2_is_pi_a_replanned_on_the_corrected_model(discovered_run):
+    out, stdout = discovered_run
+    assert "discovery after rollout 1" in stdout and "re-planned" in stdout
+    found = json.loads((out / "discovery" / "after_01.json").read_text())
+    assert [e["effect"] for e in found["accepted"]] == ["unilateral_spring"]
+    with np.load(out / "policies" / "pia_01.npz") as a, np.load(out / "policies" / "policy_02.npz") as b:
+        assert all(np.array_equal(a[k], b[k]) for k in a.files)
+    r1, r2 = np.load(out / "rollouts" / "rollout_01.npz"), np.load(out / "rollouts" / "rollout_02.npz")
+    assert np.abs(r1["xa"] - r2["xa"]).max() > 1e-3, "rollout 2's nominal is the corrected model's"
+    s = json.loads((out / "summary.json").read_text())
+    assert [e["effect"] for e in s["discovered_effects"]] == ["unilateral_spring"]
+    assert s["discovered_effects"][0]["after_rollout"] == 1 and s["discovery_time_s"] > 0
+    assert s["simulation_time_s"] >= s["replan_time_s"] > 0
+    rows = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
+    assert rows[0]["model_effects"] == [] and rows[1]["model_effects"][0].startswith("unilateral_spring on theta")
+
+
+def test_earlier_data_is_re_expressed_against_the_new_nominal(discovered_run):
+    """The loop's data after the model change is every rollout's residual against the new nominal."""
+    from pirem import loop
+    from pirem.dataset import residual_data
+    from pirem.predict import Nominal
+    from pirem.runs import completed_rollouts
+
+    out, _ = discovered_run
+    done = completed_rollouts(str(out))
+    r2 = np.load(out / "rollouts" / "rollout_02.npz")
+    new = Nominal(jnp.asarray(r2["xa"]), jnp.asarray(r2["ua"]))
+    setup = loop.Setup(None, None, loop.METHODS["pirem"], None, None, None, new, None, None, 0.0, "rollout")
+    X, Y = loop.all_data(setup, [d["traj"] for d in done])
+    X1, Y1 = residual_data(done[0]["traj"], new)
+    np.testing.assert_array_equal(X[: len(X1)], X1)
+    np.testing.assert_array_equal(Y[: len(Y1)], Y1)
+    old = Nominal(jnp.asarray(np.load(out / "rollouts" / "rollout_01.npz")["xa"]), new.ua)
+    assert np.abs(residual_data(done[0]["traj"], old)[0] - X1).max() > 1e-3

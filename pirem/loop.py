@@ -417,6 +417,17 @@ def apply_finding(setup: Setup, state: LoopState, found: dict, n: int, replanned
                                  learn_times={"gp_fit_s": 0.0, "policy_opt_s": 0.0})
 
 
+def planned_model(plant: plants.Plant, run_dir: str, k: int) -> plants.Plant:
+    """The plant with the approximate model rollout k's policy was planned on: f^a plus the effects
+    discovery accepted after rollouts 1 .. k-1 of the run in ``run_dir`` (for videos' ghosts)."""
+    for n in range(1, k):
+        found = runs.load_discovery(run_dir, n)
+        if found and found["accepted"]:
+            effs = [from_params(e["effect"], e["joint"], e["params"]) for e in found["accepted"]]
+            plant = dataclasses.replace(plant, approx=corrected_model(plant.approx, effs, f"after{n:02d}"))
+    return plant
+
+
 # --- the run directory: open, resume, finish ----------------------------------------------------
 
 def open_rundir(plant, cfg: Config, method: Method, out, resume) -> tuple[runs.RunDir, list]:

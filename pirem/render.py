@@ -180,13 +180,15 @@ def ghost_states(run: Run, plant, k: int, r, kind: str):
     if kind == "prediction":
         pred = r["pred_x_mean"] if "pred_x_mean" in r.files else np.zeros((0,))
         return np.asarray(pred) if pred.size else None
-    from pirem import runs, system   # lazily: MuJoCo binds its GL backend at import
+    from pirem import loop, runs, system   # lazily: MuJoCo binds its GL backend at import
     from pirem.config import from_dict
 
     x0 = np.asarray(r["x_true"][0])
     method = str(r["method"]) if "method" in r.files else run.config.get("method", "pirem")
     pol_file = os.path.join(run.path, "policies", f"policy_{k:02d}.npz")
-    sim = system.for_plant(plant, from_dict(run.config.get("config", {})).approx_max_substep_s)
+    # the model rollout k's policy was planned on (with the effects discovery had added by then)
+    planned = loop.planned_model(plant, run.path, k)
+    sim = system.for_plant(planned, from_dict(run.config.get("config", {})).approx_max_substep_s)
     if method == "pilco" and k == 1 or not os.path.isfile(pol_file):
         # Random controls (PILCO's first rollout): the approximate model under the same controls.
         return np.asarray(sim.open_loop(x0, np.asarray(r["u"])))

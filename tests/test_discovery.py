@@ -146,3 +146,15 @@ def test_earlier_data_is_re_expressed_against_the_new_nominal(discovered_run):
     np.testing.assert_array_equal(Y[: len(Y1)], Y1)
     old = Nominal(jnp.asarray(np.load(out / "rollouts" / "rollout_01.npz")["xa"]), new.ua)
     assert np.abs(residual_data(done[0]["traj"], old)[0] - X1).max() > 1e-3
+
+
+def test_the_video_ghost_uses_the_model_the_policy_was_planned_on(discovered_run):
+    """Rollout 2's policy is pi^a re-planned on the corrected model: its ghost is that model's
+    run of it, i.e. rollout 2's nominal, not the uncorrected model's."""
+    from pirem import render
+
+    out, _ = discovered_run
+    run = render.load_run(str(out))
+    r = np.load(out / "rollouts" / "rollout_02.npz")
+    ghost = render.ghost_states(run, plants.load(PENDULUM), 2, r, "approx")
+    np.testing.assert_allclose(ghost, r["xa"], atol=1e-9)

@@ -31,8 +31,9 @@ class Config:
     # discovery (pirem.discovery): after a failed rollout, diagnose, correct f^a, re-plan pi^a.
     # auto: on for the methods that start from pi^a on an analytic model with pirem, off otherwise
     discover: str = "auto"          # auto | on | off
-    replan_restarts: int = 8        # restarts of the re-planning search on the corrected model
+    replan_effort: int = 2          # the re-planning search: this many times pi^a's restarts and steps
     replan_attempts: int = 3        # fresh batches while the re-planned pi^a fails the corrected task
+    replan_noise: bool = False      # the re-planning search sees the plant's measurement noise
     # residual GP (line 6)
     gp_steps: int = 100             # L-BFGS steps of evidence maximisation
     gp_min_capacity: int = 64       # dataset capacity, doubled as data grows
@@ -94,7 +95,7 @@ def with_overrides(cfg: Config, items: list[str]) -> Config:
         raise UserError(f"--set discover={cfg.discover}: expected auto, on or off")
     for key in ("max_rollouts", "n_basis", "pia_restarts", "pia_iters", "pia_starts", "gp_steps",
                 "policy_iters", "gp_min_capacity", "pia_attempts", "gp_max_points", "pia_sim_rollouts",
-                "replan_restarts", "replan_attempts"):
+                "replan_effort", "replan_attempts"):
         if getattr(cfg, key) < 1:
             raise UserError(f"--set {key}={getattr(cfg, key)}: must be at least 1")
     return cfg

@@ -50,16 +50,18 @@ def bound_penalty(xs, bound):
     return BOUND_WEIGHT * jnp.sum(jnp.where(jnp.isfinite(bound)[None, :], excess, 0.0) ** 2)
 
 
-def _approx_return(params, sim, task, x0s, horizon):
+def _approx_return(params, sim, task, x0s, horizon, noise=None):
     """Mean over start states of sum_t c(x_t) on the approximate model (deterministic),
     plus :func:`bound_penalty` where the task bounds the search (``pirem.pia_bounds``)."""
 
-    def one(x0):
-        xs, _ = sim.closed_loop(params, x0, horizon, task.u_max)
+    def one(x0, w):
+        xs, _ = sim.closed_loop(params, x0, horizon, task.u_max, w)
         J = jnp.sum(jax.vmap(saturating_cost, in_axes=(0, None, None))(xs, task.goal, task.width))
         return J if task.bound is None else J + bound_penalty(xs, task.bound)
 
-    return jnp.mean(jax.vmap(one)(x0s))
+    if noise is None:
+        return jnp.mean(jax.vmap(lambda x0: one(x0, None))(x0s))
+    return jnp.mean(jax.vmap(one)(x0s, noise))
 
 
 class OptState(NamedTuple):
@@ -108,18 +110,20 @@ def _run(chunk_fn, state, iters, chunk, desc, progress, *args):
 
 
 @partial(jax.jit, static_argnames=("sim", "horizon", "n_steps", "lr"))
-def _pia_chunk(states, sim, task, x0s, horizon, n_steps, lr):
-    loss = lambda p: _approx_return(p, sim, task, x0s, horizon)  # noqa: E731
+def _pia_chunk(states, sim, task, x0s, horizon, n_steps, lr, noise=None):
+    loss = lambda p: _approx_return(p, sim, task, x0s, horizon, noise)  # noqa: E731
     return jax.vmap(lambda s: _chunk(loss, lr, n_steps, s))(states)
 
 
 def find_initial_policy(sim: Analytic, task: TaskArrays, horizon: int, key, *, n_basis: int,
                         restarts: int, iters: int, lr: float, n_starts: int,
                         start_std, spread, width_schedule=WIDTH_SCHEDULE, chunk: int = 50,
-                        progress: bool = True):
+                        progress: bool = True, noise_std=None):
     """pi^a: gradient descent on the approximate model's return from ``restarts``
     random policies at once (vmapped), averaged over ``n_starts`` start states
-    drawn from N(start, diag(start_std^2)).
+    drawn from N(start, diag(start_std^2)); with ``noise_std`` (d,), the policy sees each
+    start's states through a fixed draw of measurement noise N(0, diag(noise_std^2)) per step,
+    as on the real system.
 
     The cost width is annealed (continuation): the first ``iters`` steps use
     ``width_schedule[0]`` times sigma_c, whose gradient reaches a random policy
@@ -131,6 +135,10 @@ def find_initial_policy(sim: Analytic, task: TaskArrays, horizon: int, key, *, n
     params = jax.vmap(lambda k: policy.init_params(k, task.start, spread, n_basis))(keys)
     x0s = task.start[None, :] + start_std * jax.random.normal(k_x0, (n_starts, task.start.shape[0]))
     x0s = x0s.at[0].set(task.start)
+    noise = None
+    if noise_std is not None:
+        noise = jnp.asarray(noise_std) * jax.random.normal(jax.random.fold_in(k_x0, 1),
+                                                           (n_starts, horizon, task.start.shape[0]))
     for i, factor in enumerate(width_schedule):
         # The bound (pirem.pia_bounds) joins in the last stage only: the wide stages find a
         # swing-up, the last one pulls it inside the bounds.
@@ -138,7 +146,7 @@ def find_initial_policy(sim: Analytic, task: TaskArrays, horizon: int, key, *, n
         staged = task._replace(width=task.width * factor, bound=task.bound if last else None)
         states = OptState(params, jax.vmap(_adam(lr).init)(params), params,
                           jnp.full(restarts, jnp.inf, dtype=jnp.float64))
-        fn = lambda s: _pia_chunk(s, sim, staged, x0s, horizon, chunk, lr)  # noqa: E731
+        fn = lambda s: _pia_chunk(s, sim, staged, x0s, horizon, chunk, lr, noise)  # noqa: E731
         desc = f"pi^a stage {i + 1}/{len(width_schedule)} (width x{factor:g})"
         states, _ = _run(fn, states, iters, chunk, desc, progress)
         params = states.best_params

@@ -146,7 +146,8 @@ def solves_approximate_task(plant: plants.Plant, nominal: Nominal) -> bool:
     return plants.succeeded(plant, plants.Trajectory(t, xa, xa, np.asarray(nominal.ua), xa[:1], "ok"))
 
 
-def initial_policy(plant: plants.Plant, cfg: Config, sim: system.Analytic, task: learn.TaskArrays, key):
+def initial_policy(plant: plants.Plant, cfg: Config, sim: system.Analytic, task: learn.TaskArrays, key,
+                   noise: bool = False):
     """Algorithm 1, line 1, on a differentiable model: pi^a by gradient descent through it
     (:func:`learn.find_initial_policy`). pi^a is meant to solve the approximate task: when the
     best of a batch of restarts does not, a fresh batch is tried, up to ``cfg.pia_attempts``
@@ -161,7 +162,8 @@ def initial_policy(plant: plants.Plant, cfg: Config, sim: system.Analytic, task:
         pia, values = learn.find_initial_policy(
             sim, task, plant.horizon, k, n_basis=cfg.n_basis, restarts=cfg.pia_restarts,
             iters=cfg.pia_iters, lr=cfg.pia_lr, n_starts=cfg.pia_starts, start_std=cfg.pia_start_std,
-            spread=spread, width_schedule=cfg.width_schedule, progress=cfg.progress)
+            spread=spread, width_schedule=cfg.width_schedule, progress=cfg.progress,
+            noise_std=np.asarray(plant.task.noise_std) if noise else None)
         if float(np.min(values)) < best_value:
             best, best_value = pia, float(np.min(values))
         if solves_approximate_task(plant, sim.nominal(best, task.start, plant.horizon, task.u_max)):
@@ -406,9 +408,11 @@ def apply_finding(setup: Setup, state: LoopState, found: dict, n: int, replanned
     sim = system.for_plant(plant, setup.cfg.approx_max_substep_s)
     params = replanned
     if params is None:
-        cfg = dataclasses.replace(setup.cfg, pia_restarts=setup.cfg.replan_restarts,
-                                  pia_attempts=setup.cfg.replan_attempts)
-        params = initial_policy(plant, cfg, sim, setup.task, jax.random.fold_in(jax.random.PRNGKey(setup.cfg.seed), 1000 + n))
+        c = setup.cfg
+        cfg = dataclasses.replace(c, pia_restarts=c.replan_effort * c.pia_restarts,
+                                  pia_iters=c.replan_effort * c.pia_iters, pia_attempts=c.replan_attempts)
+        params = initial_policy(plant, cfg, sim, setup.task, jax.random.fold_in(jax.random.PRNGKey(setup.cfg.seed), 1000 + n),
+                                noise=setup.cfg.replan_noise)
     nominal = sim.nominal(params, setup.task.start, plant.horizon, setup.task.u_max)
     setup = setup._replace(plant=plant, sim=sim, nominal=nominal)
     effects = state.effects + tuple({**e, "after_rollout": n} for e in found["accepted"])

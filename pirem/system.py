@@ -59,16 +59,17 @@ class Analytic:
     def step(self, x, u):
         return approx.rk4_step(self.model.dynamics, self.params, x, u, self.ctrl_dt, self.n_sub)
 
-    def closed_loop(self, params: PolicyParams, x0, horizon: int, u_max):
-        """Deterministic rollout of pi: xs (N+1, d), us (N,). Traceable (inside jit and grad)."""
+    def closed_loop(self, params: PolicyParams, x0, horizon: int, u_max, noise=None):
+        """Rollout of pi: xs (N+1, d), us (N,). Traceable (inside jit and grad). ``noise`` (N, d):
+        what the policy sees is x_t + noise_t (measurement noise); None: the state itself."""
         pi = policy.as_posterior(params)
 
-        def one(x, _):
-            u = policy.action(pi, x, u_max)
+        def one(x, w):
+            u = policy.action(pi, x if w is None else x + w, u_max)
             x_next = self.step(x, u)
             return x_next, (x_next, u)
 
-        _, (xs, us) = jax.lax.scan(one, x0, None, length=horizon)
+        _, (xs, us) = jax.lax.scan(one, x0, noise, length=horizon)
         return jnp.concatenate([x0[None], xs]), us
 
     def rollout(self, params: PolicyParams, x0, horizon: int, u_max):

@@ -129,3 +129,25 @@ def test_an_unsolved_capped_run_extends_to_the_longer_run(reference, tmp_path):
     if b["solved"]:
         r = train("--resume", run, "--max-rollouts", "5", "--quiet", "--no-plots")
         assert r.returncode == 2 and "solved the task" in r.stderr
+
+
+def test_a_run_killed_during_the_diagnosis_or_the_replanning_resumes_to_the_same_run(reference, tmp_path):
+    """Discovery is on by default for PI-REM: kill a run right after the diagnosis after rollout 1
+    reports (so during the re-planning of pi^a) and once while it diagnoses (just after rollout
+    1); each resumed run ends as the uninterrupted one, rollout for rollout, with the same
+    discovered effects."""
+    found = json.loads((reference / "discovery" / "after_01.json").read_text())
+    assert found["accepted"], "the reference run must have changed its model after rollout 1"
+    for trigger, delay in (("discovery after rollout 1", 0.3), ("rollout 1:", 0.2)):
+        run = tmp_path / f"run-{delay}"
+        log = kill_at([PLANT, "--max-rollouts", "3", "--out", run, *FAST], trigger, delay=delay)
+        assert trigger in log and not (run / "summary.json").exists()
+        r = train("--resume", run, "--quiet", "--no-plots")
+        assert r.returncode == 0, r.stderr[-2000:]
+        a = json.loads((reference / "summary.json").read_text())
+        b = json.loads((run / "summary.json").read_text())
+        assert (a["rollouts"], a["solved"], a["eval_success_rate"]) == (b["rollouts"], b["solved"], b["eval_success_rate"])
+        assert [e["params"] for e in a["discovered_effects"]] == [e["params"] for e in b["discovered_effects"]]
+        for x, y in zip(rollouts(reference), rollouts(run), strict=True):
+            for k in x:
+                assert np.array_equal(x[k], y[k]), k

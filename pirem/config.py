@@ -33,7 +33,7 @@ class Config:
     discover: str = "auto"          # auto | on | off
     replan_effort: int = 2          # the re-planning search: this many times pi^a's restarts and steps
     replan_attempts: int = 3        # fresh batches while the re-planned pi^a fails the corrected task
-    replan_noise: bool = False      # the re-planning search sees the plant's measurement noise
+    replan_noise: bool = True       # the re-planning search sees the plant's measurement noise
     # residual GP (line 6)
     gp_steps: int = 100             # L-BFGS steps of evidence maximisation
     gp_min_capacity: int = 64       # dataset capacity, doubled as data grows

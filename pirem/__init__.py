@@ -15,6 +15,12 @@ variable yourself, for the setting to take effect.
 import os
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+# XLA's CPU runtime can wedge (every worker parked on a futex, the process idle forever) in its
+# multi-threaded Eigen pool on large vmapped programs: seen here in 2 of 14 runs of the
+# 16-restart re-planning search of discovery. Single-threaded Eigen avoids it; add the flag
+# unless XLA_FLAGS already says otherwise.
+if "xla_cpu_multi_thread_eigen" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false").strip()
 
 import jax  # noqa: E402
 

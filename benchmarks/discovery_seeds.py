@@ -38,7 +38,7 @@ def run(plant: str, seed: int, out: str, extra: list[str]) -> dict:
         if r.returncode != 0:
             return {"plant": plant, "seed": seed, "error": (r.stderr.strip().splitlines() or ["?"])[-1]}
     with open(f) as fh:
-        return {"plant": plant, "seed": seed, **json.load(fh)}
+        return {**json.load(fh), "plant": plant, "seed": seed}
 
 
 def main():

@@ -34,6 +34,9 @@ class Config:
     replan_effort: int = 2          # the re-planning search: this many times pi^a's restarts and steps
     replan_attempts: int = 3        # fresh batches while the re-planned pi^a fails the corrected task
     replan_noise: bool = True       # the re-planning search sees the plant's measurement noise
+    # the ablation "re-planning search, no discovery": pi^a's own search (line 1) is the
+    # re-planning one (replan_effort x restarts and steps, replan_attempts, replan_noise)
+    pia_robust: bool = False
     # residual GP (line 6)
     gp_steps: int = 100             # L-BFGS steps of evidence maximisation
     gp_min_capacity: int = 64       # dataset capacity, doubled as data grows

@@ -11,6 +11,9 @@ rollout. An effect the diagnosis reports is accepted only if
 3. it is excited in at least one of the fitted rollouts,
 4. with a single rollout, it is the strongest (drop-one BIC gain) on its joint (at most one
    effect per joint), and
+Rules 1-4 run as a backward elimination (:func:`eliminate`): the failing effect with the
+smallest drop-one gain is left out and the rest refitted and judged again, until all pass.
+
 5. the accepted set predicts the scoring rollout (open loop under its recorded controls, 1 s
    segments) better than the current model without it.
 
@@ -92,8 +95,30 @@ def accept(effects: list[dict], n_fitted: int) -> tuple[list[dict], list[dict]]:
         if why is None:
             accepted.append(e)
         else:
-            rejected.append({"effect": e["effect"], "joint": e["joint"], "why": why})
+            rejected.append({"effect": e["effect"], "joint": e["joint"], "why": why, "key": _key(e)})
     return accepted, rejected
+
+
+def _key(e: dict) -> tuple:
+    return e["effect"], e["joint"], e["params"].get("side")
+
+
+def eliminate(prob: Problem, train, test, seed: int) -> tuple[list[dict], list[dict]]:
+    """Rules 1-4 as a backward elimination: while the diagnosis reports an effect that fails
+    them, leave out the one with the smallest drop-one BIC gain and diagnose again (refinement
+    and intervals without it), so that an effect confounded with a spurious one is judged on
+    its own. (accepted, every rejection with its reason)."""
+    exclude, rejected = set(), []
+    while True:
+        rep = diagnose(prob, train, test, seed=seed, log=lambda *a: None, with_gp=False,
+                       exclude=frozenset(exclude)).report
+        accepted, now = accept(rep["effects"], len(train))
+        if not now:
+            return accepted, rejected
+        worst = min((e for e in rep["effects"] if any(_key(e) == r["key"] for r in now)),
+                    key=lambda e: e["evidence"].get("bic_gain_drop_one", 0.0))
+        rejected += [r for r in now if r["key"] == _key(worst)]
+        exclude.add(_key(worst))
 
 
 def discover(prob: Problem, trajs, seed: int) -> Finding:
@@ -106,13 +131,13 @@ def discover(prob: Problem, trajs, seed: int) -> Finding:
         return Finding([], [], None, None, time.perf_counter() - t0,
                        f"diagnosis skipped: {n_fit} transitions to fit, fewer than {MIN_TRANSITIONS}")
     try:
-        rep = diagnose(prob, train, test, seed=seed, log=lambda *a: None, with_gp=False).report
-        accepted, rejected = accept(rep["effects"], len(train))
+        accepted, rejected = eliminate(prob, train, test, seed)
         before = corrected_error(prob, test)
         after = corrected_error(prob, test, [from_params(e["effect"], e["joint"], e["params"]) for e in accepted])
     except (UserError, np.linalg.LinAlgError, ValueError, ArithmeticError, IndexError) as err:
         why = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
         return Finding([], [], None, None, time.perf_counter() - t0, f"diagnosis failed: {why}")
+    rejected = [{k: v for k, v in r.items() if k != "key"} for r in rejected]
     if accepted and not after < before:
         rejected += [{"effect": e["effect"], "joint": e["joint"],
                       "why": f"held-out error {after:.4g} not below {before:.4g} without it"} for e in accepted]

@@ -36,12 +36,16 @@ from tqdm.auto import tqdm
 from pirem.errors import UserError, exits_cleanly
 from pirem.loop import METHODS as LOOP_METHODS
 
-# A grid column: a method of pirem.loop, with discovery off (the paper's methods) or on.
-COLUMNS = {m: (m, "off") for m in LOOP_METHODS} | {
-    "pirem+discovery": ("pirem", "on"), "pilco+pia+discovery": ("pilco+pia", "on")}
+# A grid column: a method of pirem.loop, with discovery off (the paper's methods) or on, and
+# settings of its own. The last two are the discovery issue's ablations: the diagnosis without
+# the residual model, and the re-planning search without the diagnosis.
+COLUMNS = {m: (m, "off", ()) for m in LOOP_METHODS} | {
+    "pirem+discovery": ("pirem", "on", ()), "pilco+pia+discovery": ("pilco+pia", "on", ()),
+    "pirem+replan-search": ("pirem", "off", ("pia_robust=true",))}
 METHODS = tuple(LOOP_METHODS)   # the paper's three, as pirem.loop defines them
 METHOD_LABEL = {"pirem": "PI-REM", "pilco": "PILCO", "pilco+pia": "PILCO+π^a",
-                "pirem+discovery": "PI-REM + discovery", "pilco+pia+discovery": "PILCO+π^a + discovery"}
+                "pirem+discovery": "PI-REM + discovery", "pilco+pia+discovery": "PILCO+π^a + discovery",
+                "pirem+replan-search": "PI-REM, re-planning search, no discovery"}
 
 
 class Setting(NamedTuple):
@@ -86,6 +90,9 @@ class Grid(NamedTuple):
 
 GRIDS = {
     "paper": Grid(tuple(SETTINGS), METHODS + ("pirem+discovery",), (0, 1, 2, 3, 4)),
+    # The discovery issue's ablations, on the cart-pole rows
+    "ablations": Grid(("cartpole_25", "cartpole_50", "cartpole_120"), ("pilco+pia+discovery", "pirem+replan-search"),
+                      (0, 1, 2, 3, 4)),
     # A minute-scale slice for CI: every method once on the 100 N/m pendulum, cut short.
     "smoke": Grid(("pendulum_100",), METHODS, (0,),
                   ("max_rollouts=2", "pia_iters=40", "pia_restarts=2", "pia_attempts=1",
@@ -126,11 +133,11 @@ def _seeds(text: str | None, default) -> tuple[int, ...]:
 
 
 def cell_command(cell: Cell, out: str, overrides) -> list[str]:
-    method, discover = COLUMNS[cell.method]
+    method, discover, own = COLUMNS[cell.method]
     cmd = [sys.executable, "-m", "pirem.train", SETTINGS[cell.setting].plant, "--method", method,
            f"--{'' if discover == 'on' else 'no-'}discover", "--seed", str(cell.seed), "--out", cell.dir(out),
            "--quiet", "--no-plots"]
-    for o in overrides:
+    for o in (*own, *overrides):
         cmd += ["--set", o]
     return cmd
 
@@ -280,8 +287,8 @@ def main(argv=None):
     out = args.out or os.path.join("runs", args.grid)
     # Method-major: every PI-REM cell first, then the baselines, so a grid cut short
     # still has the method's own rows complete.
-    order = sorted(methods, key=lambda m: ("pirem+discovery", "pilco+pia+discovery", "pirem", "pilco+pia",
-                                           "pilco").index(m))
+    order = sorted(methods, key=lambda m: ("pirem+discovery", "pilco+pia+discovery", "pirem+replan-search",
+                                           "pirem", "pilco+pia", "pilco").index(m))
     cells = [Cell(s, m, k) for m in order for s in settings for k in seeds]
     os.makedirs(out, exist_ok=True)
     t0 = time.perf_counter()

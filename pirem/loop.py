@@ -204,9 +204,20 @@ def pilco_in_simulation(plant: plants.Plant, cfg: Config, run_path: str):
     return runs.load_policy_file(os.path.join(out, "policies", "final.npz"))
 
 
+def replan_search(cfg: Config) -> Config:
+    """The re-planning search's settings: ``replan_effort`` times pi^a's restarts and Adam steps,
+    ``replan_attempts`` batches."""
+    return dataclasses.replace(cfg, pia_restarts=cfg.replan_effort * cfg.pia_restarts,
+                               pia_iters=cfg.replan_effort * cfg.pia_iters, pia_attempts=cfg.replan_attempts)
+
+
 def find_pia(plant: plants.Plant, cfg: Config, sim, task: learn.TaskArrays, run_path: str):
     """Algorithm 1, line 1: gradient descent through a differentiable approximate model,
-    else PILCO in simulation on it."""
+    else PILCO in simulation on it. ``cfg.pia_robust`` (an ablation) uses the re-planning
+    search (:func:`replan_search`, with the plant's noise when ``replan_noise``) for it."""
+    if sim.differentiable and cfg.pia_robust:
+        return initial_policy(plant, replan_search(cfg), sim, task, jax.random.PRNGKey(cfg.seed),
+                              noise=cfg.replan_noise)
     if sim.differentiable:
         return initial_policy(plant, cfg, sim, task, jax.random.PRNGKey(cfg.seed))
     return pilco_in_simulation(plant, cfg, run_path)
@@ -408,10 +419,8 @@ def apply_finding(setup: Setup, state: LoopState, found: dict, n: int, replanned
     sim = system.for_plant(plant, setup.cfg.approx_max_substep_s)
     params = replanned
     if params is None:
-        c = setup.cfg
-        cfg = dataclasses.replace(c, pia_restarts=c.replan_effort * c.pia_restarts,
-                                  pia_iters=c.replan_effort * c.pia_iters, pia_attempts=c.replan_attempts)
-        params = initial_policy(plant, cfg, sim, setup.task, jax.random.fold_in(jax.random.PRNGKey(setup.cfg.seed), 1000 + n),
+        params = initial_policy(plant, replan_search(setup.cfg), sim, setup.task,
+                                jax.random.fold_in(jax.random.PRNGKey(setup.cfg.seed), 1000 + n),
                                 noise=setup.cfg.replan_noise)
     nominal = sim.nominal(params, setup.task.start, plant.horizon, setup.task.u_max)
     setup = setup._replace(plant=plant, sim=sim, nominal=nominal)

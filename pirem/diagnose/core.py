@@ -55,8 +55,12 @@ class Diagnosis(NamedTuple):
     resid_vel: np.ndarray
 
 
-def diagnose(prob: Problem, train, test, seed: int = 0, log=print, with_gp: bool = True) -> Diagnosis:
-    """Steps 1-5 of the method (:mod:`pirem.diagnose`) on training and held-out recordings."""
+def diagnose(prob: Problem, train, test, seed: int = 0, log=print, with_gp: bool = True,
+             exclude=frozenset()) -> Diagnosis:
+    """Steps 1-5 of the method (:mod:`pirem.diagnose`) on training and held-out recordings.
+    ``exclude``: (kind, joint, side) triples (side None but for a unilateral spring) that the
+    selection found but that are to be left out of the refinement, the intervals and the report
+    (a backward elimination, :func:`pirem.discovery.discover`, refits without them)."""
     t0 = time.perf_counter()
     tr = transitions(prob, train)
     names = [r.name for r in train]
@@ -64,6 +68,8 @@ def diagnose(prob: Problem, train, test, seed: int = 0, log=print, with_gp: bool
     design = Design(prob, tr, sigma0)
     log(f"{len(train)} training recordings, {len(tr.t)} transitions; {len(test)} test recordings")
     specs, tried, evidence, rss0 = select(design, log=log)
+    kept = [k for k, sp in enumerate(specs) if (sp.kind, sp.joint, sp.side) not in exclude]
+    specs, evidence = [specs[k] for k in kept], [evidence[k] for k in kept]
     effs_linear = fitted(design, specs)
     effs, cov, kappa = refine(prob, tr, effs_linear, design.w, design.stuck, design.pos_noise)
     specs = [Spec(e.kind, e.joint, e.nl, e.side) for e in effs]

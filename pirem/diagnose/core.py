@@ -4,6 +4,7 @@ from __future__ import annotations
 import time
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -21,10 +22,8 @@ from pirem.diagnose.heldout import corrected_error, multistep_error, residual_gp
 from pirem.diagnose.problem import (
     Problem,
     Transitions,
-    n_substeps,
     one_step_residual,
     robust_sigma,
-    step_fn,
     transitions,
 )
 from pirem.diagnose.refine import (
@@ -145,13 +144,10 @@ def _heldout_fit(prob: Problem, tr: Transitions, effs, test, with_gp: bool) -> d
            "before": corrected_error(prob, test), "after": corrected_error(prob, test, effs)}
     if with_gp:
         post = residual_gp(tr)
-        n_sub = n_substeps(max(float(np.max(np.diff(r.t))) for r in test))
-        zero = jnp.zeros(len(prob.joints))
-        base_step = step_fn(prob, n_sub)
 
-        def gp_step(x, u, dt):
-            mean, _ = gp.predict(post, jnp.concatenate([x, jnp.atleast_1d(u)]))
-            return base_step(x, u, zero, dt) + mean
+        def gp_mean(x, u):
+            return jax.vmap(lambda x_, u_: gp.predict(post, jnp.concatenate([x_, jnp.atleast_1d(u_)]))[0])(
+                jnp.asarray(x), jnp.asarray(u))
 
-        fit["residual_gp"] = multistep_error(prob, test, gp_step)
+        fit["residual_gp"] = multistep_error(prob, test, add=gp_mean)
     return fit

@@ -8,7 +8,7 @@ import numpy as np
 
 from pirem import gp, learn
 from pirem.diagnose.criteria import HORIZON_S
-from pirem.diagnose.problem import Problem, Transitions, n_substeps, step_fn
+from pirem.diagnose.problem import Problem, Transitions, n_substeps, predict, step_fn
 
 # --- held-out prediction ---------------------------------------------------------------------
 
@@ -24,8 +24,36 @@ def segments(recs, horizon_s: float):
     return out
 
 
-def multistep_error(prob: Problem, recs, step_model, horizon_s=HORIZON_S) -> float:
-    """Normalized multi-step RMSE of ``step_model(x, u, dt) -> x_next`` on segments of the recordings."""
+def open_loop(prob: Problem, x0, us, dts, effs=(), add=None) -> np.ndarray:
+    """Open-loop predictions (m, H, d) of the model with the effects from x0 (m, d) under us
+    (m, H) over dts (m, H); ``add(x, u) -> dx`` (batched, JAX-traceable) is added after every step
+    (a residual GP's mean). The analytic model runs as one compiled scan, an MJCF one step by step
+    in MuJoCo."""
+    if prob.mj is not None:
+        x, out = np.asarray(x0, float), []
+        for h in range(us.shape[1]):
+            x = predict(prob, x, us[:, h], dts[:, h], effs) + (0.0 if add is None else np.asarray(add(x, us[:, h])))
+            out.append(x)
+        return np.stack(out, axis=1)
+    step = step_fn(prob, n_substeps(float(np.max(dts))), tuple(effs))
+    zero = jnp.zeros(len(prob.joints))
+
+    @jax.jit
+    def roll(x0, us, dts):
+        def body(x, ud):
+            xn = jax.vmap(lambda x_, u_, d_: step(x_, u_, zero, d_))(x, ud[0], ud[1])
+            if add is not None:
+                xn = xn + add(x, ud[0])
+            return xn, xn
+        _, xs = jax.lax.scan(body, x0, (us.T, dts.T))
+        return jnp.swapaxes(xs, 0, 1)
+
+    return np.asarray(roll(jnp.asarray(x0), jnp.asarray(us), jnp.asarray(dts)))
+
+
+def multistep_error(prob: Problem, recs, effs=(), add=None, horizon_s=HORIZON_S) -> float:
+    """Normalized multi-step RMSE on segments of the recordings of the model with the effects
+    (and ``add``, :func:`open_loop`)."""
     segs = segments(recs, horizon_s)
     H = min(h for _, _, h in segs)
     x0 = np.stack([recs[i].x[s] for i, s, _ in segs])
@@ -33,19 +61,8 @@ def multistep_error(prob: Problem, recs, step_model, horizon_s=HORIZON_S) -> flo
     dts = np.stack([np.diff(recs[i].t[s:s + H + 1]) for i, s, _ in segs])
     meas = np.stack([recs[i].x[s + 1:s + H + 1] for i, s, _ in segs])
     std = np.maximum(np.concatenate([r.x for r in recs]).std(axis=0), 1e-9)
-
-    @jax.jit
-    def roll(x0, us, dts):
-        def one(x0, us, dts):
-            def body(x, ud):
-                xn = step_model(x, ud[0], ud[1])
-                return xn, xn
-            _, xs = jax.lax.scan(body, x0, jnp.stack([us, dts], axis=1))
-            return xs
-        return jax.vmap(one)(x0, us, dts)
-
-    pred = np.asarray(roll(jnp.asarray(x0), jnp.asarray(us), jnp.asarray(dts)))
-    err = (pred - meas) / std
+    with np.errstate(over="ignore", invalid="ignore"):
+        err = (open_loop(prob, x0, us, dts, effs, add) - meas) / std
     err = np.where(np.isfinite(err), err, 1e3)
     return float(np.sqrt(np.mean(np.minimum(err ** 2, 1e6))))
 
@@ -62,7 +79,4 @@ def residual_gp(tr: Transitions, max_points=128, steps=50):
 
 def corrected_error(prob: Problem, recs, effs=()) -> float:
     """:func:`multistep_error` on ``recs`` of the approximate model plus the effects ``effs``."""
-    n_sub = n_substeps(max(float(np.max(np.diff(r.t))) for r in recs))
-    zero = jnp.zeros(len(prob.joints))
-    step = step_fn(prob, n_sub, tuple(effs))
-    return multistep_error(prob, recs, lambda x, u, dt: step(x, u, zero, dt))
+    return multistep_error(prob, recs, effs)

@@ -3,8 +3,6 @@ from __future__ import annotations
 
 import os
 
-import jax
-import jax.numpy as jnp
 import matplotlib
 
 matplotlib.use("Agg")
@@ -15,7 +13,8 @@ from pirem import recordings  # noqa: E402
 from pirem.diagnose import effects as fx  # noqa: E402
 from pirem.diagnose.core import Diagnosis  # noqa: E402
 from pirem.diagnose.criteria import HORIZON_S  # noqa: E402
-from pirem.diagnose.problem import Problem, n_substeps, step_fn, transitions  # noqa: E402
+from pirem.diagnose.heldout import open_loop  # noqa: E402
+from pirem.diagnose.problem import Problem, transitions  # noqa: E402
 from pirem.diagnose.uncertainty import contribution  # noqa: E402
 
 
@@ -107,17 +106,8 @@ def heldout_prediction(dg: Diagnosis, prob: Problem, test, out: str) -> str:
     s0 = max(0, k_local - int(round(HORIZON_S / dt)))
     r = recordings.Recording(r.name, r.t[s0:] - 0.0, r.x[s0:], r.u[s0:])
     H = min(len(r.t) - 1, max(2, int(round(2 * HORIZON_S / dt))))
-    n_sub = n_substeps(float(np.max(np.diff(r.t))))
-    zero = jnp.zeros(len(prob.joints))
-    sims = {}
-    for label, step in (("approximate", step_fn(prob, n_sub)), ("corrected", step_fn(prob, n_sub, tuple(effs)))):
-        x = jnp.asarray(r.x[0])
-        xs = [np.asarray(x)]
-        f = jax.jit(lambda x, u, dt, step=step: step(x, u, zero, dt))
-        for k in range(H):
-            x = f(x, r.u[k], r.t[k + 1] - r.t[k])
-            xs.append(np.asarray(x))
-        sims[label] = np.array(xs)
+    sims = {label: np.concatenate([r.x[:1], open_loop(prob, r.x[:1], r.u[None, :H], np.diff(r.t[:H + 1])[None], e)[0]])
+            for label, e in (("approximate", ()), ("corrected", tuple(effs)))}
     d = len(prob.model.state_names)
     fig, axes = plt.subplots(1, d, figsize=(4 * d, 3.2), squeeze=False)
     for c, name in enumerate(prob.model.state_names):

@@ -4,13 +4,15 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass
+from functools import cached_property
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 
-from pirem import approx
+from pirem import approx, derived
 from pirem import plant as plants
 from pirem.diagnose.criteria import SUBSTEP_S
 from pirem.diagnose.effects import effect_forces
@@ -18,11 +20,38 @@ from pirem.errors import UserError
 
 # --- the problem --------------------------------------------------------------------------
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Problem:
+    """What the diagnosis fits effects to. ``model``: the state description and, for an analytic
+    model, its JAX equations (``params`` its constants); ``mj``: for an MJCF approximate model,
+    the MjModel that MuJoCo simulates (``model`` then only names its state,
+    :func:`pirem.derived.state_model`)."""
+
     model: approx.ApproxModel
     params: dict
-    source: str          # 'seed parameters' or the plant path
+    source: str          # 'seed parameters' or the plant / model path
+    mj: mujoco.MjModel | None = None
+
+    @classmethod
+    def for_plant(cls, plant: plants.Plant) -> "Problem":
+        """A plant's approximate model: analytic, or its derived MJCF model (``pirem.approx = mjcf``)."""
+        if plant.derived is not None:
+            return cls(derived.state_model(plant.derived, plant.path), {}, plant.path, plant.derived)
+        return cls(plant.approx, plant.approx_params, plant.path)
+
+    @property
+    def u_scale(self) -> float:
+        """The generalized force per unit of control on the actuated joint (an MJCF motor's gear;
+        1 for the analytic models, whose u is that force)."""
+        if self.mj is None or not self.mj.nu or int(self.mj.actuator_trntype[0]) != int(mujoco.mjtTrn.mjTRN_JOINT):
+            return 1.0
+        return float(self.mj.actuator_gear[0, 0])
+
+    @cached_property
+    def steps(self):
+        """MuJoCo's batched one-step predictions (an MJCF model only)."""
+        from pirem.diagnose.mujoco_steps import MujocoSteps
+        return MujocoSteps(self.mj, self.model, self.u_scale)
 
     @property
     def joints(self):
@@ -40,18 +69,35 @@ class Problem:
         return joint in self.model.slide_joints
 
     def damping(self, joint: str) -> float:
+        """The joint's viscous damping in the model (for the effect's MJCF suggestion)."""
+        if self.mj is not None:
+            return float(self.mj.dof_damping[self.mj.jnt_dofadr[mujoco.mj_name2id(
+                self.mj, mujoco.mjtObj.mjOBJ_JOINT, joint)]])
         return float(self.params.get("b", 0.0)) if joint == self.model.actuated else 0.0
 
 
+def mjcf_problem(path: str) -> Problem:
+    """Any MuJoCo model with hinge and slide joints as the approximate model, simulated as it is
+    (no pirem task fields needed). Bad input raises UserError (one line)."""
+    try:
+        mj = mujoco.MjModel.from_xml_path(path)
+    except ValueError as err:
+        first = str(err).strip().splitlines()
+        raise UserError(f"--approx {path}: not a valid MJCF model: {' '.join(first[:2])}") from None
+    if mj.nu > 1:
+        raise UserError(f"--approx {path}: the model has {mj.nu} actuators; the diagnosis takes one control "
+                        f"u (the model's first actuator) so far; remove the others or fix them with a ctrl of 0")
+    return Problem(derived.state_model(mj, path), {}, path, mj)
+
+
 def resolve_approx(name: str) -> Problem:
-    """``--approx``: a model name (the paper's parameters) or an MJCF plant path (its model)."""
+    """``--approx``: a model name (the paper's parameters), a pirem plant (its approximate model:
+    analytic, or derived from the file) or any MJCF model (simulated as it is)."""
     if name.endswith(".xml") or os.path.sep in name:
-        p = plants.load(name)
-        if p.derived is not None:
-            raise UserError(f"--approx {name}: its approximate model is derived from the file "
-                            f"(pirem.approx 'mjcf'); diagnosis fits effects to an analytic model: pass "
-                            f"one of {', '.join(approx.names())}")
-        return Problem(p.approx, p.approx_params, p.path)
+        path = plants.resolve(name)
+        with open(path, "rb") as f:
+            is_plant = b"pirem." in f.read()
+        return Problem.for_plant(plants.load(path)) if is_plant else mjcf_problem(path)
     try:
         model = approx.get(name)
     except KeyError:
@@ -90,12 +136,23 @@ class Transitions(NamedTuple):
     pred: np.ndarray   # (n, d) f^a(x_k, u_k)
 
 
-def transitions(prob: Problem, recs) -> Transitions:
-    x0 = np.concatenate([r.x[:-1] for r in recs])
-    x1 = np.concatenate([r.x[1:] for r in recs])
-    u = np.concatenate([r.u[:-1] for r in recs])
-    dt = np.concatenate([np.diff(r.t) for r in recs])
-    step = step_fn(prob, n_substeps(dt.max()))
+def predict(prob: Problem, x0, u, dt, effs=(), smooth=None) -> np.ndarray:
+    """x_{k+1} (n, d) of the model with the effects from x0 (n, d) under u (n,) over dt (n,):
+    RK4 of the analytic model, or MuJoCo for an MJCF one."""
+    if prob.mj is not None:
+        return prob.steps.step(x0, u, dt, tuple(effs), smooth=smooth)
+    step = step_fn(prob, n_substeps(float(np.max(dt))), tuple(effs), smooth)
+    zero = jnp.zeros(len(prob.joints))
+    return np.asarray(jax.jit(jax.vmap(lambda x, u, dt: step(x, u, zero, dt)))(
+        jnp.asarray(x0), jnp.asarray(u), jnp.asarray(dt)))
+
+
+def predict_and_sensitivity(prob: Problem, x0, u, dt):
+    """(x_{k+1} (n, d), d x_{k+1} / d Q (n, d, n_joints)) of the model alone: autodiff through
+    the analytic model, or central differences through MuJoCo."""
+    if prob.mj is not None:
+        return prob.steps.step(x0, u, dt), prob.steps.sensitivity(x0, u, dt)
+    step = step_fn(prob, n_substeps(float(np.max(dt))))
     nj = len(prob.joints)
 
     @jax.jit
@@ -108,19 +165,23 @@ def transitions(prob: Problem, recs) -> Transitions:
         return jax.vmap(one)(x, u, dt)
 
     pred, G = residual_and_sensitivity(jnp.asarray(x0), jnp.asarray(u), jnp.asarray(dt))
+    return np.asarray(pred), np.asarray(G)
+
+
+def transitions(prob: Problem, recs) -> Transitions:
+    x0 = np.concatenate([r.x[:-1] for r in recs])
+    x1 = np.concatenate([r.x[1:] for r in recs])
+    u = np.concatenate([r.u[:-1] for r in recs])
+    dt = np.concatenate([np.diff(r.t) for r in recs])
+    pred, G = predict_and_sensitivity(prob, x0, u, dt)
     traj = np.concatenate([np.full(len(r.t) - 1, i) for i, r in enumerate(recs)])
     t = np.concatenate([r.t[:-1] for r in recs])
-    pred = np.asarray(pred)
-    return Transitions(traj, t, dt, x0, 0.5 * (x0 + x1), u, x1 - pred, np.asarray(G), pred)
+    return Transitions(traj, t, dt, x0, 0.5 * (x0 + x1), u, x1 - pred, G, pred)
 
 
 def one_step_residual(prob: Problem, tr: Transitions, effs) -> np.ndarray:
-    """x_{k+1} - f(x_k, u_k) of the approximate model with the effects (exact RK4, not linearized)."""
-    step = step_fn(prob, n_substeps(tr.dt.max()), tuple(effs))
-    zero = jnp.zeros(len(prob.joints))
-    pred = jax.jit(jax.vmap(lambda x, u, dt: step(x, u, zero, dt)))(
-        jnp.asarray(tr.x0), jnp.asarray(tr.u), jnp.asarray(tr.dt))
-    return (2.0 * tr.xm - tr.x0) - np.asarray(pred)
+    """x_{k+1} - f(x_k, u_k) of the approximate model with the effects (exact, not linearized)."""
+    return (2.0 * tr.xm - tr.x0) - predict(prob, tr.x0, tr.u, tr.dt, effs)
 
 
 def robust_sigma(a: np.ndarray) -> np.ndarray:

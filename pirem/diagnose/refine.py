@@ -10,7 +10,7 @@ from scipy.optimize import least_squares
 
 from pirem.diagnose import effects as fx
 from pirem.diagnose.effects import Effect
-from pirem.diagnose.problem import Problem, Transitions, n_substeps, step_fn
+from pirem.diagnose.problem import Problem, Transitions, n_substeps, predict, step_fn
 from pirem.diagnose.selection import Design, Spec
 
 # --- exact refinement and the parameters' standard errors -------------------------------------
@@ -80,21 +80,37 @@ def refine(prob: Problem, tr: Transitions, effs: list[Effect], w: np.ndarray, st
     # the step starts at a measured state: unilateral springs act through its noise (std sigma_q)
     smooth = {j: np.sqrt(2.0) * s for j, s in (pos_noise or {}).items()}
 
-    def residual(vec):
-        step = step_fn(prob, n_sub, tuple(_unpack(effs, vec)), smooth)
-        pred = jax.vmap(lambda x, u, dt: step(x, u, zero, dt))(x0, u, dt)
-        return ((x1 - pred)[:, vel] * wj[None, :] * keep).ravel()
+    if prob.mj is None:   # the analytic model: the residual and its Jacobian through JAX
+        def residual(vec):
+            step = step_fn(prob, n_sub, tuple(_unpack(effs, vec)), smooth)
+            pred = jax.vmap(lambda x, u, dt: step(x, u, zero, dt))(x0, u, dt)
+            return ((x1 - pred)[:, vel] * wj[None, :] * keep).ravel()
 
-    f = jax.jit(residual)
-    jac = jax.jit(jax.jacfwd(residual))
+        f_jax, jac_jax = jax.jit(residual), jax.jit(jax.jacfwd(residual))
+        f = lambda vec: np.asarray(f_jax(jnp.asarray(vec)))  # noqa: E731
+        jac = lambda vec: np.asarray(jac_jax(jnp.asarray(vec)))  # noqa: E731
+    else:                 # an MJCF model: MuJoCo's prediction, its Jacobian by differences
+        x1_np, keep_np = np.asarray(x1), np.asarray(keep)
+
+        def f(vec):
+            pred = predict(prob, tr.x0, tr.u, tr.dt, _unpack(effs, vec), smooth)
+            return ((x1_np - pred)[:, vel] * np.asarray(w)[None, :] * keep_np).ravel()
+
+        def jac(vec):
+            cols = []
+            for i in range(vec.size):
+                h = 1e-6 * max(abs(vec[i]), 1e-3)
+                e = np.zeros(vec.size)
+                e[i] = h
+                cols.append((f(vec + e) - f(vec - e)) / (2 * h))
+            return np.stack(cols, axis=1)
     scale = np.maximum(np.abs(vec0), 1e-6)
-    res = least_squares(lambda v: np.asarray(f(jnp.asarray(v * scale))),
-                        vec0 / scale, jac=lambda v: np.asarray(jac(jnp.asarray(v * scale))) * scale,
+    res = least_squares(lambda v: f(v * scale), vec0 / scale, jac=lambda v: jac(v * scale) * scale,
                         bounds=(np.where(np.isfinite(lb), lb / scale, -np.inf), np.inf), method="trf",
                         x_scale=1.0, max_nfev=30)
     vec = res.x * scale
-    r = np.asarray(f(jnp.asarray(vec)))
-    J = np.asarray(jac(jnp.asarray(vec)))
+    r = f(vec)
+    J = jac(vec)
     s2 = float(r @ r) / max(r.size - vec.size, 1)
     kappa = long_run_factor(r.reshape(-1, len(vel)), tr.traj)
     try:   # (J^T J)^{-1} by a Cholesky solve; not positive definite: no standard errors

@@ -56,7 +56,7 @@ class Design:
         j = prob.joints.index(spec.joint)
         q = tr.xm[rows, prob.pos_idx[j]]
         qd = tr.xm[rows, prob.vel_idx[j]]
-        f = np.asarray(fx.features(spec.kind, q, qd, tr.u[rows], spec.nl, spec.side, xp=np,
+        f = np.asarray(fx.features(spec.kind, q, qd, tr.u[rows] * prob.u_scale, spec.nl, spec.side, xp=np,
                                    smooth=self.pos_noise[spec.joint]))   # (n, p)
         if spec.kind == "coulomb_friction":   # stuck: whatever holds the joint, up to F
             st = self.stuck[spec.joint]

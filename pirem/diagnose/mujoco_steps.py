@@ -1,0 +1,116 @@
+"""One-step predictions of an MJCF approximate model, simulated by MuJoCo, for the diagnosis.
+
+The diagnosis needs, for every recorded transition (x_k, u_k, dt_k), the model's prediction
+x_{k+1} = f(x_k, u_k) with the candidate effects' forces acting, and its sensitivity to an
+extra constant generalized force Q. For an MJCF model both come from MuJoCo itself: all
+transitions are stepped at once with :func:`mujoco.rollout.rollout`, one physics step at a
+time (``mjSTATE_CTRL | mjSTATE_QFRC_APPLIED`` as the control), so that the effects' forces are
+evaluated from the state at every physics step, as MuJoCo would if they were in the model;
+the sensitivity is a central difference in Q (:meth:`MujocoSteps.sensitivity`).
+
+The state is x = [q_1, q_1_dot, q_2, q_2_dot, ...] over the model's hinge and slide joints
+in file order (:func:`pirem.derived.state_model`); the control u drives the model's first
+actuator. A recorded period dt is split into ceil(dt / timestep) equal physics steps.
+"""
+from __future__ import annotations
+
+import mujoco
+import mujoco.rollout
+import numpy as np
+
+from pirem.diagnose import effects as fx
+
+_SPEC = int(mujoco.mjtState.mjSTATE_FULLPHYSICS)
+_CONTROL = int(mujoco.mjtState.mjSTATE_CTRL) | int(mujoco.mjtState.mjSTATE_QFRC_APPLIED)
+
+
+def batch_forces(model, effs, x: np.ndarray, u: np.ndarray, u_scale: float = 1.0, smooth=None) -> np.ndarray:
+    """Q (n, n_joints) of the effects at states x (n, d) and controls u (n,), in NumPy.
+    ``u_scale``: the actuator's generalized force per unit of control (an MJCF motor's gear)."""
+    Q = np.zeros((len(x), len(model.joints)))
+    for e in effs:
+        j = model.joints.index(e.joint)
+        q = x[:, model.state_names.index(model.position_of(e.joint))]
+        qd = x[:, model.state_names.index(model.velocity_of(e.joint))]
+        s = (smooth or {}).get(e.joint) if e.kind == "unilateral_spring" else None
+        Q[:, j] += np.asarray(fx.force(e, q, qd, u * u_scale, xp=np, smooth=s))
+    return Q
+
+
+class MujocoSteps:
+    """Batched one-step predictions of an MjModel whose state is ``model`` (an
+    :class:`pirem.approx.ApproxModel` state description of its hinge and slide joints)."""
+
+    def __init__(self, mj: mujoco.MjModel, model, u_scale: float = 1.0):
+        self.mj, self.model, self.u_scale = mj, model, u_scale
+        jid = [mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_JOINT, j) for j in model.joints]
+        self.dofs = np.array([mj.jnt_dofadr[i] for i in jid])
+        self.pos_idx = [model.state_names.index(model.position_of(j)) for j in model.joints]
+        self.vel_idx = [model.state_names.index(model.velocity_of(j)) for j in model.joints]
+        self.qpos_adr = np.array([mj.jnt_qposadr[i] for i in jid])
+        data = mujoco.MjData(mj)
+        self.template = np.empty(mujoco.mj_stateSize(mj, _SPEC))
+        mujoco.mj_getState(mj, data, self.template, _SPEC)
+        t = int(mujoco.mjtState.mjSTATE_TIME)
+        self.qpos0 = mujoco.mj_stateSize(mj, t)
+        self.qvel0 = mujoco.mj_stateSize(mj, t | int(mujoco.mjtState.mjSTATE_QPOS))
+        self._models: dict[int, mujoco.MjModel] = {}
+        self._data = [mujoco.MjData(mj) for _ in range(2)]
+
+    def _model(self, n_sub: int, dt: float) -> mujoco.MjModel:
+        """The model with its timestep set to dt / n_sub (one per distinct period)."""
+        key = round(dt / n_sub * 1e12)
+        if key not in self._models:
+            m = self.mj.__copy__()
+            m.opt.timestep = dt / n_sub
+            self._models[key] = m
+        return self._models[key]
+
+    def _states(self, x: np.ndarray) -> np.ndarray:
+        s = np.tile(self.template, (len(x), 1))
+        s[:, self.qpos0 + self.qpos_adr] = x[:, self.pos_idx]
+        s[:, self.qvel0 + self.dofs] = x[:, self.vel_idx]
+        return s
+
+    def _read(self, s: np.ndarray) -> np.ndarray:
+        x = np.empty((len(s), len(self.model.state_names)))
+        x[:, self.pos_idx] = s[:, self.qpos0 + self.qpos_adr]
+        x[:, self.vel_idx] = s[:, self.qvel0 + self.dofs]
+        return x
+
+    def step(self, x0, u, dt, effs=(), Q=None, smooth=None) -> np.ndarray:
+        """x_{k+1} (n, d) from x0 (n, d) under u (n,) over dt (n,) s, the effects' forces and an
+        extra constant generalized force Q (n, n_joints) acting."""
+        x0, u, dt = np.asarray(x0, float), np.asarray(u, float), np.asarray(dt, float)
+        out = np.empty_like(x0)
+        base = self.mj.opt.timestep
+        n_sub = np.maximum(1, np.ceil(dt / base - 1e-6)).astype(int)
+        for key in np.unique(np.stack([n_sub, np.round(dt * 1e9)], axis=1), axis=0):
+            rows = np.flatnonzero((n_sub == key[0]) & (np.round(dt * 1e9) == key[1]))
+            m = self._model(int(key[0]), float(dt[rows[0]]))
+            s = self._states(x0[rows])
+            for _ in range(int(key[0])):
+                x = self._read(s)
+                qfrc = np.zeros((len(rows), self.mj.nv))
+                forces = batch_forces(self.model, effs, x, u[rows], self.u_scale, smooth)
+                if Q is not None:
+                    forces = forces + Q[rows]
+                qfrc[:, self.dofs] = forces
+                ctrl = np.zeros((len(rows), self.mj.nu))
+                if self.mj.nu:
+                    ctrl[:, 0] = u[rows]
+                control = np.concatenate([ctrl, qfrc], axis=1)[:, None, :]
+                state, _ = mujoco.rollout.rollout(m, self._data, s, control, control_spec=_CONTROL, nstep=1)
+                s = state[:, 0, :]
+            out[rows] = self._read(s)
+        return out
+
+    def sensitivity(self, x0, u, dt, h: float = 1e-4) -> np.ndarray:
+        """d x_{k+1} / d Q (n, d, n_joints) by central differences (h in N m or N)."""
+        n, nj = len(x0), len(self.model.joints)
+        G = np.empty((n, len(self.model.state_names), nj))
+        for j in range(nj):
+            Q = np.zeros((n, nj))
+            Q[:, j] = h
+            G[:, :, j] = (self.step(x0, u, dt, Q=Q) - self.step(x0, u, dt, Q=-Q)) / (2 * h)
+        return G

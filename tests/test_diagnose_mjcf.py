@@ -1,0 +1,109 @@
+"""pirem.diagnose on an MJCF approximate model: MuJoCo's batched one-step predictions against
+mj_step, their force sensitivity against autodiff-free differences of a longer step, a blind
+recovery of a derived plant's concealed friction, and the model files it refuses."""
+import os
+
+import mujoco
+import numpy as np
+import pytest
+
+from pirem import derived, diagnose, plant as plants, record, recordings
+from pirem.diagnose.effects import Effect
+from pirem.diagnose.problem import predict, predict_and_sensitivity
+from pirem.errors import UserError
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+ARM = os.path.join(ROOT, "models", "arm_friction.xml")
+CARTPOLE = os.path.join(ROOT, "models", "cartpole_spring.xml")
+
+
+def _mj_step_reference(mj, model, x0, u, dt, force):
+    """The same transitions by mj_step, the effect force set from the state before every step."""
+    d = mujoco.MjData(mj)
+    names = model.state_names
+    out = []
+    for x, uk in zip(x0, u):
+        mujoco.mj_resetData(mj, d)
+        for j in model.joints:
+            jid = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_JOINT, j)
+            d.qpos[mj.jnt_qposadr[jid]] = x[names.index(model.position_of(j))]
+            d.qvel[mj.jnt_dofadr[jid]] = x[names.index(model.velocity_of(j))]
+        d.ctrl[0] = uk
+        for _ in range(int(round(dt / mj.opt.timestep))):
+            d.qfrc_applied[:] = 0.0
+            d.qfrc_applied[0] = force(d.qpos[0])
+            mujoco.mj_step(mj, d)
+        xn = np.empty(len(names))
+        for j in model.joints:
+            jid = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_JOINT, j)
+            xn[names.index(model.position_of(j))] = d.qpos[mj.jnt_qposadr[jid]]
+            xn[names.index(model.velocity_of(j))] = d.qvel[mj.jnt_dofadr[jid]]
+        out.append(xn)
+    return np.array(out)
+
+
+def test_mujoco_one_step_predictions_match_mj_step_with_an_effect():
+    """The cart-pole's derived-style model (its own MJCF, two joints): the batched rollout with a
+    spring on the slider equals an mj_step loop that applies the same force (to 1e-10)."""
+    p = plants.load(CARTPOLE)
+    mj = plants.without_unmodeled(p)
+    prob = diagnose.Problem(derived.state_model(mj, p.path), {}, p.path, mj)
+    rng = np.random.default_rng(0)
+    x0 = rng.normal(scale=0.3, size=(12, 4))
+    u = rng.uniform(-5, 5, 12)
+    dt = np.full(12, p.task.ctrl_dt)
+    slider = prob.model.joints[0]
+    spring = Effect("spring", slider, (30.0, 0.1))
+    ref = _mj_step_reference(mj, prob.model, x0, u, p.task.ctrl_dt, lambda q: -30.0 * q + 0.1)
+    assert np.max(np.abs(predict(prob, x0, u, dt, [spring]) - ref)) < 1e-10
+
+
+def test_mujoco_force_sensitivity_matches_a_larger_difference():
+    """d x_{k+1} / d Q by central differences (h = 1e-4) against a one-sided difference with
+    h = 1e-2 of the same steps: the step is near linear in a small constant force (2 %)."""
+    p = plants.load(CARTPOLE)
+    mj = plants.without_unmodeled(p)
+    prob = diagnose.Problem(derived.state_model(mj, p.path), {}, p.path, mj)
+    rng = np.random.default_rng(1)
+    x0, u, dt = rng.normal(scale=0.3, size=(5, 4)), rng.uniform(-5, 5, 5), np.full(5, p.task.ctrl_dt)
+    pred, G = predict_and_sensitivity(prob, x0, u, dt)
+    for j in range(2):
+        Q = np.zeros((5, 2))
+        Q[:, j] = 1e-2
+        fd = (prob.steps.step(x0, u, dt, Q=Q) - pred) / 1e-2
+        assert np.allclose(G[:, :, j], fd, rtol=0.02, atol=1e-6)
+
+
+def test_the_diagnosis_recovers_a_derived_plants_concealed_friction(tmp_path):
+    """arm_friction's derived model leaves out the shoulder's 0.5 N m frictionloss; diagnosed
+    against that MJCF model (simulated by MuJoCo), blind, from 3 x 8 s recordings of the plant."""
+    p = plants.load(ARM)
+    record.record(p, str(tmp_path / "train"), n=3, seconds=8.0, seed=1)
+    record.record(p, str(tmp_path / "test"), n=1, seconds=8.0, seed=2)
+    prob = diagnose.resolve_approx(ARM)
+    assert prob.mj is not None and prob.model.state_names == p.state_names
+    train = recordings.load_dir(str(tmp_path / "train"), prob.model.state_names, "--train")
+    test = recordings.load_dir(str(tmp_path / "test"), prob.model.state_names, "--test")
+    rep = diagnose.diagnose(prob, train, test, seed=0, log=lambda *a: None, with_gp=False).report
+    assert [(e["effect"], e["joint"]) for e in rep["effects"]] == [("coulomb_friction", "shoulder")]
+    force = rep["effects"][0]["params"]["force"]
+    lo, hi = rep["effects"][0]["interval_95"]["force"]
+    assert abs(force - 0.5) < 0.025 and lo <= 0.5 <= hi, (force, lo, hi)
+    assert rep["fit"]["after"] < 0.5 * rep["fit"]["before"]
+
+
+def test_a_plain_mujoco_model_is_an_approximate_model_and_free_joints_are_refused(tmp_path):
+    plain = tmp_path / "arm.xml"
+    plain.write_text("""<mujoco><option timestep="0.002"/><worldbody><body>
+      <joint name="shoulder" type="hinge" axis="0 1 0" damping="0.1"/>
+      <geom type="capsule" fromto="0 0 0 0 0 -0.5" size="0.03" mass="1"/>
+      <body pos="0 0 -0.5"><joint name="elbow" type="hinge" axis="0 1 0"/>
+      <geom type="capsule" fromto="0 0 0 0 0 -0.4" size="0.03" mass="0.5"/></body></body></worldbody>
+      <actuator><motor joint="shoulder" gear="2"/></actuator></mujoco>""")
+    prob = diagnose.resolve_approx(str(plain))
+    assert prob.model.state_names == ("shoulder", "shoulder_dot", "elbow", "elbow_dot")
+    assert prob.u_scale == 2.0 and prob.damping("shoulder") == pytest.approx(0.1)
+    free = tmp_path / "free.xml"
+    free.write_text('<mujoco><worldbody><body><freejoint name="root"/><geom size="0.1"/></body></worldbody></mujoco>')
+    with pytest.raises(UserError, match="free or ball joint"):
+        diagnose.resolve_approx(str(free))

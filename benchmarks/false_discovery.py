@@ -25,7 +25,7 @@ def main():
     lo, _, hi = args.seeds.partition("-")
     plant = plants.load(args.plant)
     exact = dataclasses.replace(plant, model=plants.without_unmodeled(plant))
-    prob = Problem(plant.approx, plant.approx_params, plant.path)
+    prob = Problem.for_plant(plant)
     false = 0
     seeds = range(int(lo), int(hi or lo) + 1)
     for seed in seeds:

@@ -29,7 +29,7 @@ import numpy as np
 
 from pirem import plant as plants, recordings
 from pirem.diagnose import Problem, diagnose
-from pirem.diagnose.effects import from_params
+from pirem.diagnose.effects import IN_MJMODEL, from_params
 from pirem.diagnose.heldout import corrected_error
 from pirem.errors import UserError
 
@@ -64,8 +64,12 @@ def recording(traj: plants.Trajectory, name: str) -> recordings.Recording:
     return recordings.Recording(name, np.asarray(traj.t), np.asarray(traj.x_meas), np.append(traj.u, 0.0))
 
 
-def _why_not(e: dict, strongest: dict, single: bool) -> str | None:
-    """Rules 1-4 of the module docstring for one reported effect; None if it passes."""
+def _why_not(e: dict, strongest: dict, single: bool, kinds=None) -> str | None:
+    """Rules 1-4 of the module docstring for one reported effect (and, for an MJCF model, that
+    its kind is one of ``kinds``, those the model's arrays can hold); None if it passes."""
+    if kinds is not None and e["effect"] not in kinds:
+        return (f"the MJCF approximate model cannot hold a {e['effect']} (its arrays take "
+                f"{', '.join(kinds)}); the residual GP learns it")
     drop = e["evidence"].get("bic_gain_drop_one", e["evidence"].get("bic_gain", 0.0))
     if drop <= 0:
         return f"drop-one BIC gain {drop:.1f} <= 0"
@@ -80,7 +84,7 @@ def _why_not(e: dict, strongest: dict, single: bool) -> str | None:
     return None
 
 
-def accept(effects: list[dict], n_fitted: int) -> tuple[list[dict], list[dict]]:
+def accept(effects: list[dict], n_fitted: int, kinds=None) -> tuple[list[dict], list[dict]]:
     """Rules 1-4 over a report's effect entries: (accepted, rejected with the reason)."""
     def gain(e):
         return e["evidence"].get("bic_gain_drop_one", e["evidence"].get("bic_gain", 0.0))
@@ -91,7 +95,7 @@ def accept(effects: list[dict], n_fitted: int) -> tuple[list[dict], list[dict]]:
             strongest[e["joint"]] = e
     accepted, rejected = [], []
     for e in effects:
-        why = _why_not(e, strongest, n_fitted == 1)
+        why = _why_not(e, strongest, n_fitted == 1, kinds)
         if why is None:
             accepted.append(e)
         else:
@@ -112,7 +116,7 @@ def eliminate(prob: Problem, train, test, seed: int) -> tuple[list[dict], list[d
     while True:
         rep = diagnose(prob, train, test, seed=seed, log=lambda *a: None, with_gp=False,
                        exclude=frozenset(exclude)).report
-        accepted, now = accept(rep["effects"], len(train))
+        accepted, now = accept(rep["effects"], len(train), None if prob.mj is None else IN_MJMODEL)
         if not now:
             return accepted, rejected
         worst = min((e for e in rep["effects"] if any(_key(e) == r["key"] for r in now)),

@@ -37,7 +37,7 @@ from pirem import dataset, discovery, learn, plant as plants, plots as plotting,
 from pirem.config import Config
 from pirem.cost import saturating_cost
 from pirem.diagnose import Problem, corrected_model
-from pirem.diagnose.effects import from_params
+from pirem.diagnose.effects import corrected_mjmodel, from_params
 from pirem.errors import UserError
 from pirem.predict import Nominal, propagate, propagate_state
 from pirem.types import Gaussian, PolicyParams
@@ -180,13 +180,13 @@ def simulated_plant(plant: plants.Plant) -> plants.Plant:
     return dataclasses.replace(plant, model=plant.derived, derived=None, name=f"{plant.name}-derived")
 
 
-def pilco_in_simulation(plant: plants.Plant, cfg: Config, run_path: str):
+def pilco_in_simulation(plant: plants.Plant, cfg: Config, run_path: str, sub: str = "pia_search"):
     """Algorithm 1, line 1, on a model that is not differentiable (MuJoCo): PILCO on the
     simulated model (the seed's own route), at most ``cfg.pia_sim_rollouts`` simulated
-    rollouts, in ``RUN_DIR/pia_search`` (a run directory of its own). A search a kill
-    interrupted is resumed; one that finished is reused. Returns its final policy, which
+    rollouts, in ``RUN_DIR/SUB`` (a run directory of its own; a re-plan has its own). A search
+    a kill interrupted is resumed; one that finished is reused. Returns its final policy, which
     solves the derived task unless the search ran out of rollouts (then said)."""
-    out = os.path.join(run_path, "pia_search")
+    out = os.path.join(run_path, sub)
     inner = dataclasses.replace(cfg, max_rollouts=cfg.pia_sim_rollouts, eval_rollouts=0)
     summary_file = os.path.join(out, "summary.json")
     if os.path.isfile(summary_file):
@@ -260,11 +260,6 @@ def discovers(plant, cfg: Config, method: Method, sim, quiet: bool = False) -> b
     if want and not method.uses_pia:
         raise UserError(f"--discover with --method {method.name}: discovery re-plans pi^a, which this "
                         f"method does not use; use pirem or pilco+pia")
-    if want and not sim.differentiable:
-        if not quiet:
-            print(f"discovery off: {plant.path} derives its approximate model from the file (pirem.approx "
-                  f"mjcf), and the diagnosis fits effects to an analytic model", flush=True)
-        return False
     return want
 
 
@@ -390,7 +385,7 @@ def discover_after(setup: Setup, state: LoopState, traj: plants.Trajectory, n: i
     the re-planned pi^a with it. Returns (setup, state, whether the model changed)."""
     plant = setup.plant
     trajs = state.trajs + (traj,)
-    found = discovery.discover(Problem(plant.approx, plant.approx_params, plant.path), trajs, setup.cfg.seed)
+    found = discovery.discover(Problem.for_plant(plant), trajs, setup.cfg.seed)
     print(f"  discovery after rollout {n} ({found.seconds:.1f} s): "
           + (found.error or "; ".join(discovery.describe(e) for e in found.accepted) or "no effect the data carries"),
           flush=True)
@@ -412,16 +407,15 @@ def discover_after(setup: Setup, state: LoopState, traj: plants.Trajectory, n: i
 def apply_finding(setup: Setup, state: LoopState, found: dict, n: int, replanned: PolicyParams | None = None):
     """The approximate model plus the effects ``found`` accepted after rollout n, pi^a re-planned on
     it (or ``replanned``, when resuming), its nominal, and the data re-expressed against it."""
-    plant = setup.plant
-    effs = [from_params(e["effect"], e["joint"], e["params"]) for e in found["accepted"]]
-    model = corrected_model(plant.approx, effs, f"after{n:02d}")
-    plant = dataclasses.replace(plant, approx=model)
+    plant = corrected_plant(setup.plant, found["accepted"], n)
     sim = system.for_plant(plant, setup.cfg.approx_max_substep_s)
     params = replanned
-    if params is None:
+    if params is None and sim.differentiable:
         params = initial_policy(plant, replan_search(setup.cfg), sim, setup.task,
                                 jax.random.fold_in(jax.random.PRNGKey(setup.cfg.seed), 1000 + n),
                                 noise=setup.cfg.replan_noise)
+    elif params is None:
+        params = pilco_in_simulation(plant, setup.cfg, setup.rundir.path, f"pia_search_after{n:02d}")
     nominal = sim.nominal(params, setup.task.start, plant.horizon, setup.task.u_max)
     setup = setup._replace(plant=plant, sim=sim, nominal=nominal)
     effects = state.effects + tuple({**e, "after_rollout": n} for e in found["accepted"])
@@ -430,14 +424,23 @@ def apply_finding(setup: Setup, state: LoopState, found: dict, n: int, replanned
                                  learn_times={"gp_fit_s": 0.0, "policy_opt_s": 0.0})
 
 
+def corrected_plant(plant: plants.Plant, accepted: list[dict], n: int) -> plants.Plant:
+    """The plant with its approximate model plus the effects (report.json entries) accepted after
+    rollout n: in the analytic model's equations, or in the derived MjModel's arrays."""
+    effs = [from_params(e["effect"], e["joint"], e["params"]) for e in accepted]
+    if plant.derived is not None:
+        return dataclasses.replace(plant, derived=corrected_mjmodel(plant.derived, effs),
+                                   derived_marks=f"{plant.derived_marks} (corrected after rollout {n})")
+    return dataclasses.replace(plant, approx=corrected_model(plant.approx, effs, f"after{n:02d}"))
+
+
 def planned_model(plant: plants.Plant, run_dir: str, k: int) -> plants.Plant:
     """The plant with the approximate model rollout k's policy was planned on: f^a plus the effects
     discovery accepted after rollouts 1 .. k-1 of the run in ``run_dir`` (for videos' ghosts)."""
     for n in range(1, k):
         found = runs.load_discovery(run_dir, n)
         if found and found["accepted"]:
-            effs = [from_params(e["effect"], e["joint"], e["params"]) for e in found["accepted"]]
-            plant = dataclasses.replace(plant, approx=corrected_model(plant.approx, effs, f"after{n:02d}"))
+            plant = corrected_plant(plant, found["accepted"], n)
     return plant
 
 

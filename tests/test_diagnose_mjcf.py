@@ -42,9 +42,9 @@ def _mj_step_reference(mj, model, x0, u, dt, force):
     return np.array(out)
 
 
-def test_mujoco_one_step_predictions_match_mj_step_with_an_effect():
-    """The cart-pole's derived-style model (its own MJCF, two joints): the batched rollout with a
-    spring on the slider equals an mj_step loop that applies the same force (to 1e-10)."""
+def test_mujoco_one_step_predictions_match_mj_step():
+    """The cart-pole's MJCF (two joints): the batched rollout under an extra constant generalized
+    force equals an mj_step loop that applies the same force (to 1e-10)."""
     p = plants.load(CARTPOLE)
     mj = plants.without_unmodeled(p)
     prob = diagnose.Problem(derived.state_model(mj, p.path), {}, p.path, mj)
@@ -52,10 +52,12 @@ def test_mujoco_one_step_predictions_match_mj_step_with_an_effect():
     x0 = rng.normal(scale=0.3, size=(12, 4))
     u = rng.uniform(-5, 5, 12)
     dt = np.full(12, p.task.ctrl_dt)
-    slider = prob.model.joints[0]
-    spring = Effect("spring", slider, (30.0, 0.1))
-    ref = _mj_step_reference(mj, prob.model, x0, u, p.task.ctrl_dt, lambda q: -30.0 * q + 0.1)
-    assert np.max(np.abs(predict(prob, x0, u, dt, [spring]) - ref)) < 1e-10
+    Q = np.zeros((12, 2))
+    Q[:, 0] = 0.7
+    ref = _mj_step_reference(mj, prob.model, x0, u, p.task.ctrl_dt, lambda q: 0.7)
+    assert np.max(np.abs(prob.steps.step(x0, u, dt, Q=Q) - ref)) < 1e-10
+    assert np.max(np.abs(predict(prob, x0, u, dt) - _mj_step_reference(mj, prob.model, x0, u, p.task.ctrl_dt,
+                                                                         lambda q: 0.0))) < 1e-10
 
 
 def test_mujoco_force_sensitivity_matches_a_larger_difference():
@@ -107,3 +109,28 @@ def test_a_plain_mujoco_model_is_an_approximate_model_and_free_joints_are_refuse
     free.write_text('<mujoco><worldbody><body><freejoint name="root"/><geom size="0.1"/></body></worldbody></mujoco>')
     with pytest.raises(UserError, match="free or ball joint"):
         diagnose.resolve_approx(str(free))
+
+
+def test_effects_put_into_the_mjmodel_act_as_the_fitted_forces():
+    """corrected_mjmodel (what discovery does to a derived model): a spring (on top of the
+    model's own, on the cart-pole's slider), damping and a gain on a motor with gear 2 give the
+    same steps as the effects' forces applied by qfrc_applied at each physics step's
+    extrapolated midpoint (to 5e-4 over a 0.1 s period, velocities of order 1; the gain exactly).
+    Taken at the step's start instead, the spring's error is 50 times larger (first order)."""
+    from pirem.diagnose.effects import corrected_mjmodel
+
+    p = plants.load(CARTPOLE)
+    mj = plants.without_unmodeled(p)
+    jid = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_JOINT, derived.state_model(mj, p.path).joints[0])
+    mj.jnt_stiffness[jid], mj.qpos_spring[mj.jnt_qposadr[jid]] = 4.0, 0.2   # a spring of its own
+    mj.actuator_gear[0, 0] = 2.0
+    prob = diagnose.Problem(derived.state_model(mj, p.path), {}, p.path, mj)
+    slider, hinge = prob.model.joints
+    effs = [Effect("spring", slider, (30.0, 0.6)), Effect("viscous_damping", hinge, (0.05,)),
+            Effect("actuator_gain", prob.model.actuated, (-0.2,))]
+    rng = np.random.default_rng(2)
+    x0, u, dt = rng.normal(scale=0.3, size=(8, 4)), rng.uniform(-3, 3, 8), np.full(8, p.task.ctrl_dt)
+    forced = prob.steps.step(x0, u, dt, effs)
+    fixed = diagnose.Problem(prob.model, {}, p.path, corrected_mjmodel(mj, effs))
+    assert np.max(np.abs(fixed.steps.step(x0, u, dt) - forced)) < 5e-4
+    assert mj.jnt_stiffness[jid] == 4.0, "the model itself is not changed"

@@ -87,7 +87,7 @@ def test_grid_over_a_local_ray_instance(tmp_path):
 
 
 @pytest.mark.parametrize("args,fragment", [
-    (["tables"], "unknown grid 'tables'; valid: paper, smoke"),
+    (["tables"], "unknown grid 'tables'; valid: paper, ablations, smoke"),
     (["paper", "--methods", "pilco,ddpg"], "unknown method 'ddpg'; valid: pirem, pilco, pilco+pia"),
     (["paper", "--settings", "pendulum_300"], "unknown setting 'pendulum_300'; valid: pendulum_100"),
     (["paper", "--seeds", "a-b"], "--seeds a-b"),

@@ -31,6 +31,7 @@ import os
 from typing import NamedTuple
 
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 from jax.scipy.special import ndtr as jax_ndtr
 from scipy.special import ndtr as scipy_ndtr
@@ -174,6 +175,36 @@ def mjcf(e: Effect, joint_damping: float = 0.0) -> str:
     if e.kind == "actuator_gain":
         return f'<motor joint="{j}" gear="{p["gain"]:.4g}"/>  (multiply the actuator\'s gear by {p["gain"]:.4g})'
     return f"no MJCF attribute: add qfrc_applied[dof of '{j}'] = {p['force']:.4g} (a constant generalized force)"
+
+
+# the effects an MjModel's own arrays can hold (a compiled model takes no new elements)
+IN_MJMODEL = ("spring", "viscous_damping", "coulomb_friction", "actuator_gain")
+
+
+def corrected_mjmodel(mj, effs: list[Effect]):
+    """A copy of the MjModel ``mj`` with the effects in its arrays (:data:`IN_MJMODEL`): a spring
+    adds to the joint's stiffness (its reference moved so that both springs' forces add), damping
+    and dry friction add to the dof's, a gain multiplies the gear of the actuators on the joint."""
+    out = mj.__copy__()
+    for e in effs:
+        if e.kind not in IN_MJMODEL:
+            raise ValueError(f"{e.kind} on {e.joint} is not an MjModel attribute")
+        jid = mujoco.mj_name2id(out, mujoco.mjtObj.mjOBJ_JOINT, e.joint)
+        dof, p = out.jnt_dofadr[jid], params(e)
+        if e.kind == "spring":
+            k0, r0 = float(out.jnt_stiffness[jid]), float(out.qpos_spring[out.jnt_qposadr[jid]])
+            k = k0 + p["stiffness"]
+            out.qpos_spring[out.jnt_qposadr[jid]] = (k0 * r0 + e.coef[1]) / k
+            out.jnt_stiffness[jid] = k
+        elif e.kind == "viscous_damping":
+            out.dof_damping[dof] += p["coefficient"]
+        elif e.kind == "coulomb_friction":
+            out.dof_frictionloss[dof] += p["force"]
+        else:
+            on_joint = [a for a in range(out.nu) if int(out.actuator_trntype[a]) == int(mujoco.mjtTrn.mjTRN_JOINT)
+                        and out.actuator_trnid[a, 0] == jid]
+            out.actuator_gear[on_joint, 0] *= p["gain"]
+    return out
 
 
 def natural_variable(kind: str) -> str:

@@ -5,7 +5,8 @@ x_{k+1} = f(x_k, u_k) with the candidate effects' forces acting, and its sensiti
 extra constant generalized force Q. For an MJCF model both come from MuJoCo itself: all
 transitions are stepped at once with :func:`mujoco.rollout.rollout`, one physics step at a
 time (``mjSTATE_CTRL | mjSTATE_QFRC_APPLIED`` as the control), so that the effects' forces are
-evaluated from the state at every physics step, as MuJoCo would if they were in the model;
+evaluated from the state at every physics step (at its extrapolated midpoint: second order, as
+MuJoCo's own passive forces are under RK4);
 the sensitivity is a central difference in Q (:meth:`MujocoSteps.sensitivity`).
 
 The state is x = [q_1, q_1_dot, q_2, q_2_dot, ...] over the model's hinge and slide joints
@@ -89,10 +90,13 @@ class MujocoSteps:
             rows = np.flatnonzero((n_sub == key[0]) & (np.round(dt * 1e9) == key[1]))
             m = self._model(int(key[0]), float(dt[rows[0]]))
             s = self._states(x0[rows])
+            h = float(dt[rows[0]]) / int(key[0])
+            prev = None
             for _ in range(int(key[0])):
                 x = self._read(s)
                 qfrc = np.zeros((len(rows), self.mj.nv))
-                forces = batch_forces(self.model, effs, x, u[rows], self.u_scale, smooth)
+                forces = batch_forces(self.model, effs, self._midpoint(x, prev, h), u[rows], self.u_scale, smooth)
+                prev = x
                 if Q is not None:
                     forces = forces + Q[rows]
                 qfrc[:, self.dofs] = forces
@@ -104,6 +108,17 @@ class MujocoSteps:
                 s = state[:, 0, :]
             out[rows] = self._read(s)
         return out
+
+    def _midpoint(self, x: np.ndarray, prev: np.ndarray | None, h: float) -> np.ndarray:
+        """The state half a physics step on, extrapolated from the last step's change (at the
+        first step, positions moved by h/2 times their velocities): MuJoCo holds qfrc_applied
+        over a step, so a force taken there rather than at the step's start is second-order
+        accurate, as the model's own springs and dampers are under RK4."""
+        if prev is not None:
+            return x + 0.5 * (x - prev)
+        mid = x.copy()
+        mid[:, self.pos_idx] += 0.5 * h * x[:, self.vel_idx]
+        return mid
 
     def sensitivity(self, x0, u, dt, h: float = 1e-4) -> np.ndarray:
         """d x_{k+1} / d Q (n, d, n_joints) by central differences (h in N m or N)."""

@@ -249,13 +249,13 @@ def prepare(plant, cfg, method: Method, rundir: runs.RunDir, done, label: str) -
         first = random_policy(np.random.default_rng([cfg.seed, 1]), plant.task.u_max)
     start = Gaussian(jnp.zeros(d), noise_cov) if method.residual else Gaussian(task.start, noise_cov)
     setup = Setup(plant, cfg, method, rundir, sim, task, nominal, start, first, simulation_time, label,
-                  discovers(plant, cfg, method, sim, quiet=bool(done)))
+                  discovers(cfg, method))
     return setup, params
 
 
-def discovers(plant, cfg: Config, method: Method, sim, quiet: bool = False) -> bool:
-    """Whether this run diagnoses its failed rollouts: ``cfg.discover`` (auto: PI-REM only), on
-    an analytic approximate model (the diagnosis fits effects to one) and from pi^a."""
+def discovers(cfg: Config, method: Method) -> bool:
+    """Whether this run diagnoses its failed rollouts: ``cfg.discover`` (auto: PI-REM only), for
+    a method that starts from pi^a (analytic or derived approximate model alike)."""
     want = cfg.discover == "on" or (cfg.discover == "auto" and method.name == "pirem")
     if want and not method.uses_pia:
         raise UserError(f"--discover with --method {method.name}: discovery re-plans pi^a, which this "

@@ -158,3 +158,25 @@ def test_the_video_ghost_uses_the_model_the_policy_was_planned_on(discovered_run
     r = np.load(out / "rollouts" / "rollout_02.npz")
     ghost = render.ghost_states(run, plants.load(PENDULUM), 2, r, "approx")
     np.testing.assert_allclose(ghost, r["xa"], atol=1e-9)
+
+
+def test_the_elimination_refits_without_the_weakest_failing_effect(monkeypatch):
+    """Rules 1-4 as a backward elimination: a spurious one-sided spring (drop-one gain -8.2) makes
+    the tether's interval include 0 while both are fitted (cart-pole 50 N/m seed 3, rollout 1);
+    left out and refitted, the spring alone passes. The diagnosis is replaced by its two answers."""
+    spring = _entry("spring", "slider", 40.0, [0.0, 34.0])
+    one_sided = _entry("unilateral_spring", "slider", -8.2, [0.5, 900.0])
+    one_sided["params"]["side"] = "above"
+    alone = _entry("spring", "slider", 400.0, [46.3, 56.3], value=50.4)
+    calls = []
+
+    def fake(prob, train, test, seed, log, with_gp, exclude):
+        calls.append(set(exclude))
+        effects = [alone] if ("unilateral_spring", "slider", "above") in exclude else [spring, one_sided]
+        return type("D", (), {"report": {"effects": effects}})()
+
+    monkeypatch.setattr(discovery, "diagnose", fake)
+    prob = type("P", (), {"mj": None})()
+    accepted, rejected = discovery.eliminate(prob, ["r1", "r2"], ["r2"], seed=0)
+    assert accepted == [alone] and calls == [set(), {("unilateral_spring", "slider", "above")}]
+    assert [r["effect"] for r in rejected] == ["unilateral_spring"] and "drop-one" in rejected[0]["why"]

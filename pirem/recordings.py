@@ -23,7 +23,7 @@ class Recording(NamedTuple):
     name: str            # file name
     t: np.ndarray        # (T,) s
     x: np.ndarray        # (T, d) measured state
-    u: np.ndarray        # (T,) control from row k to row k+1
+    u: np.ndarray        # (T,) control from row k to row k+1; (T, n_actuators) for several
 
 
 def _read_csv(path: str):
@@ -72,14 +72,18 @@ def _read_npz(path: str):
     return cols, False
 
 
-def load(path: str, state_names: tuple[str, ...]) -> Recording:
-    """One recording, validated against the approximate model's state columns."""
+def load(path: str, state_names: tuple[str, ...], controls: tuple[str, ...] = ("u",)) -> Recording:
+    """One recording, validated against the approximate model's state and control columns
+    (``u``, or ``u_ACTUATOR`` per actuator of a model with several)."""
     cols, is_csv = _read_csv(path) if path.endswith(".csv") else _read_npz(path)
-    need = ("t", *state_names, "u")
+    need = ("t", *state_names, *controls)
     missing = [c for c in need if c not in cols]
-    if missing:
-        raise UserError(f"{path}: missing column{'s' if len(missing) > 1 else ''} {', '.join(missing)}; "
-                        f"a recording for this model needs {', '.join(need)}")
+    extra = [c for c in cols if c not in need]
+    if missing or extra:
+        what = "; ".join(s for s in (f"missing {', '.join(missing)}" if missing else "",
+                                     f"extra {', '.join(extra)}" if extra else "") if s)
+        raise UserError(f"{path}: columns do not match the model ({what}); a recording for this model has "
+                        f"exactly {', '.join(need)}")
     n = len(cols["t"])
     if any(len(cols[c]) != n for c in need):
         raise UserError(f"{path}: columns {', '.join(need)} must all have the same length")
@@ -98,25 +102,28 @@ def load(path: str, state_names: tuple[str, ...]) -> Recording:
         raise UserError(f"{path}: {where}: time t = {cols['t'][bad[0] + 1]} does not increase "
                         f"(previous {cols['t'][bad[0]]}); t must be strictly increasing")
     x = np.stack([cols[c] for c in state_names], axis=1)
-    return Recording(os.path.basename(path), cols["t"], x, cols["u"])
+    u = cols[controls[0]] if len(controls) == 1 else np.stack([cols[c] for c in controls], axis=1)
+    return Recording(os.path.basename(path), cols["t"], x, u)
 
 
-def load_dir(path: str, state_names: tuple[str, ...], flag: str) -> list[Recording]:
+def load_dir(path: str, state_names: tuple[str, ...], flag: str, controls: tuple[str, ...] = ("u",)) -> list[Recording]:
     """Every recording in a directory (sorted by name)."""
     if not os.path.isdir(path):
         raise UserError(f"{flag} {path}: no such directory; pass a directory of recordings (*.csv or *.npz)")
     files = sorted(glob.glob(os.path.join(path, "*.csv")) + glob.glob(os.path.join(path, "*.npz")))
     if not files:
         raise UserError(f"{flag} {path}: no recordings (*.csv or *.npz files) in the directory")
-    return [load(f, state_names) for f in files]
+    return [load(f, state_names, controls) for f in files]
 
 
-def write_csv(path: str, t: np.ndarray, x: np.ndarray, u: np.ndarray, state_names) -> None:
-    """Write one recording (atomically: a temporary name, then renamed)."""
+def write_csv(path: str, t: np.ndarray, x: np.ndarray, u: np.ndarray, state_names,
+              controls: tuple[str, ...] = ("u",)) -> None:
+    """Write one recording (atomically: a temporary name, then renamed). u: (T,) or (T, n_controls)."""
+    u = np.asarray(u, float).reshape(len(t), -1)
     tmp = path + ".tmp"
     with open(tmp, "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["t", *state_names, "u"])
+        w.writerow(["t", *state_names, *controls])
         for k in range(len(t)):
-            w.writerow([f"{t[k]:.6f}", *(f"{v:.9g}" for v in x[k]), f"{u[k]:.9g}"])
+            w.writerow([f"{t[k]:.6f}", *(f"{v:.9g}" for v in x[k]), *(f"{v:.9g}" for v in u[k])])
     os.replace(tmp, path)

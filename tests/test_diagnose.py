@@ -121,7 +121,8 @@ GOOD = [[0.0, 0.1, 0.0, 0.0], [0.02, 0.1, 0.01, 0.5], [0.04, 0.1, 0.02, 0.5]]
 
 
 @pytest.mark.parametrize("case,expect", [
-    ("missing_column", "missing column theta_dot"),
+    ("missing_column", "missing theta_dot"),
+    ("extra_column", "extra torque"),
     ("time", "does not increase"),
     ("nan", "row 3, column 'theta'"),
     ("inf", "not finite"),
@@ -136,6 +137,8 @@ def test_bad_recordings_are_one_line_exit_2_and_nothing_written(tmp_path, case, 
     approx_name = "pendulum"
     if case == "missing_column":
         write_csv(train / "a.csv", ["t", "theta", "u"], [r[:2] + r[3:] for r in GOOD])
+    elif case == "extra_column":
+        write_csv(train / "a.csv", ["t", "theta", "theta_dot", "u", "torque"], [r + [0.0] for r in GOOD])
     elif case == "time":
         write_csv(train / "a.csv", ["t", "theta", "theta_dot", "u"], [GOOD[0], GOOD[2], GOOD[1]])
     elif case == "nan":

@@ -104,7 +104,8 @@ def test_a_plain_mujoco_model_is_an_approximate_model_and_free_joints_are_refuse
       <actuator><motor joint="shoulder" gear="2"/></actuator></mujoco>""")
     prob = diagnose.resolve_approx(str(plain))
     assert prob.model.state_names == ("shoulder", "shoulder_dot", "elbow", "elbow_dot")
-    assert prob.u_scale == 2.0 and prob.damping("shoulder") == pytest.approx(0.1)
+    assert prob.actuator_force(np.array([1.5]), "") == 3.0 and prob.damping("shoulder") == pytest.approx(0.1)
+    assert prob.controls == ("u",) and prob.actuator_joint("") == "shoulder"
     free = tmp_path / "free.xml"
     free.write_text('<mujoco><worldbody><body><freejoint name="root"/><geom size="0.1"/></body></worldbody></mujoco>')
     with pytest.raises(UserError, match="free or ball joint"):

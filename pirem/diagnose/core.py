@@ -71,14 +71,14 @@ def diagnose(prob: Problem, train, test, seed: int = 0, log=print, with_gp: bool
     specs, evidence = [specs[k] for k in kept], [evidence[k] for k in kept]
     effs_linear = fitted(design, specs)
     effs, cov, kappa = refine(prob, tr, effs_linear, design.w, design.stuck, design.pos_noise)
-    specs = [Spec(e.kind, e.joint, e.nl, e.side) for e in effs]
+    specs = [Spec.of(e) for e in effs]
     # Noise level: the corrected model's one-step residual (robust).
     resid_vel = one_step_residual(prob, tr, effs)[:, prob.vel_idx] if effs else tr.r[:, prob.vel_idx]
     sigma = robust_sigma(resid_vel)
     windows = mismatch_windows(prob, tr, tr.r[:, prob.vel_idx], sigma, names)
     leftover = mismatch_windows(prob, tr, resid_vel, sigma, names)
     # 95 % intervals (:func:`_intervals`)
-    boot = bootstrap(prob, tr, sigma0, [Spec(e.kind, e.joint, e.nl, e.side) for e in effs_linear],
+    boot = bootstrap(prob, tr, sigma0, [Spec.of(e) for e in effs_linear],
                      len(train), np.random.default_rng(seed))
     intervals = _intervals(design, specs, effs_linear, effs, boot, standard_intervals(effs, cov), kappa)
     _, rss_final = design.fit(specs)
@@ -88,6 +88,7 @@ def diagnose(prob: Problem, train, test, seed: int = 0, log=print, with_gp: bool
         drop = design.bic(design.fit(others)[1], n_params(others)) - design.bic(rss_final, n_params(specs))
         effects_out.append({
             "effect": e.kind, "coordinate": prob.model.position_of(e.joint), "joint": e.joint,
+            **({"actuator": e.actuator} if e.kind == "actuator_gain" else {}),
             "params": fx.params(e), "units": fx.units(e.kind, prob.is_slide(e.joint)),
             "interval_95": intervals[k], "excited_trajectories": excited_trajectories(design, effs, e, len(train)),
             "of_trajectories": len(train),
@@ -146,7 +147,7 @@ def _heldout_fit(prob: Problem, tr: Transitions, effs, test, with_gp: bool) -> d
         post = residual_gp(tr)
 
         def gp_mean(x, u):
-            return jax.vmap(lambda x_, u_: gp.predict(post, jnp.concatenate([x_, jnp.atleast_1d(u_)]))[0])(
+            return jax.vmap(lambda x_, u_: gp.predict(post, jnp.concatenate([x_, jnp.ravel(u_)]))[0])(
                 jnp.asarray(x), jnp.asarray(u))
 
         fit["residual_gp"] = multistep_error(prob, test, add=gp_mean)

@@ -52,6 +52,7 @@ class Effect(NamedTuple):
     coef: tuple          # the linear coefficients theta
     nl: float | None = None      # unilateral_spring: position q_w
     side: str | None = None      # unilateral_spring: "above" | "below"
+    actuator: str | None = None  # actuator_gain: the actuator ("" for a model's only, unnamed one)
 
 
 def n_coef(kind: str) -> int:
@@ -125,8 +126,9 @@ def params(e: Effect) -> dict:
     return {"force": float(c[0])}
 
 
-def from_params(kind: str, joint: str, p: dict) -> Effect:
-    """The inverse of :func:`params` (e.g. an effect read back from report.json)."""
+def from_params(kind: str, joint: str, p: dict, actuator: str | None = None) -> Effect:
+    """The inverse of :func:`params` (e.g. an effect read back from report.json; ``actuator``:
+    its ``actuator`` entry)."""
     if kind == "spring":
         return Effect(kind, joint, (float(p["stiffness"]), float(p["stiffness"]) * float(p["rest_position"])))
     if kind == "unilateral_spring":
@@ -138,7 +140,7 @@ def from_params(kind: str, joint: str, p: dict) -> Effect:
     if kind == "coulomb_friction":
         return Effect(kind, joint, (1.0,), float(p["force"]))
     if kind == "actuator_gain":
-        return Effect(kind, joint, (float(p["gain"]) - 1.0,))
+        return Effect(kind, joint, (float(p["gain"]) - 1.0,), actuator=actuator or "")
     if kind == "constant_force":
         return Effect(kind, joint, (float(p["force"]),))
     raise KeyError(kind)
@@ -173,7 +175,8 @@ def mjcf(e: Effect, joint_damping: float = 0.0) -> str:
         return (f"no MJCF attribute: add qfrc_applied[dof of '{j}'] = -{p['coefficient']:.4g} * qvel * |qvel| "
                 f"before each mj_step (or a passive-force plugin)")
     if e.kind == "actuator_gain":
-        return f'<motor joint="{j}" gear="{p["gain"]:.4g}"/>  (multiply the actuator\'s gear by {p["gain"]:.4g})'
+        name = f' name="{e.actuator}"' if e.actuator else ""
+        return f'<motor{name} joint="{j}" gear="{p["gain"]:.4g}"/>  (multiply the actuator\'s gear by {p["gain"]:.4g})'
     return f"no MJCF attribute: add qfrc_applied[dof of '{j}'] = {p['force']:.4g} (a constant generalized force)"
 
 
@@ -201,9 +204,8 @@ def corrected_mjmodel(mj, effs: list[Effect]):
         elif e.kind == "coulomb_friction":
             out.dof_frictionloss[dof] += p["force"]
         else:
-            on_joint = [a for a in range(out.nu) if int(out.actuator_trntype[a]) == int(mujoco.mjtTrn.mjTRN_JOINT)
-                        and out.actuator_trnid[a, 0] == jid]
-            out.actuator_gear[on_joint, 0] *= p["gain"]
+            a = mujoco.mj_name2id(out, mujoco.mjtObj.mjOBJ_ACTUATOR, e.actuator) if e.actuator else 0
+            out.actuator_gear[a, 0] *= p["gain"]
     return out
 
 

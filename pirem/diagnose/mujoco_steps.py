@@ -25,25 +25,28 @@ _SPEC = int(mujoco.mjtState.mjSTATE_FULLPHYSICS)
 _CONTROL = int(mujoco.mjtState.mjSTATE_CTRL) | int(mujoco.mjtState.mjSTATE_QFRC_APPLIED)
 
 
-def batch_forces(model, effs, x: np.ndarray, u: np.ndarray, u_scale: float = 1.0, smooth=None) -> np.ndarray:
-    """Q (n, n_joints) of the effects at states x (n, d) and controls u (n,), in NumPy.
-    ``u_scale``: the actuator's generalized force per unit of control (an MJCF motor's gear)."""
+def batch_forces(prob, effs, x: np.ndarray, u: np.ndarray, smooth=None) -> np.ndarray:
+    """Q (n, n_joints) of the effects at states x (n, d) and controls u (n,) or (n, n_actuators),
+    in NumPy (an actuator effect sees its actuator's force, :meth:`Problem.actuator_force`)."""
+    model = prob.model
     Q = np.zeros((len(x), len(model.joints)))
     for e in effs:
         j = model.joints.index(e.joint)
         q = x[:, model.state_names.index(model.position_of(e.joint))]
         qd = x[:, model.state_names.index(model.velocity_of(e.joint))]
         s = (smooth or {}).get(e.joint) if e.kind == "unilateral_spring" else None
-        Q[:, j] += np.asarray(fx.force(e, q, qd, u * u_scale, xp=np, smooth=s))
+        ue = prob.actuator_force(u, e.actuator) if e.kind == "actuator_gain" else q * 0.0
+        Q[:, j] += np.asarray(fx.force(e, q, qd, ue, xp=np, smooth=s))
     return Q
 
 
 class MujocoSteps:
     """Batched one-step predictions of an MjModel whose state is ``model`` (an
-    :class:`pirem.approx.ApproxModel` state description of its hinge and slide joints)."""
+    :class:`pirem.approx.ApproxModel` state description of its hinge and slide joints);
+    ``prob``: the :class:`pirem.diagnose.Problem` it belongs to (its actuators)."""
 
-    def __init__(self, mj: mujoco.MjModel, model, u_scale: float = 1.0):
-        self.mj, self.model, self.u_scale = mj, model, u_scale
+    def __init__(self, mj: mujoco.MjModel, model, prob):
+        self.mj, self.model, self.prob = mj, model, prob
         jid = [mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_JOINT, j) for j in model.joints]
         self.dofs = np.array([mj.jnt_dofadr[i] for i in jid])
         self.pos_idx = [model.state_names.index(model.position_of(j)) for j in model.joints]
@@ -81,7 +84,7 @@ class MujocoSteps:
 
     def step(self, x0, u, dt, effs=(), Q=None, smooth=None) -> np.ndarray:
         """x_{k+1} (n, d) from x0 (n, d) under u (n,) over dt (n,) s, the effects' forces and an
-        extra constant generalized force Q (n, n_joints) acting."""
+        extra constant generalized force Q (n, n_joints) acting. u: (n,) or (n, n_actuators)."""
         x0, u, dt = np.asarray(x0, float), np.asarray(u, float), np.asarray(dt, float)
         out = np.empty_like(x0)
         base = self.mj.opt.timestep
@@ -95,14 +98,14 @@ class MujocoSteps:
             for _ in range(int(key[0])):
                 x = self._read(s)
                 qfrc = np.zeros((len(rows), self.mj.nv))
-                forces = batch_forces(self.model, effs, self._midpoint(x, prev, h), u[rows], self.u_scale, smooth)
+                forces = batch_forces(self.prob, effs, self._midpoint(x, prev, h), u[rows], smooth)
                 prev = x
                 if Q is not None:
                     forces = forces + Q[rows]
                 qfrc[:, self.dofs] = forces
                 ctrl = np.zeros((len(rows), self.mj.nu))
                 if self.mj.nu:
-                    ctrl[:, 0] = u[rows]
+                    ctrl[:, :] = u[rows].reshape(len(rows), -1)[:, :self.mj.nu]
                 control = np.concatenate([ctrl, qfrc], axis=1)[:, None, :]
                 state, _ = mujoco.rollout.rollout(m, self._data, s, control, control_spec=_CONTROL, nstep=1)
                 s = state[:, 0, :]

@@ -65,7 +65,8 @@ def effect_fits(dg: Diagnosis, prob: Problem, out: str) -> str:
         rest = rest.reshape(-1, len(prob.vel_idx))
         Qhat = (g * rest).sum(1) / np.maximum((g * g).sum(1), 1e-12)   # per-sample force estimate
         var = fx.natural_variable(e.kind)
-        xs = {"q": tr.xm[:, prob.pos_idx[j]], "qd": tr.xm[:, prob.vel_idx[j]], "u": tr.u}[var]
+        xs = {"q": tr.xm[:, prob.pos_idx[j]], "qd": tr.xm[:, prob.vel_idx[j]],
+              "u": prob.actuator_force(tr.u, e.actuator) if var == "u" else None}[var]
         ax.plot(xs, Qhat, ".", ms=1.5, color="0.5", alpha=0.5, label="residual as a force")
         x_lo, x_hi = np.percentile(xs, [1, 99])
         if e.nl is not None:   # the spring's location, what lies beyond it, as much before it
@@ -78,7 +79,8 @@ def effect_fits(dg: Diagnosis, prob: Problem, out: str) -> str:
         qd = grid if var == "qd" else np.zeros_like(grid)
         u = grid if var == "u" else np.zeros_like(grid)
         ax.plot(grid, np.asarray(fx.force(e, q, qd, u, xp=np)), "C3", lw=2, label="fitted")
-        name = {"q": prob.model.position_of(e.joint), "qd": prob.model.velocity_of(e.joint), "u": "u"}[var]
+        name = {"q": prob.model.position_of(e.joint), "qd": prob.model.velocity_of(e.joint),
+                "u": f"actuator {e.actuator} force" if e.actuator else "u"}[var]
         ax.set_xlabel(name)
         ax.set_xlim(x_lo, x_hi)
         ax.set_ylabel(f"generalized force on {e.joint} [{'N' if prob.is_slide(e.joint) else 'N m'}]")

@@ -40,18 +40,44 @@ class Problem:
         return cls(plant.approx, plant.approx_params, plant.path)
 
     @property
-    def u_scale(self) -> float:
-        """The generalized force per unit of control on the actuated joint (an MJCF motor's gear;
-        1 for the analytic models, whose u is that force)."""
-        if self.mj is None or not self.mj.nu or int(self.mj.actuator_trntype[0]) != int(mujoco.mjtTrn.mjTRN_JOINT):
-            return 1.0
-        return float(self.mj.actuator_gear[0, 0])
+    def actuators(self) -> tuple[str, ...]:
+        """The actuators' names in model order ("" for an analytic model's or an MJCF model's only,
+        unnamed one); u has one column per actuator."""
+        if self.mj is None:
+            return ("",)
+        return tuple(mujoco.mj_id2name(self.mj, mujoco.mjtObj.mjOBJ_ACTUATOR, a) or "" for a in range(self.mj.nu))
+
+    @property
+    def controls(self) -> tuple[str, ...]:
+        """The recordings' control columns: ``u`` for one actuator, ``u_ACTUATOR`` for each of several."""
+        return ("u",) if len(self.actuators) <= 1 else tuple(f"u_{a}" for a in self.actuators)
+
+    def actuator_joint(self, actuator: str) -> str | None:
+        """The joint an actuator drives directly (a joint transmission), else None."""
+        if self.mj is None:
+            return self.model.actuated or None
+        a = self.actuators.index(actuator)
+        if int(self.mj.actuator_trntype[a]) != int(mujoco.mjtTrn.mjTRN_JOINT):
+            return None
+        return mujoco.mj_id2name(self.mj, mujoco.mjtObj.mjOBJ_JOINT, int(self.mj.actuator_trnid[a, 0]))
+
+    def actuator_force(self, u, actuator: str | None) -> np.ndarray:
+        """The generalized force (n,) an actuator's control gives on its joint: u itself for an
+        analytic model, gear x u for an MJCF motor. ``u``: (n,) or (n, n_actuators)."""
+        u = np.asarray(u, float)
+        a = self.actuators.index(actuator or "") if actuator or len(self.actuators) > 1 else 0
+        col = u[:, a] if u.ndim == 2 else u
+        if self.mj is None:
+            return col
+        if self.mj.actuator_ctrllimited[a]:
+            col = np.clip(col, *self.mj.actuator_ctrlrange[a])
+        return col * float(self.mj.actuator_gear[a, 0])
 
     @cached_property
     def steps(self):
         """MuJoCo's batched one-step predictions (an MJCF model only)."""
         from pirem.diagnose.mujoco_steps import MujocoSteps
-        return MujocoSteps(self.mj, self.model, self.u_scale)
+        return MujocoSteps(self.mj, self.model, self)
 
     @property
     def joints(self):
@@ -84,9 +110,13 @@ def mjcf_problem(path: str) -> Problem:
     except ValueError as err:
         first = str(err).strip().splitlines()
         raise UserError(f"--approx {path}: not a valid MJCF model: {' '.join(first[:2])}") from None
-    if mj.nu > 1:
-        raise UserError(f"--approx {path}: the model has {mj.nu} actuators; the diagnosis takes one control "
-                        f"u (the model's first actuator) so far; remove the others or fix them with a ctrl of 0")
+    unnamed = [a for a in range(mj.nu) if not mujoco.mj_id2name(mj, mujoco.mjtObj.mjOBJ_ACTUATOR, a)]
+    if mj.nu > 1 and unnamed:
+        raise UserError(f"--approx {path}: actuator {unnamed[0]} has no name; with several actuators each "
+                        f"names its control column u_NAME: name every actuator, e.g. <motor name=\"shoulder\" .../>")
+    if mj.na:
+        raise UserError(f"--approx {path}: the model has actuator activation states (dyntype filter or "
+                        f"integrator), which recordings do not carry; use direct actuators (motor, position)")
     return Problem(derived.state_model(mj, path), {}, path, mj)
 
 

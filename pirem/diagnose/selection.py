@@ -19,11 +19,18 @@ class Spec(NamedTuple):
     joint: str
     nl: float | None = None
     side: str | None = None
+    actuator: str | None = None   # actuator_gain: which actuator
 
     @property
     def label(self):
         side = f" ({self.side})" if self.side else ""
-        return f"{self.kind}{side} on {self.joint}"
+        act = f" of actuator {self.actuator}" if self.actuator else ""
+        return f"{self.kind}{act}{side} on {self.joint}"
+
+    @classmethod
+    def of(cls, e) -> "Spec":
+        """The hypothesis a fitted :class:`Effect` is an instance of."""
+        return cls(e.kind, e.joint, e.nl, e.side, e.actuator)
 
 
 class Design:
@@ -56,7 +63,8 @@ class Design:
         j = prob.joints.index(spec.joint)
         q = tr.xm[rows, prob.pos_idx[j]]
         qd = tr.xm[rows, prob.vel_idx[j]]
-        f = np.asarray(fx.features(spec.kind, q, qd, tr.u[rows] * prob.u_scale, spec.nl, spec.side, xp=np,
+        u = prob.actuator_force(tr.u[rows], spec.actuator) if spec.kind == "actuator_gain" else q * 0.0
+        f = np.asarray(fx.features(spec.kind, q, qd, u, spec.nl, spec.side, xp=np,
                                    smooth=self.pos_noise[spec.joint]))   # (n, p)
         if spec.kind == "coulomb_friction":   # stuck: whatever holds the joint, up to F
             st = self.stuck[spec.joint]
@@ -136,7 +144,8 @@ def candidates(prob: Problem) -> list[Spec]:
     out = []
     for j in prob.joints:
         for kind in fx.KINDS:
-            if kind == "actuator_gain" and j != prob.model.actuated:
+            if kind == "actuator_gain":
+                out += [Spec(kind, j, actuator=a) for a in prob.actuators if prob.actuator_joint(a) == j]
                 continue
             if kind == "unilateral_spring":
                 out += [Spec(kind, j, 0.0, "above"), Spec(kind, j, 0.0, "below")]
@@ -167,7 +176,7 @@ def select(design: Design, log=None):
             coefs, rss = design.fit(chosen + [cand])
             gain = bic_cur - design.bic(rss, n_params(chosen + [cand]))
             share = (rss_cur - rss) / rss0
-            e = Effect(cand.kind, cand.joint, coefs[-1], cand.nl, cand.side)
+            e = Effect(cand.kind, cand.joint, coefs[-1], cand.nl, cand.side, cand.actuator)
             results.append((gain, share, cand, e, rss))
             tried.append({"round": rnd + 1, "hypothesis": cand.label, "effect": cand.kind, "joint": cand.joint,
                           "coordinate": prob.model.position_of(cand.joint), "params": fx.params(e),
@@ -223,6 +232,6 @@ def _swaps(design: Design, chosen, evidence, bic_cur, rss_cur, rss0, log):
 
 def fitted(design: Design, specs: list[Spec]) -> list[Effect]:
     coefs, _ = design.fit(specs)
-    return [Effect(s.kind, s.joint, c, s.nl, s.side) for s, c in zip(specs, coefs)]
+    return [Effect(s.kind, s.joint, c, s.nl, s.side, s.actuator) for s, c in zip(specs, coefs)]
 
 

@@ -76,7 +76,7 @@ def bootstrap(prob, tr, sigma, specs, n_traj, rng, n_boot=BOOTSTRAP):
 
 
 def contribution(design: Design, e: Effect) -> np.ndarray:
-    spec = Spec(e.kind, e.joint, e.nl, e.side)
+    spec = Spec.of(e)
     return design.columns(spec) @ np.asarray(e.coef)
 
 

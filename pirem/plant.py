@@ -166,6 +166,16 @@ def resolve(path: str) -> str:
                     f"one ({', '.join(ships) or 'none installed'}), e.g. models/pendulum_wall.xml")
 
 
+def has_task(path: str) -> bool:
+    """Whether an MJCF file is a pirem plant (a ``<custom>`` field named ``pirem.*``) rather than a
+    plain MuJoCo model; a file MuJoCo cannot compile counts as a plant (:func:`load` says why)."""
+    try:
+        mj = mujoco.MjModel.from_xml_path(resolve(path))
+    except ValueError:
+        return True
+    return any(k.startswith("pirem.") for k in custom_fields(mj))
+
+
 def load(path: str) -> Plant:
     """Load an MJCF plant and its task (a path, or a shipped plant's name: :func:`resolve`).
     Bad input raises UserError (one line)."""

@@ -90,6 +90,69 @@ def simulate(plant: plants.Plant, x0, controls: np.ndarray | Callable, n: int, d
     return np.arange(n + 1) * dt, np.array(xs), np.array(xm), np.array(us)
 
 
+def record_model(path: str, out: str, n: int = 8, seconds: float = 10.0, dt: float = 0.02, noise=None,
+                 seed: int = 0, amplitude=AMPLITUDE, mj: mujoco.MjModel | None = None, prefix: str = "traj") -> list[str]:
+    """Recordings of any MuJoCo model (no pirem task fields): its hinge and slide joints' state
+    (``JOINT``, ``JOINT_dot`` in file order) and one control column per actuator (``u``, or
+    ``u_ACTUATOR`` for several), each actuator excited independently with piecewise-constant
+    values in the middle ``amplitude`` of its ctrlrange (+-amplitude where it has none), from
+    qpos0 perturbed (positions +-0.5 rad or +-0.2 m, velocities N(0, 0.5^2)); noise std
+    ``noise`` (default 0). ``mj``: the model to simulate instead of the file's (a "real" one)."""
+    from pirem.diagnose.problem import mjcf_problem
+
+    prob = mjcf_problem(path, mj)
+    if n < 1 or seconds <= 0 or dt <= 0 or not 0 < amplitude <= 1:
+        raise UserError("--n, --seconds and --dt must be positive and --amplitude in (0, 1]")
+    mj = prob.mj
+    if not mj.nu:
+        raise UserError(f"{path}: the model has no actuator, so there is no control to excite it with")
+    n_sub = dt / mj.opt.timestep
+    if abs(n_sub - round(n_sub)) > 1e-6 or round(n_sub) < 1:
+        raise UserError(f"{path}: --dt {dt} is not a multiple of the timestep {mj.opt.timestep}")
+    steps, rng, sd = int(round(seconds / dt)), np.random.default_rng(seed), float(noise or 0.0)
+    lo = np.where(mj.actuator_ctrllimited, mj.actuator_ctrlrange[:, 0], -1.0)
+    hi = np.where(mj.actuator_ctrllimited, mj.actuator_ctrlrange[:, 1], 1.0)
+    mid, half = 0.5 * (lo + hi), 0.5 * amplitude * (hi - lo)
+    st = prob.steps
+    parent = os.path.dirname(os.path.abspath(out))
+    os.makedirs(parent, exist_ok=True)
+    tmp = tempfile.mkdtemp(prefix=".record-", dir=parent)
+    files = []
+    try:
+        for i in range(n):
+            data = mujoco.MjData(mj)
+            for j, adr, dof in zip(prob.joints, st.qpos_adr, st.dofs):
+                data.qpos[adr] += rng.uniform(-1, 1) * (0.2 if prob.is_slide(j) else 0.5)
+                data.qvel[dof] = 0.5 * rng.standard_normal()
+            u = np.stack([mid[a] + excitation(rng, steps + 1, dt, half[a]) for a in range(mj.nu)], axis=1)
+            xs = []
+            for k in range(steps + 1):
+                x = np.empty(len(prob.model.state_names))
+                x[st.pos_idx], x[st.vel_idx] = data.qpos[st.qpos_adr], data.qvel[st.dofs]
+                why = plants.diverged(x, data.time)
+                if why:
+                    raise UserError(f"{path}: the simulation diverged ({why}); check the MJCF's stiffness and timestep")
+                xs.append(x)
+                data.ctrl[:] = u[k]
+                mujoco.mj_step(mj, data, nstep=int(round(n_sub)))
+            xm = np.array(xs) + sd * rng.standard_normal((steps + 1, len(prob.model.state_names)))
+            name = f"{prefix}_{i:03d}.csv"
+            recordings.write_csv(os.path.join(tmp, name), np.arange(steps + 1) * dt, xm, u,
+                                 prob.model.state_names, prob.controls)
+            files.append(os.path.join(out, name))
+        os.replace(tmp, out) if not os.path.isdir(out) else _move_into(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return files
+
+
+def _move_into(tmp: str, out: str) -> None:
+    for f in os.listdir(tmp):
+        os.replace(os.path.join(tmp, f), os.path.join(out, f))
+    os.rmdir(tmp)
+
+
 def load_policy(run_dir: str, plant: plants.Plant):
     path = os.path.join(run_dir, "policies", "final.npz")
     if not os.path.isfile(path):
@@ -128,9 +191,7 @@ def record(plant: plants.Plant, out: str, n: int = 8, seconds: float = 10.0, dt:
             recordings.write_csv(os.path.join(tmp, name), t, xm, u, plant.state_names)
             files.append(os.path.join(out, name))
         if os.path.isdir(out):
-            for f in os.listdir(tmp):
-                os.replace(os.path.join(tmp, f), os.path.join(out, f))
-            os.rmdir(tmp)
+            _move_into(tmp, out)
         else:
             os.replace(tmp, out)
     except BaseException:
@@ -141,14 +202,16 @@ def record(plant: plants.Plant, out: str, n: int = 8, seconds: float = 10.0, dt:
 
 def parse_args(argv):
     p = argparse.ArgumentParser(prog="python -m pirem.record", description=__doc__.split("\n\n")[0])
-    p.add_argument("plant", help="MJCF plant with its task, e.g. models/pendulum_wall.xml")
+    p.add_argument("plant", help="MJCF plant with its task, e.g. models/pendulum_wall.xml, or any MuJoCo model "
+                                 "with hinge and slide joints (random excitation of every actuator)")
     p.add_argument("--policy", default="random", help="'random' (default) or a pirem.train run directory")
     p.add_argument("--n", type=int, default=8, help="number of trajectories (default 8)")
     p.add_argument("--seconds", type=float, default=10.0, help="length of each (default 10 s)")
     p.add_argument("--dt", type=float, default=0.02, help="sample period for random excitation (default 0.02 s)")
     p.add_argument("--amplitude", type=float, default=AMPLITUDE,
                    help=f"random excitation amplitude as a fraction of u_max (default {AMPLITUDE})")
-    p.add_argument("--noise", type=float, default=None, help="measurement noise std (default: the plant's)")
+    p.add_argument("--noise", type=float, default=None,
+                   help="measurement noise std (default: the plant's; 0 for a model without a task)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", required=True, help="output directory (must not hold recordings already)")
     return p.parse_args(argv)
@@ -158,9 +221,16 @@ def parse_args(argv):
 def main(argv=None):
     args = parse_args(argv)
     jax_cache.enable()
-    plant = plants.load(args.plant)
+    path = plants.resolve(args.plant)
     if os.path.exists(args.out) and (not os.path.isdir(args.out) or os.listdir(args.out)):
         raise UserError(f"--out {args.out}: exists and is not an empty directory; pass a new one")
+    if not plants.has_task(path):
+        if args.policy != "random":
+            raise UserError(f"--policy {args.policy}: {path} has no pirem task, so no trained policy; use --policy random")
+        files = record_model(path, args.out, args.n, args.seconds, args.dt, args.noise, args.seed, args.amplitude)
+        print(f"wrote {len(files)} recordings of {args.seconds:g} s to {args.out}")
+        return 0
+    plant = plants.load(path)
     files = record(plant, args.out, args.n, args.seconds, args.dt, args.noise, args.seed, args.policy,
                    amplitude=args.amplitude)
     print(f"wrote {len(files)} recordings of {args.seconds:g} s to {args.out} "

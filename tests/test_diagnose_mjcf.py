@@ -135,3 +135,52 @@ def test_effects_put_into_the_mjmodel_act_as_the_fitted_forces():
     fixed = diagnose.Problem(prob.model, {}, p.path, corrected_mjmodel(mj, effs))
     assert np.max(np.abs(fixed.steps.step(x0, u, dt) - forced)) < 5e-4
     assert mj.jnt_stiffness[jid] == 4.0, "the model itself is not changed"
+
+
+ARM2 = os.path.join(ROOT, "models", "robots", "arm2.xml")
+
+
+def test_two_joints_two_motors_a_plain_model_two_concealed_effects(tmp_path):
+    """models/robots/arm2.xml (no pirem fields) as the approximate model; the "real" arm has 0.15
+    N m of dry friction on the elbow and a shoulder motor at 0.8 of its gear. Recorded by
+    pirem.record's plain-model route (u_ACTUATOR columns), diagnosed blind: both named, on the
+    right joint and actuator, within 3 % and inside their intervals."""
+    real = mujoco.MjModel.from_xml_path(ARM2)
+    real.dof_frictionloss[1] = 0.15
+    real.actuator_gear[0, 0] = 0.8
+    record.record_model(ARM2, str(tmp_path / "train"), n=3, seconds=8, noise=0.002, seed=1, mj=real)
+    record.record_model(ARM2, str(tmp_path / "test"), n=1, seconds=8, noise=0.002, seed=2, mj=real)
+    prob = diagnose.resolve_approx(ARM2)
+    assert prob.controls == ("u_shoulder_motor", "u_elbow_motor")
+    train = recordings.load_dir(str(tmp_path / "train"), prob.model.state_names, "--train", prob.controls)
+    test = recordings.load_dir(str(tmp_path / "test"), prob.model.state_names, "--test", prob.controls)
+    assert train[0].u.shape == (401, 2)
+    rep = diagnose.diagnose(prob, train, test, seed=0, log=lambda *a: None, with_gp=False).report
+    found = {(e["effect"], e["joint"], e.get("actuator")): e for e in rep["effects"]}
+    assert set(found) == {("coulomb_friction", "elbow", None), ("actuator_gain", "shoulder", "shoulder_motor")}
+    for key, name, truth in ((("coulomb_friction", "elbow", None), "force", 0.15),
+                             (("actuator_gain", "shoulder", "shoulder_motor"), "gain", 0.8)):
+        e = found[key]
+        lo, hi = e["interval_95"][name]
+        assert abs(e["params"][name] - truth) < 0.03 * truth and lo <= truth <= hi, (key, e["params"], lo, hi)
+    assert 'name="shoulder_motor"' in found[("actuator_gain", "shoulder", "shoulder_motor")]["mjcf"]
+
+
+def test_mismatched_columns_and_free_joints_are_one_line_exit_2_nothing_written(tmp_path):
+    import subprocess
+    import sys
+
+    rec = tmp_path / "rec"
+    rec.mkdir()
+    (rec / "a.csv").write_text("t,shoulder,shoulder_dot,elbow,elbow_dot,u,u_wrist\n"
+                               + "\n".join(f"{0.02 * k},0,0,0,0,0,0" for k in range(5)) + "\n")
+    free = tmp_path / "free.xml"
+    free.write_text('<mujoco><worldbody><body><freejoint name="root"/><geom size="0.1"/></body></worldbody></mujoco>')
+    for approx, expect in ((ARM2, "missing u_shoulder_motor, u_elbow_motor; extra u, u_wrist"),
+                           (str(free), "free or ball joint")):
+        out = tmp_path / "out"
+        r = subprocess.run([sys.executable, "-m", "pirem.diagnose", "--approx", approx, "--train", str(rec),
+                            "--test", str(rec), "--out", str(out)], capture_output=True, text=True, timeout=120)
+        lines = r.stderr.strip().splitlines()
+        assert r.returncode == 2 and len(lines) == 1 and expect in lines[0], r.stderr
+        assert not out.exists()

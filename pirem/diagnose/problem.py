@@ -102,11 +102,12 @@ class Problem:
         return float(self.params.get("b", 0.0)) if joint == self.model.actuated else 0.0
 
 
-def mjcf_problem(path: str) -> Problem:
+def mjcf_problem(path: str, mj: mujoco.MjModel | None = None) -> Problem:
     """Any MuJoCo model with hinge and slide joints as the approximate model, simulated as it is
-    (no pirem task fields needed). Bad input raises UserError (one line)."""
+    (no pirem task fields needed); ``mj``: that model already compiled. Bad input raises
+    UserError (one line)."""
     try:
-        mj = mujoco.MjModel.from_xml_path(path)
+        mj = mujoco.MjModel.from_xml_path(path) if mj is None else mj
     except ValueError as err:
         first = str(err).strip().splitlines()
         raise UserError(f"--approx {path}: not a valid MJCF model: {' '.join(first[:2])}") from None
@@ -125,9 +126,7 @@ def resolve_approx(name: str) -> Problem:
     analytic, or derived from the file) or any MJCF model (simulated as it is)."""
     if name.endswith(".xml") or os.path.sep in name:
         path = plants.resolve(name)
-        with open(path, "rb") as f:
-            is_plant = b"pirem." in f.read()
-        return Problem.for_plant(plants.load(path)) if is_plant else mjcf_problem(path)
+        return Problem.for_plant(plants.load(path)) if plants.has_task(path) else mjcf_problem(path)
     try:
         model = approx.get(name)
     except KeyError:

@@ -14,6 +14,8 @@ import os
 import statistics
 import subprocess
 import sys
+import threading
+import time
 from concurrent.futures import ThreadPoolExecutor
 
 CAP = {"cartpole_spring_120": 15}
@@ -24,6 +26,39 @@ def seeds(text: str) -> list[int]:
     return list(range(int(lo), int(hi or lo) + 1))
 
 
+STALL_S = 900   # a run whose directory has not changed for this long is killed and resumed
+
+
+def _newest(d: str) -> float:
+    times = [os.path.getmtime(os.path.join(r, f)) for r, _, fs in os.walk(d) for f in fs]
+    return max(times, default=os.path.getmtime(d) if os.path.isdir(d) else 0.0)
+
+
+def _run_watched(cmd: list[str], d: str, tries: int = 3) -> tuple[int, str]:
+    """Run a pirem.train command; if its run directory stalls for STALL_S (XLA's CPU runtime has
+    been seen to wedge, every thread waiting, see docs/results.md), kill it and continue it with
+    --resume (deterministic: the uninterrupted run's result). (exit status, output)."""
+    log = ""
+    for _ in range(tries):
+        p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        out = []
+        reader = threading.Thread(target=lambda: out.append(p.stdout.read()), daemon=True)
+        reader.start()
+        while p.poll() is None:
+            time.sleep(10)
+            if os.path.isdir(d) and time.time() - _newest(d) > STALL_S:
+                p.kill()
+                p.wait()
+                break
+        reader.join()
+        log += "".join(out)
+        if p.returncode != -9 or not os.path.isfile(os.path.join(d, "config.json")):
+            return p.returncode, log
+        log += f"\n[stalled for {STALL_S} s: killed, resuming]\n"
+        cmd = [sys.executable, "-m", "pirem.train", "--resume", d, "--quiet", "--no-plots"]
+    return 1, log + "stalled again; giving up"
+
+
 def run(plant: str, seed: int, out: str, extra: list[str]) -> dict:
     d = os.path.join(out, f"{plant}-seed{seed}")
     f = os.path.join(d, "summary.json")
@@ -32,11 +67,11 @@ def run(plant: str, seed: int, out: str, extra: list[str]) -> dict:
             subprocess.run(["rm", "-rf", d], check=True)
         cmd = [sys.executable, "-m", "pirem.train", plant, "--seed", str(seed), "--quiet", "--no-plots",
                "--out", d, "--max-rollouts", str(CAP.get(plant, 10)), *extra]
-        r = subprocess.run(cmd, capture_output=True, text=True)
+        code, log = _run_watched(cmd, d)
         with open(d + ".log", "w") as fh:
-            fh.write(r.stdout + r.stderr)
-        if r.returncode != 0:
-            return {"plant": plant, "seed": seed, "error": (r.stderr.strip().splitlines() or ["?"])[-1]}
+            fh.write(log)
+        if code != 0:
+            return {"plant": plant, "seed": seed, "error": (log.strip().splitlines() or ["?"])[-1]}
     with open(f) as fh:
         return {**json.load(fh), "plant": plant, "seed": seed}
 

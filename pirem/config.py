@@ -34,6 +34,8 @@ class Config:
     replan_effort: int = 2          # the re-planning search: this many times pi^a's restarts and steps
     replan_attempts: int = 3        # fresh batches while the re-planned pi^a fails the corrected task
     replan_noise: bool = True       # the re-planning search sees the plant's measurement noise
+    replan_keep_data: bool = True   # after a re-plan the GP keeps the earlier rollouts (re-expressed
+                                    # against the new nominal); false: it learns only from those after
     # the ablation "re-planning search, no discovery": pi^a's own search (line 1) is the
     # re-planning one (replan_effort x restarts and steps, replan_attempts, replan_noise)
     pia_robust: bool = False

@@ -123,6 +123,7 @@ class LoopState(NamedTuple):
     effects: tuple = ()          # discovered effects in the approximate model (report.json entries)
     discovery_time: float = 0.0  # s of diagnosis (learning time)
     replan_time: float = 0.0     # s of re-planning pi^a on corrected models (simulation time)
+    gp_from: int = 0             # the GP learns from trajs[gp_from:] (replan_keep_data false: since the re-plan)
 
 
 # --- lines 1-2: pi^a and the nominal trajectory -------------------------------------------------
@@ -347,7 +348,7 @@ def learn_from(setup: Setup, state: LoopState, traj: plants.Trajectory) -> LoopS
     """Lines 5-10 after a real rollout: its data, the GP on all data so far, the improved
     policy and its prediction."""
     trajs = state.trajs + (traj,)
-    X, Y = all_data(setup, trajs)                                                     # line 5
+    X, Y = all_data(setup, trajs[state.gp_from:])                                     # line 5
     t = time.perf_counter()
     post, _ = dataset.fit_gp(X, Y, setup.cfg)                                         # line 6
     jax.block_until_ready(post)
@@ -419,8 +420,9 @@ def apply_finding(setup: Setup, state: LoopState, found: dict, n: int, replanned
     nominal = sim.nominal(params, setup.task.start, plant.horizon, setup.task.u_max)
     setup = setup._replace(plant=plant, sim=sim, nominal=nominal)
     effects = state.effects + tuple({**e, "after_rollout": n} for e in found["accepted"])
-    X, Y = all_data(setup, state.trajs)
-    return setup, state._replace(params=params, prediction=None, X=X, Y=Y, effects=effects,
+    gp_from = state.gp_from if setup.cfg.replan_keep_data else n
+    X, Y = all_data(setup, state.trajs[gp_from:])
+    return setup, state._replace(params=params, prediction=None, X=X, Y=Y, effects=effects, gp_from=gp_from,
                                  learn_times={"gp_fit_s": 0.0, "policy_opt_s": 0.0})
 
 
@@ -485,7 +487,7 @@ def restore(setup: Setup, params: PolicyParams, done: list, rng):
                                replan_time=state.replan_time + found.get("replan_s", 0.0))
         if found["accepted"]:
             setup, state = apply_finding(setup, state, found, k, replanned=runs.load_pia(setup.rundir.path, k))
-    X, Y = all_data(setup, state.trajs)
+    X, Y = all_data(setup, state.trajs[state.gp_from:])
     state = state._replace(params=params, X=X, Y=Y)   # params: the policy the last completed rollout ran
     redo = not solved and len(done) < setup.cfg.max_rollouts
     return setup, state, done[-1]["traj"] if redo else None

@@ -7,7 +7,7 @@ newest is held out of the fit and scores it; with one, the fit and the score use
 rollout. An effect the diagnosis reports is accepted only if
 
 1. it survives the drop-one BIC test against the other reported effects (gain > 0),
-2. its 95 % interval of its magnitude excludes no effect (0; a gain of 1),
+2. its 95 % interval of its magnitude excludes no effect (0; a gain of 1; a constant's nominal value),
 3. it is excited in at least one of the fitted rollouts,
 4. with a single rollout, it is the strongest (drop-one BIC gain) on its joint (at most one
    effect per joint), and
@@ -73,7 +73,7 @@ def _why_not(e: dict, strongest: dict, single: bool, kinds=None) -> str | None:
     drop = e["evidence"].get("bic_gain_drop_one", e["evidence"].get("bic_gain", 0.0))
     if drop <= 0:
         return f"drop-one BIC gain {drop:.1f} <= 0"
-    key, none = MAGNITUDE[e["effect"]]
+    key, none = ("value", e["params"]["nominal"]) if e["effect"] == "parameter" else MAGNITUDE[e["effect"]]
     lo, hi = e["interval_95"].get(key, [-np.inf, np.inf])
     if lo <= none <= hi:
         return f"95 % interval of {key} [{lo:.4g}, {hi:.4g}] includes {none:g}"
@@ -137,7 +137,8 @@ def discover(prob: Problem, trajs, seed: int) -> Finding:
     try:
         accepted, rejected = eliminate(prob, train, test, seed)
         before = corrected_error(prob, test)
-        after = corrected_error(prob, test, [from_params(e["effect"], e["joint"], e["params"]) for e in accepted])
+        after = corrected_error(prob, test, [from_params(e["effect"], e["joint"], e["params"], e.get("actuator"))
+                                             for e in accepted])
     except (UserError, np.linalg.LinAlgError, ValueError, ArithmeticError, IndexError) as err:
         why = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
         return Finding([], [], None, None, time.perf_counter() - t0, f"diagnosis failed: {why}")

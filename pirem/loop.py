@@ -37,6 +37,7 @@ from pirem import dataset, discovery, learn, plant as plants, plots as plotting,
 from pirem.config import Config
 from pirem.cost import saturating_cost
 from pirem.diagnose import Problem, corrected_model
+from pirem.diagnose.problem import with_constants
 from pirem.diagnose.effects import corrected_mjmodel, from_params
 from pirem.errors import UserError
 from pirem.predict import Nominal, propagate, propagate_state
@@ -428,12 +429,20 @@ def apply_finding(setup: Setup, state: LoopState, found: dict, n: int, replanned
 
 def corrected_plant(plant: plants.Plant, accepted: list[dict], n: int) -> plants.Plant:
     """The plant with its approximate model plus the effects (report.json entries) accepted after
-    rollout n: in the analytic model's equations, or in the derived MjModel's arrays."""
-    effs = [from_params(e["effect"], e["joint"], e["params"]) for e in accepted]
+    rollout n (:func:`with_effects`)."""
+    effs = [from_params(e["effect"], e["joint"], e["params"], e.get("actuator")) for e in accepted]
+    return with_effects(plant, effs, f"after{n:02d}", f"corrected after rollout {n}")
+
+
+def with_effects(plant: plants.Plant, effs, tag: str, why: str) -> plants.Plant:
+    """The plant with the effects in its approximate model: forces in the analytic model's
+    equations and its constants changed, or everything in the derived MjModel's arrays."""
     if plant.derived is not None:
         return dataclasses.replace(plant, derived=corrected_mjmodel(plant.derived, effs),
-                                   derived_marks=f"{plant.derived_marks} (corrected after rollout {n})")
-    return dataclasses.replace(plant, approx=corrected_model(plant.approx, effs, f"after{n:02d}"))
+                                   derived_marks=f"{plant.derived_marks} ({why})")
+    forces = [e for e in effs if e.kind != "parameter"]
+    return dataclasses.replace(plant, approx=corrected_model(plant.approx, forces, tag),
+                               approx_params=with_constants(plant.approx_params, effs))
 
 
 def planned_model(plant: plants.Plant, run_dir: str, k: int) -> plants.Plant:
@@ -457,7 +466,8 @@ def open_rundir(plant, cfg: Config, method: Method, out, resume) -> tuple[runs.R
     rundir = runs.RunDir.create(out, plant.name, method.name, cfg.seed)
     rundir.write_json("config.json", {
         "plant": plant.path, "plant_abspath": os.path.abspath(plant.path), "cwd": os.getcwd(),
-        "approx_model": plant.approx.name, "method": method.name, "config": dataclasses.asdict(cfg),
+        "approx_model": plant.approx.name, "derived_marks": plant.derived_marks, "method": method.name,
+        "config": dataclasses.asdict(cfg),
         "task": plant.task._asdict(), "approx_params": plant.approx_params, "sim_dt": plant.sim_dt,
         "n_substeps": plant.n_substeps, "horizon_steps": plant.horizon, "code_version": runs.code_version(),
         "argv": sys.argv})

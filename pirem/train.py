@@ -21,9 +21,9 @@ import sys
 
 from pirem import jax_cache, plant as plants, runs
 from pirem.config import Config, from_dict as config_from_dict, with_overrides
-from pirem.diagnose.effects import corrected_model, load_effects
+from pirem.diagnose.effects import IN_MJMODEL, load_effects
 from pirem.errors import UserError, exits_cleanly
-from pirem.loop import METHODS, get_method, run
+from pirem.loop import METHODS, get_method, run, with_effects
 
 def parse_args(argv):
     p = argparse.ArgumentParser(prog="python -m pirem.train", description=__doc__,
@@ -76,7 +76,8 @@ def resume_main(args) -> int:
             raise UserError(f"--resume {d} --max-rollouts {args.max_rollouts}: the run already "
                             f"completed more rollouts than that; pass at least {n_done}")
     plant = plants.load(runs.plant_file(conf, d))
-    if conf.get("approx_model", plant.approx.name) != plant.approx.name:
+    if conf.get("approx_model", plant.approx.name) != plant.approx.name or \
+            conf.get("derived_marks", plant.derived_marks) != plant.derived_marks:
         raise UserError(f"--resume {d}: the run used approximate model '{conf['approx_model']}'; "
                         f"resuming runs made with --approx-effects is not supported")
     cfg = config_from_dict(conf["config"])
@@ -123,7 +124,11 @@ def with_approx_effects(plant: plants.Plant, report: str) -> plants.Plant:
         tag = "effects-" + hashlib.sha1(f.read()).hexdigest()[:10]
     print(f"approximate model '{plant.approx.name}' + {len(effs)} effect(s) from {report}: "
           + (", ".join(f"{e.kind} on {e.joint}" for e in effs) or "none"))
-    return dataclasses.replace(plant, approx=corrected_model(plant.approx, effs, tag))
+    odd = [e.kind for e in effs if e.kind not in IN_MJMODEL]
+    if plant.derived is not None and odd:
+        raise UserError(f"--approx-effects {report}: {plant.path} derives its approximate model from the file, "
+                        f"whose MjModel cannot hold a {odd[0]}; add it to the MJCF (the report's 'mjcf' line)")
+    return with_effects(plant, effs, tag, f"with the effects of {report}")
 
 
 @exits_cleanly
@@ -137,9 +142,6 @@ def main(argv=None):
                         "or --resume RUN_DIR")
     get_method(args.method)
     plant = plants.load(args.plant)
-    if args.approx_effects and plant.derived is not None:
-        raise UserError(f"--approx-effects: {args.plant} derives its approximate model from the file "
-                        f"(pirem.approx 'mjcf'); add the effects to the MJCF instead")
     if args.approx_effects:
         plant = with_approx_effects(plant, args.approx_effects)
     overrides = list(args.set) + [f"seed={args.seed}"]

@@ -89,8 +89,9 @@ def diagnose(prob: Problem, train, test, seed: int = 0, log=print, with_gp: bool
         effects_out.append({
             "effect": e.kind, "coordinate": prob.model.position_of(e.joint), "joint": e.joint,
             **({"actuator": e.actuator} if e.kind == "actuator_gain" else {}),
-            "params": fx.params(e), "units": fx.units(e.kind, prob.is_slide(e.joint)),
-            "interval_95": intervals[k], "excited_trajectories": excited_trajectories(design, effs, e, len(train)),
+            "params": fx.params(e), "units": fx.units(e.kind, prob.is_slide(e.joint), e.param),
+            "interval_95": {key: iv for key, iv in intervals[k].items() if key != "nominal"},
+            **(identifiable(design, s) if e.kind == "parameter" else {}), "excited_trajectories": excited_trajectories(design, effs, e, len(train)),
             "of_trajectories": len(train),
             "evidence": {**evidence[k], "bic_gain_drop_one": float(drop)},
             "mjcf": fx.mjcf(e, prob.damping(e.joint)),
@@ -116,6 +117,26 @@ def diagnose(prob: Problem, train, test, seed: int = 0, log=print, with_gp: bool
         "seconds": {"fit": t_fit, "total": time.perf_counter() - t0},
     }
     return Diagnosis(report, tr, design, effs, sigma, resid_vel)
+
+
+def identifiable(design: Design, spec: Spec, min_corr: float = 0.99) -> dict:
+    """A wrong constant the data cannot tell apart from others: every model constant whose change
+    moves the recorded velocities the same way (|correlation| of the whitened columns >= 0.99)
+    forms its group; the report names the group and fits the one constant (``spec``)."""
+    col = design.columns(spec)[:, 0]
+    group = [spec.param]
+    for name, value in design.prob.constants.items():
+        if name == spec.param:
+            continue
+        other = design.columns(Spec("parameter", spec.joint, param=name, nominal=value))[:, 0]
+        den = np.linalg.norm(col) * np.linalg.norm(other)
+        if den > 0 and abs(col @ other) / den >= min_corr:
+            group.append(name)
+    if len(group) == 1:
+        return {"identifiable_group": group}
+    return {"identifiable_group": group,
+            "note": f"only a combination of {', '.join(group)} is identifiable from these recordings; "
+                    f"{spec.param} alone explains them"}
 
 
 def _intervals(design: Design, specs, effs_linear, effs, boot, std, kappa) -> list[dict]:

@@ -41,7 +41,7 @@ from pirem.errors import UserError
 
 COULOMB_EPS = 0.05   # rad/s or m/s: the velocity over which Coulomb friction's sign is smoothed
 KINDS = ("spring", "unilateral_spring", "viscous_damping", "coulomb_friction", "quadratic_drag",
-         "actuator_gain", "constant_force")
+         "actuator_gain", "constant_force", "parameter")
 
 
 class Effect(NamedTuple):
@@ -53,6 +53,8 @@ class Effect(NamedTuple):
     nl: float | None = None      # unilateral_spring: position q_w
     side: str | None = None      # unilateral_spring: "above" | "below"
     actuator: str | None = None  # actuator_gain: the actuator ("" for a model's only, unnamed one)
+    param: str | None = None     # parameter: the model constant (``m``, ``l``; ``BODY.mass``, ``JOINT.armature``)
+    nominal: float | None = None  # parameter: its value in the model; coef = (value - nominal,)
 
 
 def n_coef(kind: str) -> int:
@@ -66,7 +68,17 @@ def has_nl(kind: str) -> bool:
 
 def lower_bounds(kind: str) -> list[float]:
     """Sign constraints of the coefficients (physical effects only)."""
-    return {"spring": [0.0, -np.inf], "constant_force": [-np.inf], "actuator_gain": [-1.0]}.get(kind, [0.0])
+    return {"spring": [0.0, -np.inf], "constant_force": [-np.inf], "actuator_gain": [-1.0],
+            "parameter": [-np.inf]}.get(kind, [0.0])
+
+
+def param_unit(name: str) -> str:
+    """The unit of a model constant, by its name."""
+    if name.endswith(".armature") or name == "I":
+        return "kg m^2"
+    if name.endswith(".mass") or name in ("m", "m_c", "m_p"):
+        return "kg"
+    return {"l": "m", "g": "m/s^2"}.get(name, "")
 
 
 def _relu_expected(d, s, xp):
@@ -123,6 +135,8 @@ def params(e: Effect) -> dict:
         return {"force": float(c[0] * e.nl)}
     if e.kind == "actuator_gain":
         return {"gain": float(1.0 + c[0])}
+    if e.kind == "parameter":
+        return {"name": e.param, "value": float(e.nominal + c[0]), "nominal": float(e.nominal)}
     return {"force": float(c[0])}
 
 
@@ -143,11 +157,16 @@ def from_params(kind: str, joint: str, p: dict, actuator: str | None = None) -> 
         return Effect(kind, joint, (float(p["gain"]) - 1.0,), actuator=actuator or "")
     if kind == "constant_force":
         return Effect(kind, joint, (float(p["force"]),))
+    if kind == "parameter":
+        return Effect(kind, joint, (float(p["value"]) - float(p["nominal"]),), param=str(p["name"]),
+                      nominal=float(p["nominal"]))
     raise KeyError(kind)
 
 
-def units(kind: str, slide: bool) -> dict:
+def units(kind: str, slide: bool, param: str | None = None) -> dict:
     f, q = ("N", "m") if slide else ("N m", "rad")
+    if kind == "parameter":
+        return {"value": param_unit(param or ""), "nominal": param_unit(param or "")}
     return {"spring": {"stiffness": f"{f}/{q}", "rest_position": q},
             "unilateral_spring": {"stiffness": f"{f}/{q}", "position": q},
             "viscous_damping": {"coefficient": f"{f} s/{q}"},
@@ -177,11 +196,48 @@ def mjcf(e: Effect, joint_damping: float = 0.0) -> str:
     if e.kind == "actuator_gain":
         name = f' name="{e.actuator}"' if e.actuator else ""
         return f'<motor{name} joint="{j}" gear="{p["gain"]:.4g}"/>  (multiply the actuator\'s gear by {p["gain"]:.4g})'
+    if e.kind == "parameter":
+        name, _, attr = e.param.partition(".")
+        if attr == "mass":
+            return f'<body name="{name}"> ... <inertial mass="{p["value"]:.4g}" .../>  (inertia scaled with it)'
+        if attr:
+            return f'<joint name="{name}" {attr}="{p["value"]:.4g}"/>'
+        return (f"the approximate model's constant {name} = {p['value']:.4g} (it read {p['nominal']:.4g} from "
+                f"the MJCF or the paper)")
     return f"no MJCF attribute: add qfrc_applied[dof of '{j}'] = {p['force']:.4g} (a constant generalized force)"
 
 
 # the effects an MjModel's own arrays can hold (a compiled model takes no new elements)
-IN_MJMODEL = ("spring", "viscous_damping", "coulomb_friction", "actuator_gain")
+IN_MJMODEL = ("spring", "viscous_damping", "coulomb_friction", "actuator_gain", "parameter")
+
+
+def mjmodel_params(mj) -> dict:
+    """The constants of an MjModel the ``parameter`` effect may find wrong: ``BODY.mass`` of every
+    named body with mass, ``JOINT.armature`` of every hinge or slide joint. (Damping and gear are
+    the viscous_damping and actuator_gain effects.)"""
+    out = {}
+    for b in range(1, mj.nbody):
+        name = mujoco.mj_id2name(mj, mujoco.mjtObj.mjOBJ_BODY, b)
+        if name and mj.body_mass[b] > 0:
+            out[f"{name}.mass"] = float(mj.body_mass[b])
+    for j in range(mj.njnt):
+        name = mujoco.mj_id2name(mj, mujoco.mjtObj.mjOBJ_JOINT, j)
+        if name:
+            out[f"{name}.armature"] = float(mj.dof_armature[mj.jnt_dofadr[j]])
+    return out
+
+
+def set_param(mj, name: str, value: float) -> None:
+    """Set an MjModel constant of :func:`mjmodel_params` in place (a body's inertia scales with its mass)."""
+    elem, _, attr = name.partition(".")
+    if attr == "mass":
+        b = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_BODY, elem)
+        mj.body_inertia[b] *= value / mj.body_mass[b]
+        mj.body_mass[b] = value
+    elif attr == "armature":
+        mj.dof_armature[mj.jnt_dofadr[mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_JOINT, elem)]] = value
+    else:
+        raise KeyError(name)
 
 
 def corrected_mjmodel(mj, effs: list[Effect]):
@@ -203,6 +259,8 @@ def corrected_mjmodel(mj, effs: list[Effect]):
             out.dof_damping[dof] += p["coefficient"]
         elif e.kind == "coulomb_friction":
             out.dof_frictionloss[dof] += p["force"]
+        elif e.kind == "parameter":
+            set_param(out, e.param, p["value"])
         else:
             a = mujoco.mj_name2id(out, mujoco.mjtObj.mjOBJ_ACTUATOR, e.actuator) if e.actuator else 0
             out.actuator_gear[a, 0] *= p["gain"]
@@ -221,6 +279,8 @@ def effect_forces(model: approx.ApproxModel, effs, x, u, smooth=None):
     std of a measured state, for unilateral springs' expected force (fitting only)."""
     Q = [jnp.zeros((), dtype=x.dtype) for _ in model.joints]
     for e in effs:
+        if e.kind == "parameter":   # a constant of the model, not a force (pirem.diagnose.problem)
+            continue
         j = model.joints.index(e.joint)
         q = x[model.state_names.index(model.position_of(e.joint))]
         qd = x[model.state_names.index(model.velocity_of(e.joint))]
@@ -249,7 +309,7 @@ def load_effects(path: str, model: approx.ApproxModel) -> list[Effect]:
             raise UserError(f"--approx-effects {path}: effect {k + 1} acts on joint '{joint}', which model "
                             f"'{model.name}' does not have ({', '.join(model.joints)})")
         try:
-            out.append(from_params(e.get("effect"), joint, e.get("params", {})))
+            out.append(from_params(e.get("effect"), joint, e.get("params", {}), e.get("actuator")))
         except (KeyError, ValueError, TypeError) as err:
             raise UserError(f"--approx-effects {path}: effect {k + 1} ('{e.get('effect')}') is malformed: "
                             f"{err}") from None

@@ -60,6 +60,19 @@ class MujocoSteps:
         self.qvel0 = mujoco.mj_stateSize(mj, t | int(mujoco.mjtState.mjSTATE_QPOS))
         self._models: dict[int, mujoco.MjModel] = {}
         self._data = [mujoco.MjData(mj) for _ in range(2)]
+        self._variants: dict[tuple, "MujocoSteps"] = {}
+
+    def with_constants(self, values: dict) -> "MujocoSteps":
+        """The same model with some of its constants (``BODY.mass``, ``JOINT.armature``) set."""
+        key = tuple(sorted((k, float(v)) for k, v in values.items()))
+        if key not in self._variants:
+            if len(self._variants) > 64:
+                self._variants.clear()
+            mj = self.mj.__copy__()
+            for name, value in key:
+                fx.set_param(mj, name, value)
+            self._variants[key] = MujocoSteps(mj, self.model, self.prob)
+        return self._variants[key]
 
     def _model(self, n_sub: int, dt: float) -> mujoco.MjModel:
         """The model with its timestep set to dt / n_sub (one per distinct period)."""
@@ -86,6 +99,10 @@ class MujocoSteps:
         """x_{k+1} (n, d) from x0 (n, d) under u (n,) over dt (n,) s, the effects' forces and an
         extra constant generalized force Q (n, n_joints) acting. u: (n,) or (n, n_actuators)."""
         x0, u, dt = np.asarray(x0, float), np.asarray(u, float), np.asarray(dt, float)
+        constants = [e for e in effs if e.kind == "parameter"]
+        if constants:   # a wrong constant: the model with it changed, the other effects as forces
+            return self.with_constants({e.param: e.nominal + e.coef[0] for e in constants}).step(
+                x0, u, dt, [e for e in effs if e.kind != "parameter"], Q, smooth)
         out = np.empty_like(x0)
         base = self.mj.opt.timestep
         n_sub = np.maximum(1, np.ceil(dt / base - 1e-6)).astype(int)

@@ -15,7 +15,7 @@ import numpy as np
 from pirem import approx, derived
 from pirem import plant as plants
 from pirem.diagnose.criteria import SUBSTEP_S
-from pirem.diagnose.effects import effect_forces
+from pirem.diagnose.effects import effect_forces, mjmodel_params
 from pirem.errors import UserError
 
 # --- the problem --------------------------------------------------------------------------
@@ -72,6 +72,45 @@ class Problem:
         if self.mj.actuator_ctrllimited[a]:
             col = np.clip(col, *self.mj.actuator_ctrlrange[a])
         return col * float(self.mj.actuator_gear[a, 0])
+
+    @property
+    def constants(self) -> dict:
+        """The model constants a ``parameter`` effect may find wrong, with their values: an analytic
+        model's (but its damping ``b``, the viscous_damping effect, and gravity ``g``), an MJCF
+        model's body masses and joint armatures (:func:`pirem.diagnose.effects.mjmodel_params`)."""
+        if self.mj is not None:
+            return mjmodel_params(self.mj)
+        return {k: float(v) for k, v in self.params.items() if k not in ("b", "g")}
+
+    def param_joint(self, name: str) -> str:
+        """The joint a constant acts on: an MJCF element's own joint (a body's first joint up its
+        chain), else the joint whose acceleration it changes most over a fixed set of states."""
+        if self.mj is not None:
+            elem, _, attr = name.partition(".")
+            if attr == "armature":
+                return elem
+            b = mujoco.mj_name2id(self.mj, mujoco.mjtObj.mjOBJ_BODY, elem)
+            while b > 0 and not self.mj.body_jntnum[b]:
+                b = self.mj.body_parentid[b]
+            return mujoco.mj_id2name(self.mj, mujoco.mjtObj.mjOBJ_JOINT, int(self.mj.body_jntadr[b])) \
+                if b > 0 else self.joints[0]
+        if len(self.joints) == 1:
+            return self.joints[0]
+        rng = np.random.default_rng(0)
+        xs = jnp.asarray(rng.normal(scale=0.5, size=(16, len(self.model.state_names))))
+        nj = len(self.joints)
+
+        def acc(d, x):
+            p = dict(self.params)
+            p[name] = p[name] + d
+            return self.model.forced(p, x, 1.0, jnp.zeros(nj))[jnp.asarray(self.vel_idx)]
+
+        sens = np.abs(np.asarray(jax.vmap(lambda x: jax.jacfwd(acc)(0.0, x))(xs))).mean(axis=0)
+        return self.joints[int(np.argmax(sens))]
+
+    @cached_property
+    def sensitivity_cache(self) -> dict:
+        return {}
 
     @cached_property
     def steps(self):
@@ -144,7 +183,7 @@ def step_fn(prob: Problem, n_sub: int, effs=(), smooth=None):
     """x_{k+1} = step(x_k, u_k, Q, dt): RK4 of the approximate model with the given
     effects and an extra constant generalized force Q. ``smooth``: per joint, the noise std
     of a measured start state, for unilateral springs' expected force (fitting only)."""
-    model, params = prob.model, prob.params
+    model, params = prob.model, with_constants(prob.params, effs)
 
     def step(x, u, Q, dt):
         dyn = lambda p, x_, u_: model.forced(p, x_, u_, Q + effect_forces(model, effs, x_, u_, smooth))  # noqa: E731
@@ -163,6 +202,40 @@ class Transitions(NamedTuple):
     r: np.ndarray      # (n, d) residual x_{k+1} - f^a(x_k, u_k)
     G: np.ndarray      # (n, d, n_joints) d f^a / d Q
     pred: np.ndarray   # (n, d) f^a(x_k, u_k)
+
+
+def with_constants(params: dict, effs) -> dict:
+    """An analytic model's constants with the ``parameter`` effects' changes (traceable)."""
+    out = dict(params)
+    for e in effs:
+        if e.kind == "parameter":
+            out[e.param] = out[e.param] + e.coef[0]
+    return out
+
+
+def param_sensitivity(prob: Problem, tr: "Transitions", name: str) -> np.ndarray:
+    """d x_{k+1} / d constant (n, d) at every transition: autodiff through the analytic model,
+    central differences through MuJoCo (a relative step of 1e-4). Cached per transitions."""
+    key = (id(tr.x0), name)
+    if key in prob.sensitivity_cache:
+        return prob.sensitivity_cache[key]
+    if prob.mj is not None:
+        h = 1e-4 * max(abs(prob.constants[name]), 1e-2)
+        plus, minus = (prob.steps.with_constants({name: prob.constants[name] + s * h}) for s in (1, -1))
+        S = (plus.step(tr.x0, tr.u, tr.dt) - minus.step(tr.x0, tr.u, tr.dt)) / (2 * h)
+    else:
+        n_sub, model, nj = n_substeps(float(tr.dt.max())), prob.model, len(prob.joints)
+
+        def after(d, x, u, dt):
+            p = dict(prob.params)
+            p[name] = p[name] + d
+            dyn = lambda p_, x_, u_: model.forced(p_, x_, u_, jnp.zeros(nj))  # noqa: E731
+            return approx.rk4_step(dyn, p, x, u, dt, n_sub)
+
+        S = np.asarray(jax.jit(jax.vmap(jax.jacfwd(after), in_axes=(None, 0, 0, 0)))(
+            0.0, jnp.asarray(tr.x0), jnp.asarray(tr.u), jnp.asarray(tr.dt)))
+    prob.sensitivity_cache[key] = S
+    return S
 
 
 def predict(prob: Problem, x0, u, dt, effs=(), smooth=None) -> np.ndarray:

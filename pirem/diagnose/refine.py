@@ -19,7 +19,9 @@ def _pack(effs):
     vec, lb = [], []
     for e in effs:
         vec += list(e.coef)
-        lb += fx.lower_bounds(e.kind)
+        # a constant stays positive (a mass at least 5 % of its nominal; an armature at least 0)
+        lb += [-0.95 * e.nominal if e.nominal > 0 else -e.nominal] if e.kind == "parameter" \
+            else fx.lower_bounds(e.kind)
     for e in effs:
         if e.nl is not None:
             vec.append(e.nl)

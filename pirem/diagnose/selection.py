@@ -10,7 +10,7 @@ from scipy.optimize import lsq_linear, minimize_scalar
 from pirem.diagnose import effects as fx
 from pirem.diagnose.criteria import BIC_MIN, GRID, MAX_EFFECTS, SHARE_MIN
 from pirem.diagnose.effects import Effect
-from pirem.diagnose.problem import Problem, Transitions, robust_sigma
+from pirem.diagnose.problem import Problem, Transitions, param_sensitivity, robust_sigma
 
 # --- least squares over hypotheses ----------------------------------------------------------
 
@@ -20,17 +20,29 @@ class Spec(NamedTuple):
     nl: float | None = None
     side: str | None = None
     actuator: str | None = None   # actuator_gain: which actuator
+    param: str | None = None      # parameter: which constant, and its value in the model
+    nominal: float | None = None
 
     @property
     def label(self):
+        if self.kind == "parameter":
+            return f"parameter {self.param}"
         side = f" ({self.side})" if self.side else ""
         act = f" of actuator {self.actuator}" if self.actuator else ""
         return f"{self.kind}{act}{side} on {self.joint}"
 
+    @property
+    def key(self) -> tuple:
+        """What tells two hypotheses apart (a location searched on a grid does not)."""
+        return self.kind, self.joint, self.side, self.actuator, self.param
+
     @classmethod
     def of(cls, e) -> "Spec":
         """The hypothesis a fitted :class:`Effect` is an instance of."""
-        return cls(e.kind, e.joint, e.nl, e.side, e.actuator)
+        return cls(e.kind, e.joint, e.nl, e.side, e.actuator, e.param, e.nominal)
+
+    def effect(self, coef) -> Effect:
+        return Effect(self.kind, self.joint, tuple(coef), self.nl, self.side, self.actuator, self.param, self.nominal)
 
 
 class Design:
@@ -60,6 +72,9 @@ class Design:
 
     def columns(self, spec: Spec) -> np.ndarray:
         tr, prob, rows = self.tr, self.prob, self.rows
+        if spec.kind == "parameter":   # d x_{k+1} / d constant, whitened: the column of its change
+            S = param_sensitivity(prob, tr, spec.param)
+            return (S[rows][:, self.vel] * self.w).reshape(self.N, 1)
         j = prob.joints.index(spec.joint)
         q = tr.xm[rows, prob.pos_idx[j]]
         qd = tr.xm[rows, prob.vel_idx[j]]
@@ -141,11 +156,14 @@ def best_position(design: Design, fixed: list[Spec], kind: str, joint: str, side
 
 
 def candidates(prob: Problem) -> list[Spec]:
+    """Every hypothesis: each force law on each joint, each actuator's gain, each model constant."""
     out = []
     for j in prob.joints:
         for kind in fx.KINDS:
             if kind == "actuator_gain":
                 out += [Spec(kind, j, actuator=a) for a in prob.actuators if prob.actuator_joint(a) == j]
+                continue
+            if kind == "parameter":   # once per constant, on the joint it moves most (below)
                 continue
             if kind == "unilateral_spring":
                 out += [Spec(kind, j, 0.0, "above"), Spec(kind, j, 0.0, "below")]
@@ -153,6 +171,8 @@ def candidates(prob: Problem) -> list[Spec]:
                 out.append(Spec(kind, j, 1.0))
             else:
                 out.append(Spec(kind, j))
+    for name, value in prob.constants.items():
+        out.append(Spec("parameter", prob.param_joint(name), param=name, nominal=value))
     return out
 
 
@@ -167,16 +187,16 @@ def select(design: Design, log=None):
     tried, evidence = [], []
     for rnd in range(MAX_EFFECTS):
         results = []
-        taken = {(s.kind, s.joint, s.side) for s in chosen}
+        taken = {s.key for s in chosen}
         for cand in candidates(prob):
-            if (cand.kind, cand.joint, cand.side) in taken:
+            if cand.key in taken:
                 continue
             if cand.nl is not None:
                 cand = cand._replace(nl=best_nl(design, chosen, cand))
             coefs, rss = design.fit(chosen + [cand])
             gain = bic_cur - design.bic(rss, n_params(chosen + [cand]))
             share = (rss_cur - rss) / rss0
-            e = Effect(cand.kind, cand.joint, coefs[-1], cand.nl, cand.side, cand.actuator)
+            e = cand.effect(coefs[-1])
             results.append((gain, share, cand, e, rss))
             tried.append({"round": rnd + 1, "hypothesis": cand.label, "effect": cand.kind, "joint": cand.joint,
                           "coordinate": prob.model.position_of(cand.joint), "params": fx.params(e),
@@ -206,10 +226,10 @@ def _swaps(design: Design, chosen, evidence, bic_cur, rss_cur, rss0, log):
         improved = False
         for i in range(len(chosen)):
             others = chosen[:i] + chosen[i + 1:]
-            taken = {(s.kind, s.joint, s.side) for s in chosen}
+            taken = {s.key for s in chosen}
             best = None
             for cand in candidates(prob):
-                if (cand.kind, cand.joint, cand.side) in taken:
+                if cand.key in taken:
                     continue
                 if cand.nl is not None:
                     cand = cand._replace(nl=best_nl(design, others, cand))
@@ -232,6 +252,6 @@ def _swaps(design: Design, chosen, evidence, bic_cur, rss_cur, rss0, log):
 
 def fitted(design: Design, specs: list[Spec]) -> list[Effect]:
     coefs, _ = design.fit(specs)
-    return [Effect(s.kind, s.joint, c, s.nl, s.side, s.actuator) for s, c in zip(specs, coefs)]
+    return [s.effect(c) for s, c in zip(specs, coefs)]
 
 

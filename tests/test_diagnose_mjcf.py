@@ -184,3 +184,22 @@ def test_mismatched_columns_and_free_joints_are_one_line_exit_2_nothing_written(
         lines = r.stderr.strip().splitlines()
         assert r.returncode == 2 and len(lines) == 1 and expect in lines[0], r.stderr
         assert not out.exists()
+
+
+def test_a_wrong_mass_is_found_as_a_parameter(tmp_path):
+    """arm2's real forearm weighs 0.9 kg where the model says 0.6 (its inertia scaled with it):
+    named as the constant fore.mass, within 1 % and inside its interval, from 2 x 8 s."""
+    from pirem.diagnose.effects import set_param
+
+    real = mujoco.MjModel.from_xml_path(ARM2)
+    set_param(real, "fore.mass", 0.9)
+    record.record_model(ARM2, str(tmp_path / "train"), n=2, seconds=8, noise=0.002, seed=3, mj=real)
+    record.record_model(ARM2, str(tmp_path / "test"), n=1, seconds=8, noise=0.002, seed=4, mj=real)
+    prob = diagnose.resolve_approx(ARM2)
+    load = lambda d: recordings.load_dir(str(tmp_path / d), prob.model.state_names, d, prob.controls)  # noqa: E731
+    rep = diagnose.diagnose(prob, load("train"), load("test"), seed=0, log=lambda *a: None, with_gp=False).report
+    assert [(e["effect"], e["params"]["name"]) for e in rep["effects"]] == [("parameter", "fore.mass")]
+    e = rep["effects"][0]
+    lo, hi = e["interval_95"]["value"]
+    assert abs(e["params"]["value"] - 0.9) < 0.009 and lo <= 0.9 <= hi and e["params"]["nominal"] == 0.6
+    assert e["units"]["value"] == "kg" and e["joint"] == "elbow" and e["mjcf"].startswith('<body name="fore">')

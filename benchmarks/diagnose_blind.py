@@ -26,6 +26,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 import hidden  # benchmarks/hidden.py, beside this script
+import hidden_more  # benchmarks/hidden_more.py: MJCF models, several joints, constants, one recording, out of vocabulary
 
 
 def plan(n: int, rng: np.random.Generator):
@@ -70,7 +71,30 @@ def run_one(i: int, d: hidden.Draw, seed: int, root: str) -> dict:
             "fit": rep["fit"]}
 
 
-def describe(d: hidden.Draw) -> str:
+def run_more(i: int, case: hidden_more.Case, seed: int, root: str) -> dict:
+    """One draw of the extended suite: record, diagnose blind in a fresh process, score."""
+    work = os.path.join(root, f"more{i:02d}")
+    train, test = case.write(work, seed)
+    out = os.path.join(work, "diagnosis")
+    t1 = time.perf_counter()
+    r = subprocess.run([sys.executable, "-m", "pirem.diagnose", "--approx", case.approx, "--train", train,
+                        "--test", test, "--out", out, "--no-plots", "--no-gp"], capture_output=True, text=True)
+    wall = time.perf_counter() - t1
+    if r.returncode != 0:
+        return {"i": i, "ok": False, "why": [f"diagnose failed: {r.stderr.strip()[-300:]}"],
+                "category": case.category, "draw": case, "wall_s": wall}
+    with open(os.path.join(out, "report.json")) as f:
+        rep = json.load(f)
+    return {"i": i, **hidden_more.score(case, rep), "coverage": hidden_more.coverage(case, rep), "draw": case,
+            "wall_s": wall, "diagnose_s": rep["seconds"]["total"],
+            "found": [(e["effect"], e["joint"] + (f" [{e.get('actuator') or e['params'].get('name')}]"
+                                                  if e["effect"] in ("actuator_gain", "parameter") else ""),
+                       e["params"]) for e in rep["effects"]], "fit": rep["fit"]}
+
+
+def describe(d) -> str:
+    if isinstance(d, hidden_more.Case):
+        return d.describe()
     if not d.effects:
         return f"{d.base}: nothing hidden"
     parts = []
@@ -86,13 +110,21 @@ def main(argv=None):
     p.add_argument("--seed", type=int, default=2026, help="seed of the draws (the diagnosis never sees it)")
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     p.add_argument("--keep", help="directory to keep recordings and reports in (default: a temporary one)")
+    p.add_argument("--suite", choices=("classic", "more", "all"), default="all",
+                   help="classic: the analytic plants' force laws; more: hidden_more's categories; all: both")
+    p.add_argument("--per-category", type=int, default=5, help="draws per category of the 'more' suite")
     args = p.parse_args(argv)
     rng = np.random.default_rng(args.seed)
-    draws = plan(args.draws, rng)
+    draws = plan(args.draws, rng) if args.suite != "more" else []
+    more = [] if args.suite == "classic" else [hidden_more.draw(c, np.random.default_rng([args.seed, k, n]))
+                                              for k, c in enumerate(hidden_more.CATEGORIES)
+                                              for n in range(args.per_category)]
     root = args.keep or tempfile.mkdtemp(prefix="pirem-blind-")
     t0 = time.perf_counter()
     with ThreadPoolExecutor(args.workers) as pool:
         futs = [pool.submit(run_one, i, d, args.seed * 1000 + i, root) for i, d in enumerate(draws)]
+        futs += [pool.submit(run_more, len(draws) + i, c, args.seed * 1000 + len(draws) + i, root)
+                 for i, c in enumerate(more)]
         results = []
         for f in futs:
             r = f.result()
@@ -121,7 +153,7 @@ def main(argv=None):
     os.makedirs(os.path.join("runs", "bench"), exist_ok=True)
     with open(os.path.join("runs", "bench", "diagnose_blind.json"), "w") as f:
         json.dump({"accuracy": acc, "categories": {c: [sum(v), len(v)] for c, v in cats.items()},
-                   "coverage": [hit, tot], "seed": args.seed, "draws": args.draws,
+                   "coverage": [hit, tot], "seed": args.seed, "draws": len(results), "suite": args.suite,
                    "results": [{**{k: v for k, v in r.items() if k != "draw"}, "draw": describe(r["draw"])}
                                for r in results]}, f, indent=2, default=str)
 

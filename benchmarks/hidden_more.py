@@ -1,0 +1,310 @@
+"""More concealed physics for the blind suite (issue 20): MJCF approximate models, several joints
+and actuators, wrong constants, one short closed-loop recording, out-of-vocabulary mismatches.
+
+A :class:`Case` is what the diagnosis is run on (``approx``: its ``--approx``), what was hidden
+(``truth``: (kind, joint, params, extra) with ``extra`` the actuator or the constant's name) and
+how its recordings are made. Categories:
+
+==============  =================================================================================
+``mjcf``        ``models/robots/arm2.xml`` (a plain model, two joints, two motors) or
+                ``models/arm_friction.xml``'s derived model as the approximate model; one hidden
+                effect in the MjModel's arrays: dry friction, damping, a spring, a motor's gear,
+                a body's mass (inertia scaled with it)
+``multi``       arm2 with two effects on different joints (one of them possibly a motor's gear)
+``parameter``   an analytic plant with a wrong constant: a payload at the pendulum's or the pole's
+                centre of mass (``m``, ``m_p``: mass without inertia), or a heavier cart (``m_c``)
+``single``      one 4 s closed-loop recording to fit (an energy-pumping feedback u = a u_max
+                sign(q_dot) on the actuated joint), another to score; one effect
+``null``        nothing hidden (arm2 or an analytic plant): no effect may be reported
+``oov``         out of the vocabulary: a dead band of the motor (|u| <= w does nothing) or a
+                control that acts one sample late; no effect may be named (it stays unexplained)
+==============  =================================================================================
+"""
+from __future__ import annotations
+
+import os
+from typing import Callable, NamedTuple
+
+import mujoco
+import numpy as np
+
+import hidden  # benchmarks/hidden.py
+from pirem import plant as plants, record, recordings
+from pirem.diagnose.effects import set_param
+
+ROOT = hidden.ROOT
+ARM2 = os.path.join(ROOT, "models", "robots", "arm2.xml")
+ARM_FRICTION = os.path.join(ROOT, "models", "arm_friction.xml")
+CATEGORIES = ("mjcf", "multi", "parameter", "single", "null", "oov")
+
+
+class Case(NamedTuple):
+    category: str
+    approx: str                  # --approx
+    truth: tuple                 # of (kind, joint, params, extra)
+    write: Callable              # (workdir, seed) -> (train dir, test dir)
+
+    def describe(self) -> str:
+        if not self.truth:
+            return f"[{self.category}] {os.path.basename(self.approx)}: nothing hidden the vocabulary names"
+        parts = [f"{k}{' ' + x if x else ''} on {j} ({', '.join(f'{a} {v:.3g}' for a, v in p.items())})"
+                 for k, j, p, x in self.truth]
+        return f"[{self.category}] {os.path.basename(self.approx)}: " + " + ".join(parts)
+
+
+# --- MJCF approximate models ------------------------------------------------------------------
+
+ARM2_EFFECTS = {   # kind -> joint -> parameter ranges
+    "coulomb_friction": {"shoulder": {"force": (0.1, 0.4)}, "elbow": {"force": (0.05, 0.2)}},
+    "viscous_damping": {"shoulder": {"coefficient": (0.1, 0.4)}, "elbow": {"coefficient": (0.05, 0.2)}},
+    "spring": {"shoulder": {"stiffness": (1.0, 4.0), "rest_position": (-0.3, 0.3)},
+               "elbow": {"stiffness": (0.5, 2.0), "rest_position": (-0.3, 0.3)}},
+    "actuator_gain": {"shoulder": {"gain": (0.6, 0.85)}, "elbow": {"gain": (0.6, 0.85)}},
+    "parameter": {"shoulder": {"value": (1.3, 1.8)}, "elbow": {"value": (0.8, 1.1)}},
+}
+ARM2_BODY = {"shoulder": ("upper", 1.0), "elbow": ("fore", 0.6)}
+ARM2_MOTOR = {"shoulder": "shoulder_motor", "elbow": "elbow_motor"}
+
+
+def _draw_params(rng, ranges: dict) -> dict:
+    p = {k: float(rng.uniform(*r)) for k, r in ranges.items()}
+    if "gain" in p and rng.random() < 0.5:
+        p["gain"] = 2.0 - p["gain"]
+    return p
+
+
+def _arm2_effect(rng, joint: str, kind: str):
+    p = _draw_params(rng, ARM2_EFFECTS[kind][joint])
+    if kind == "parameter":
+        body, nominal = ARM2_BODY[joint]
+        return kind, joint, {"value": p["value"], "nominal": nominal}, f"{body}.mass"
+    return kind, joint, p, ARM2_MOTOR[joint] if kind == "actuator_gain" else ""
+
+
+def _put(mj: mujoco.MjModel, truth) -> mujoco.MjModel:
+    """The hidden effects in a copy of the MjModel's arrays."""
+    mj = mj.__copy__()
+    for kind, joint, p, extra in truth:
+        jid = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_JOINT, joint)
+        dof = mj.jnt_dofadr[jid]
+        if kind == "coulomb_friction":
+            mj.dof_frictionloss[dof] += p["force"]
+        elif kind == "viscous_damping":
+            mj.dof_damping[dof] += p["coefficient"]
+        elif kind == "spring":
+            mj.jnt_stiffness[jid] = p["stiffness"]
+            mj.qpos_spring[mj.jnt_qposadr[jid]] = p["rest_position"]
+        elif kind == "actuator_gain":
+            a = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_ACTUATOR, extra) if extra else 0
+            mj.actuator_gear[a, 0] *= p["gain"]
+        elif kind == "parameter":
+            set_param(mj, extra, p["value"])
+        else:
+            raise KeyError(kind)
+    return mj
+
+
+def _arm2_case(category: str, truth) -> Case:
+    real = _put(mujoco.MjModel.from_xml_path(ARM2), truth)
+
+    def write(work, seed):
+        tr, te = os.path.join(work, "train"), os.path.join(work, "test")
+        record.record_model(ARM2, tr, n=8, seconds=10, noise=0.002, seed=seed, mj=real)
+        record.record_model(ARM2, te, n=4, seconds=10, noise=0.002, seed=seed + 1_000_003, mj=real, prefix="test")
+        return tr, te
+
+    return Case(category, ARM2, tuple(truth), write)
+
+
+def _arm_friction_case(rng) -> Case:
+    """arm_friction's derived model (its friction left out) with the friction back, and maybe more."""
+    p = plants.load(ARM_FRICTION)
+    kind = str(rng.choice(["coulomb_friction", "viscous_damping", "actuator_gain"]))
+    params = {"coulomb_friction": {"force": float(rng.uniform(0.2, 0.6))},
+              "viscous_damping": {"coefficient": float(rng.uniform(0.1, 0.4))},
+              "actuator_gain": _draw_params(rng, {"gain": (0.6, 0.85)})}[kind]
+    truth = ((kind, "shoulder", params, "motor" if kind == "actuator_gain" else ""),)
+    real = _put(p.derived, truth)
+
+    def write(work, seed):
+        tr, te = os.path.join(work, "train"), os.path.join(work, "test")
+        record.record(p, tr, n=8, seconds=10, seed=seed, mj=real)
+        record.record(p, te, n=4, seconds=10, seed=seed + 1_000_003, mj=real, prefix="test")
+        return tr, te
+
+    return Case("mjcf", ARM_FRICTION, truth, write)
+
+
+# --- analytic plants: a wrong constant, one closed-loop recording, out of the vocabulary -------
+
+def _analytic_case(category: str, base: str, real_fn, truth, single: bool = False) -> Case:
+    pl = hidden.base_plant(base)
+    mj, applied = real_fn(plants.without_unmodeled(pl))
+
+    def write(work, seed):
+        tr, te = os.path.join(work, "train"), os.path.join(work, "test")
+        if single:
+            _closed_loop_recording(pl, tr, seed, mj, applied)
+            _closed_loop_recording(pl, te, seed + 1_000_003, mj, applied)
+        else:
+            record.record(pl, tr, n=8, seconds=10, seed=seed, mj=mj, applied=applied, amplitude=0.4)
+            record.record(pl, te, n=4, seconds=10, seed=seed + 1_000_003, mj=mj, applied=applied,
+                          amplitude=0.4, prefix="test")
+        return tr, te
+
+    return Case(category, base, tuple(truth), write)
+
+
+def _closed_loop_recording(pl: plants.Plant, out: str, seed: int, mj, applied, seconds: float = 4.0) -> None:
+    """One recording of a noisy energy-pumping feedback, u = a u_max sign(q_dot) of the actuated
+    joint (a in [0.5, 0.9]), at the plant's control period, from the plant's start perturbed."""
+    rng = np.random.default_rng(seed)
+    a = rng.uniform(0.5, 0.9)
+    v = pl.state_names.index(pl.approx.velocity_of(pl.approx.actuated))
+    x0 = record.random_start(pl, rng)
+    dt = pl.task.ctrl_dt
+    t, _, xm, u = record.simulate(pl, x0, lambda x: a * pl.task.u_max * np.sign(x[v] + 1e-3),
+                                  int(round(seconds / dt)), dt, mj=mj, applied=applied,
+                                  noise_std=pl.task.noise_std, rng=rng)
+    os.makedirs(out, exist_ok=True)
+    recordings.write_csv(os.path.join(out, "rollout.csv"), t, xm, u, pl.state_names)
+
+
+def _payload(body_joint: str, mass: float):
+    """A payload at a body's centre of mass: its mass grows, its inertia about the centre does not."""
+    def real(mj):
+        jid = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_JOINT, body_joint)
+        mj.body_mass[mj.jnt_bodyid[jid]] = mass
+        return mj, None
+    return real
+
+
+def _parameter_case(rng) -> Case:
+    base = str(rng.choice(["pendulum", "cartpole"]))
+    pl = hidden.base_plant(base)
+    if base == "pendulum":
+        name, joint = "m", "hinge"
+    else:
+        name, joint = str(rng.choice(["m_p", "m_c"])), ("hinge" if rng.random() < 0.5 else "slider")
+        joint = "hinge" if name == "m_p" else "slider"
+    nominal = float(pl.approx_params[name])
+    value = nominal * float(rng.uniform(1.25, 1.6))
+    return _analytic_case("parameter", base, _payload(joint, value),
+                          [("parameter", joint, {"value": value, "nominal": nominal}, name)])
+
+
+def _single_case(rng) -> Case:
+    base = str(rng.choice(["pendulum", "cartpole"]))
+    joint = "hinge" if base == "pendulum" else str(rng.choice(["slider", "hinge"]))
+    kinds = [k for k in hidden.RANGES[(base, joint)] if k not in ("unilateral_spring", "quadratic_drag")]
+    kind = str(rng.choice(kinds))
+    d = hidden.Draw(base, (hidden.Hidden(kind, joint, _draw_params(rng, hidden.RANGES[(base, joint)][kind])),))
+    if kind == "constant_force" and rng.random() < 0.5:
+        d = d._replace(effects=(d.effects[0]._replace(params={"force": -d.effects[0].params["force"]}),))
+    truth = [(h.kind, h.joint, h.params, "") for h in d.effects]
+    pl = hidden.base_plant(base)
+    return _analytic_case("single", base, lambda mj: hidden.apply(pl, d.effects), truth, single=True)
+
+
+def _oov_case(rng) -> Case:
+    base = str(rng.choice(["pendulum", "cartpole"]))
+    pl = hidden.base_plant(base)
+    width = float(rng.uniform(0.25, 0.45)) * pl.task.u_max
+    act_dof = None
+
+    def real(mj):
+        nonlocal act_dof
+        jid = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_JOINT, pl.approx.actuated)
+        act_dof = mj.jnt_dofadr[jid]
+        gear = float(mj.actuator_gear[0, 0])
+
+        def applied(data):   # the motor's dead band: cancel |u| <= width, shift the rest by it
+            q = np.zeros(mj.nv)
+            q[act_dof] = -gear * float(np.clip(data.ctrl[0], -width, width))
+            return q
+        return mj, applied
+
+    return _analytic_case("oov", base, real, [])
+
+
+def draw(category: str, rng: np.random.Generator) -> Case:
+    if category == "mjcf":
+        if rng.random() < 0.3:
+            return _arm_friction_case(rng)
+        joint = str(rng.choice(["shoulder", "elbow"]))
+        return _arm2_case("mjcf", [_arm2_effect(rng, joint, str(rng.choice(list(ARM2_EFFECTS))))])
+    if category == "multi":
+        kinds = [k for k in ARM2_EFFECTS if k != "spring"]
+        a, b = rng.choice(kinds, size=2, replace=True)
+        return _arm2_case("multi", [_arm2_effect(rng, "shoulder", str(a)), _arm2_effect(rng, "elbow", str(b))])
+    if category == "parameter":
+        return _parameter_case(rng)
+    if category == "single":
+        return _single_case(rng)
+    if category == "null":
+        if rng.random() < 0.5:
+            return _arm2_case("null", [])
+        base = str(rng.choice(["pendulum", "cartpole"]))
+        return _analytic_case("null", base, lambda mj: (mj, None), [])
+    if category == "oov":
+        return _oov_case(rng)
+    raise KeyError(category)
+
+
+# --- scoring ----------------------------------------------------------------------------------
+
+def _close(key: str, true: float, est, nominal: float | None = None) -> bool:
+    if est is None:
+        return False
+    if key == "rest_position":
+        return abs(est - true) <= max(0.25 * abs(true), 0.05)
+    if key == "gain":
+        return abs(est - true) <= 0.25 * abs(true - 1.0)
+    if key == "value" and nominal is not None:
+        return abs(est - true) <= 0.25 * abs(true - nominal)
+    return abs(est - true) <= 0.25 * abs(true)
+
+
+def score(case: Case, report: dict) -> dict:
+    """ok: every hidden effect found among the first len(truth) on its joint (and actuator or
+    constant), its parameters within 25 % (of the deviation, for a gain or a constant), the
+    held-out error at least halved; for null and oov cases, nothing named."""
+    found, why = report["effects"], []
+    if not case.truth:
+        if found:
+            why.append(f"named {found[0]['effect']} on {found[0]['joint']} where the vocabulary has nothing")
+        if case.category == "oov" and not (report["unexplained"] or report["mismatch"]):
+            why.append("the mismatch was not flagged")
+        return {"ok": not why, "why": why, "category": case.category}
+    top = found[:len(case.truth)]
+    for kind, joint, p, extra in case.truth:
+        match = [e for e in top if e["effect"] == kind and e["joint"] == joint and
+                 (kind != "parameter" or e["params"].get("name") == extra) and
+                 (kind != "actuator_gain" or not extra or e.get("actuator") == extra)]
+        if not match:
+            got = ", ".join(f"{e['effect']} on {e['joint']}" for e in top) or "nothing"
+            why.append(f"{kind} {extra} on {joint} not among the first {len(case.truth)} (got {got})")
+            continue
+        e = match[0]
+        for key, v in p.items():
+            if key == "nominal":
+                continue
+            if not _close(key, v, e["params"].get(key), p.get("nominal")):
+                why.append(f"{kind} {key}: {e['params'].get(key)} vs true {v}")
+    if report["fit"]["before"] < 2.0 * report["fit"]["after"]:
+        why.append(f"held-out error {report['fit']['before']:.3f} -> {report['fit']['after']:.3f}, less than twofold")
+    return {"ok": not why, "why": why, "category": case.category}
+
+
+def coverage(case: Case, report: dict) -> tuple[int, int]:
+    hit = tot = 0
+    for kind, joint, p, extra in case.truth:
+        for e in report["effects"]:
+            if e["effect"] == kind and e["joint"] == joint and (kind != "parameter" or e["params"].get("name") == extra):
+                for key, v in p.items():
+                    iv = e["interval_95"].get(key)
+                    if iv is not None and key != "nominal":
+                        tot += 1
+                        hit += int(iv[0] <= v <= iv[1])
+                break
+    return hit, tot

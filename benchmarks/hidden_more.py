@@ -15,9 +15,10 @@ how its recordings are made. Categories:
                 centre of mass (``m``, ``m_p``: mass without inertia), or a heavier cart (``m_c``)
 ``single``      one 4 s closed-loop recording to fit (an energy-pumping feedback u = a u_max
                 sign(q_dot) on the actuated joint), another to score; one effect
+``deadzone``    an analytic plant's motor with a dead band: |u| <= w does nothing, beyond it u - sign(u) w
 ``null``        nothing hidden (arm2 or an analytic plant): no effect may be reported
-``oov``         out of the vocabulary: a dead band of the motor (|u| <= w does nothing) or a
-                control that acts one sample late; no effect may be named (it stays unexplained)
+``oov``         out of the vocabulary: the control acts one sample (20 ms) late; no effect may be
+                named (the mismatch stays flagged, unexplained)
 ==============  =================================================================================
 """
 from __future__ import annotations
@@ -35,7 +36,7 @@ from pirem.diagnose.effects import set_param
 ROOT = hidden.ROOT
 ARM2 = os.path.join(ROOT, "models", "robots", "arm2.xml")
 ARM_FRICTION = os.path.join(ROOT, "models", "arm_friction.xml")
-CATEGORIES = ("mjcf", "multi", "parameter", "single", "null", "oov")
+CATEGORIES = ("mjcf", "multi", "parameter", "deadzone", "single", "null", "oov")
 
 
 class Case(NamedTuple):
@@ -206,10 +207,10 @@ def _single_case(rng) -> Case:
     return _analytic_case("single", base, lambda mj: hidden.apply(pl, d.effects), truth, single=True)
 
 
-def _oov_case(rng) -> Case:
+def _deadzone_case(rng) -> Case:
     base = str(rng.choice(["pendulum", "cartpole"]))
     pl = hidden.base_plant(base)
-    width = float(rng.uniform(0.25, 0.45)) * pl.task.u_max
+    width = float(rng.uniform(0.1, 0.25)) * pl.task.u_max
     act_dof = None
 
     def real(mj):
@@ -224,7 +225,25 @@ def _oov_case(rng) -> Case:
             return q
         return mj, applied
 
-    return _analytic_case("oov", base, real, [])
+    return _analytic_case("deadzone", base, real, [("deadzone", pl.approx.actuated, {"width": width}, "")])
+
+
+def _oov_case(rng) -> Case:
+    """The control acts one sample late: recorded with the controls it was given, then the control
+    column moved one row earlier (row k says the control that acts from row k + 1)."""
+    base = str(rng.choice(["pendulum", "cartpole"]))
+    case = _analytic_case("oov", base, lambda mj: (mj, None), [])
+
+    def write(work, seed):
+        tr, te = case.write(work, seed)
+        for d in (tr, te):
+            for f in sorted(os.listdir(d)):
+                r = recordings.load(os.path.join(d, f), hidden.base_plant(base).state_names)
+                recordings.write_csv(os.path.join(d, f), r.t, r.x, np.append(r.u[1:], 0.0),
+                                     hidden.base_plant(base).state_names)
+        return tr, te
+
+    return case._replace(write=write)
 
 
 def draw(category: str, rng: np.random.Generator) -> Case:
@@ -246,6 +265,8 @@ def draw(category: str, rng: np.random.Generator) -> Case:
             return _arm2_case("null", [])
         base = str(rng.choice(["pendulum", "cartpole"]))
         return _analytic_case("null", base, lambda mj: (mj, None), [])
+    if category == "deadzone":
+        return _deadzone_case(rng)
     if category == "oov":
         return _oov_case(rng)
     raise KeyError(category)

@@ -29,6 +29,7 @@ import numpy as np
 
 from pirem import plant as plants, recordings
 from pirem.diagnose import Problem, diagnose
+from pirem.diagnose.core import entry_key as _key
 from pirem.diagnose.effects import IN_MJMODEL, from_params
 from pirem.diagnose.heldout import corrected_error
 from pirem.errors import UserError
@@ -36,7 +37,7 @@ from pirem.errors import UserError
 # the parameter whose interval must exclude "no effect", and that value, per kind
 MAGNITUDE = {"spring": ("stiffness", 0.0), "unilateral_spring": ("stiffness", 0.0),
              "viscous_damping": ("coefficient", 0.0), "coulomb_friction": ("force", 0.0),
-             "quadratic_drag": ("coefficient", 0.0), "actuator_gain": ("gain", 1.0),
+             "quadratic_drag": ("coefficient", 0.0), "actuator_gain": ("gain", 1.0), "deadzone": ("width", 0.0),
              "constant_force": ("force", 0.0)}
 
 
@@ -101,10 +102,6 @@ def accept(effects: list[dict], n_fitted: int, kinds=None) -> tuple[list[dict], 
         else:
             rejected.append({"effect": e["effect"], "joint": e["joint"], "why": why, "key": _key(e)})
     return accepted, rejected
-
-
-def _key(e: dict) -> tuple:
-    return e["effect"], e["joint"], e["params"].get("side")
 
 
 def eliminate(prob: Problem, train, test, seed: int) -> tuple[list[dict], list[dict]]:

@@ -123,7 +123,7 @@ def test_baseline_smoke_run(tmp_path, method):
                 "--no-plots", *FAST)
     assert r.returncode == 0, r.stderr[-2000:]
     first = "random controls" if method == "pilco" else "pi^a"
-    assert f"rollout 1: " in r.stdout and f"[{first}]" in r.stdout
+    assert "rollout 1: " in r.stdout and f"[{first}]" in r.stdout
     s = json.loads((out / "summary.json").read_text())
     assert s["method"] == method
     assert (s["simulation_time_s"] == 0.0) == (method == "pilco")

@@ -172,11 +172,11 @@ def test_the_elimination_refits_without_the_weakest_failing_effect(monkeypatch):
 
     def fake(prob, train, test, seed, log, with_gp, exclude):
         calls.append(set(exclude))
-        effects = [alone] if ("unilateral_spring", "slider", "above") in exclude else [spring, one_sided]
+        effects = [alone] if ("unilateral_spring", "slider", "above", None, None) in exclude else [spring, one_sided]
         return type("D", (), {"report": {"effects": effects}})()
 
     monkeypatch.setattr(discovery, "diagnose", fake)
     prob = type("P", (), {"mj": None})()
     accepted, rejected = discovery.eliminate(prob, ["r1", "r2"], ["r2"], seed=0)
-    assert accepted == [alone] and calls == [set(), {("unilateral_spring", "slider", "above")}]
+    assert accepted == [alone] and calls == [set(), {("unilateral_spring", "slider", "above", None, None)}]
     assert [r["effect"] for r in rejected] == ["unilateral_spring"] and "drop-one" in rejected[0]["why"]

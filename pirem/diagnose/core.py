@@ -54,12 +54,20 @@ class Diagnosis(NamedTuple):
     resid_vel: np.ndarray
 
 
+def entry_key(e: dict) -> tuple:
+    """What tells a report's effect entry apart: kind, joint, side, actuator, constant (:attr:`Spec.key`)."""
+    return (e["effect"], e["joint"], e["params"].get("side"), e.get("actuator"),
+            e["params"].get("name") if e["effect"] == "parameter" else None)
+
+
 def diagnose(prob: Problem, train, test, seed: int = 0, log=print, with_gp: bool = True,
-             exclude=frozenset()) -> Diagnosis:
+             exclude=frozenset(), rejected=()) -> Diagnosis:
     """Steps 1-5 of the method (:mod:`pirem.diagnose`) on training and held-out recordings.
-    ``exclude``: (kind, joint, side) triples (side None but for a unilateral spring) that the
-    selection found but that are to be left out of the refinement, the intervals and the report
-    (a backward elimination, :func:`pirem.discovery.discover`, refits without them)."""
+    ``exclude``: keys (:func:`entry_key`) of effects the selection found but that are to be left
+    out of the refinement, the intervals and the report (a backward elimination refits without
+    them: here, when the corrected model does not predict the held-out recordings better than
+    the approximate one; in :func:`pirem.discovery.discover`, by its acceptance rules);
+    ``rejected``: why, for the report."""
     t0 = time.perf_counter()
     tr = transitions(prob, train)
     names = [r.name for r in train]
@@ -67,7 +75,7 @@ def diagnose(prob: Problem, train, test, seed: int = 0, log=print, with_gp: bool
     design = Design(prob, tr, sigma0)
     log(f"{len(train)} training recordings, {len(tr.t)} transitions; {len(test)} test recordings")
     specs, tried, evidence, rss0 = select(design, log=log)
-    kept = [k for k, sp in enumerate(specs) if (sp.kind, sp.joint, sp.side) not in exclude]
+    kept = [k for k, sp in enumerate(specs) if sp.key not in exclude]
     specs, evidence = [specs[k] for k in kept], [evidence[k] for k in kept]
     effs_linear = fitted(design, specs)
     effs, cov, kappa = refine(prob, tr, effs_linear, design.w, design.stuck, design.pos_noise)
@@ -88,7 +96,7 @@ def diagnose(prob: Problem, train, test, seed: int = 0, log=print, with_gp: bool
         drop = design.bic(design.fit(others)[1], n_params(others)) - design.bic(rss_final, n_params(specs))
         effects_out.append({
             "effect": e.kind, "coordinate": prob.model.position_of(e.joint), "joint": e.joint,
-            **({"actuator": e.actuator} if e.kind == "actuator_gain" else {}),
+            **({"actuator": e.actuator} if e.kind in fx.ACTUATOR_KINDS else {}),
             "params": fx.params(e), "units": fx.units(e.kind, prob.is_slide(e.joint), e.param),
             "interval_95": {key: iv for key, iv in intervals[k].items() if key != "nominal"},
             **(identifiable(design, s) if e.kind == "parameter" else {}), "excited_trajectories": excited_trajectories(design, effs, e, len(train)),
@@ -98,7 +106,18 @@ def diagnose(prob: Problem, train, test, seed: int = 0, log=print, with_gp: bool
         })
     t_fit = time.perf_counter() - t0
 
-    fit = _heldout_fit(prob, tr, effs, test, with_gp)
+    fit = _heldout_fit(prob, tr, effs, test, False)
+    if effs and not fit["after"] < fit["before"]:   # no effect that fails to improve the held-out fit
+        errs = [corrected_error(prob, test, effs[:k] + effs[k + 1:]) for k in range(len(effs))]
+        k = int(np.argmin(errs))
+        why = {"effect": effects_out[k]["effect"], "joint": effects_out[k]["joint"],
+               "why": f"the corrected model's held-out error {fit['after']:.4g} is not below the approximate "
+                      f"model's {fit['before']:.4g}; without it {errs[k]:.4g}"}
+        log(f"  left out: {specs[k].label} ({why['why']})")
+        return diagnose(prob, train, test, seed, log, with_gp, exclude | {entry_key(effects_out[k])},
+                        (*rejected, why))
+    if with_gp:
+        fit = _heldout_fit(prob, tr, effs, test, with_gp)
     fit["improvement"] = fit["before"] / max(fit["after"], 1e-12)
     unexplained = []
     if leftover:
@@ -112,6 +131,7 @@ def diagnose(prob: Problem, train, test, seed: int = 0, log=print, with_gp: bool
         "mismatch": windows[:50], "n_mismatch_windows": len(windows),
         "unexplained": unexplained,
         "fit": fit,
+        "rejected": list(rejected),
         "candidates": sorted(tried, key=lambda c: (c["round"], -c["bic_gain"])),
         "criteria": {"bic_min": BIC_MIN, "share_min": SHARE_MIN, "window_samples": WINDOW, "z2_min": Z2_MIN},
         "seconds": {"fit": t_fit, "total": time.perf_counter() - t0},

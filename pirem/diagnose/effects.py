@@ -41,7 +41,8 @@ from pirem.errors import UserError
 
 COULOMB_EPS = 0.05   # rad/s or m/s: the velocity over which Coulomb friction's sign is smoothed
 KINDS = ("spring", "unilateral_spring", "viscous_damping", "coulomb_friction", "quadratic_drag",
-         "actuator_gain", "constant_force", "parameter")
+         "actuator_gain", "constant_force", "parameter", "deadzone")
+ACTUATOR_KINDS = ("actuator_gain", "deadzone")   # effects of one actuator, on the force it gives
 
 
 class Effect(NamedTuple):
@@ -63,7 +64,7 @@ def n_coef(kind: str) -> int:
 
 def has_nl(kind: str) -> bool:
     """Whether the effect has a nonlinear parameter searched on a grid."""
-    return kind in ("unilateral_spring", "coulomb_friction")
+    return kind in ("unilateral_spring", "coulomb_friction", "deadzone")
 
 
 def lower_bounds(kind: str) -> list[float]:
@@ -111,6 +112,8 @@ def features(kind: str, q, qd, u, nl=None, side=None, xp=jnp, smooth=None):
         return (-qd * xp.abs(qd))[..., None]
     if kind == "actuator_gain":
         return u[..., None] * one[..., None]
+    if kind == "deadzone":   # the actuator's force u_f gives u_f - clip(u_f, -w, w): Q = -clip(u_f, -w, w)
+        return (-xp.clip(u, -nl, nl))[..., None] * one[..., None]
     if kind == "constant_force":
         return one[..., None]
     raise KeyError(kind)
@@ -135,6 +138,8 @@ def params(e: Effect) -> dict:
         return {"force": float(c[0] * e.nl)}
     if e.kind == "actuator_gain":
         return {"gain": float(1.0 + c[0])}
+    if e.kind == "deadzone":
+        return {"width": float(e.nl), "fraction": float(c[0])}
     if e.kind == "parameter":
         return {"name": e.param, "value": float(e.nominal + c[0]), "nominal": float(e.nominal)}
     return {"force": float(c[0])}
@@ -155,6 +160,8 @@ def from_params(kind: str, joint: str, p: dict, actuator: str | None = None) -> 
         return Effect(kind, joint, (1.0,), float(p["force"]))
     if kind == "actuator_gain":
         return Effect(kind, joint, (float(p["gain"]) - 1.0,), actuator=actuator or "")
+    if kind == "deadzone":
+        return Effect(kind, joint, (float(p.get("fraction", 1.0)),), float(p["width"]), actuator=actuator or "")
     if kind == "constant_force":
         return Effect(kind, joint, (float(p["force"]),))
     if kind == "parameter":
@@ -173,6 +180,7 @@ def units(kind: str, slide: bool, param: str | None = None) -> dict:
             "coulomb_friction": {"force": f},
             "quadratic_drag": {"coefficient": f"{f} s^2/{q}^2"},
             "actuator_gain": {"gain": "1"},
+            "deadzone": {"width": f, "fraction": "1"},
             "constant_force": {"force": f}}[kind]
 
 
@@ -196,6 +204,9 @@ def mjcf(e: Effect, joint_damping: float = 0.0) -> str:
     if e.kind == "actuator_gain":
         name = f' name="{e.actuator}"' if e.actuator else ""
         return f'<motor{name} joint="{j}" gear="{p["gain"]:.4g}"/>  (multiply the actuator\'s gear by {p["gain"]:.4g})'
+    if e.kind == "deadzone":
+        return (f"no MJCF attribute: a dead band of the actuator{' ' + e.actuator if e.actuator else ''}: "
+                f"its force u_f becomes sign(u_f) max(|u_f| - {p['width']:.4g}, 0) (filter ctrl before each mj_step)")
     if e.kind == "parameter":
         name, _, attr = e.param.partition(".")
         if attr == "mass":
@@ -269,7 +280,8 @@ def corrected_mjmodel(mj, effs: list[Effect]):
 
 def natural_variable(kind: str) -> str:
     """What the effect's force is a function of, for plots: 'q', 'qd' or 'u'."""
-    return {"spring": "q", "unilateral_spring": "q", "actuator_gain": "u", "constant_force": "q"}.get(kind, "qd")
+    return {"spring": "q", "unilateral_spring": "q", "actuator_gain": "u", "deadzone": "u",
+            "constant_force": "q"}.get(kind, "qd")
 
 
 # --- effects on an approximate model ---------------------------------------------------------

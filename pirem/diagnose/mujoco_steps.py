@@ -35,7 +35,7 @@ def batch_forces(prob, effs, x: np.ndarray, u: np.ndarray, smooth=None) -> np.nd
         q = x[:, model.state_names.index(model.position_of(e.joint))]
         qd = x[:, model.state_names.index(model.velocity_of(e.joint))]
         s = (smooth or {}).get(e.joint) if e.kind == "unilateral_spring" else None
-        ue = prob.actuator_force(u, e.actuator) if e.kind == "actuator_gain" else q * 0.0
+        ue = prob.actuator_force(u, e.actuator) if e.kind in fx.ACTUATOR_KINDS else q * 0.0
         Q[:, j] += np.asarray(fx.force(e, q, qd, ue, xp=np, smooth=s))
     return Q
 

@@ -25,7 +25,7 @@ def _pack(effs):
     for e in effs:
         if e.nl is not None:
             vec.append(e.nl)
-            lb.append(-np.inf)
+            lb.append(0.0 if e.kind == "deadzone" else -np.inf)
     return np.array(vec, float), np.array(lb, float)
 
 

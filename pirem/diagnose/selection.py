@@ -78,7 +78,7 @@ class Design:
         j = prob.joints.index(spec.joint)
         q = tr.xm[rows, prob.pos_idx[j]]
         qd = tr.xm[rows, prob.vel_idx[j]]
-        u = prob.actuator_force(tr.u[rows], spec.actuator) if spec.kind == "actuator_gain" else q * 0.0
+        u = prob.actuator_force(tr.u[rows], spec.actuator) if spec.kind in fx.ACTUATOR_KINDS else q * 0.0
         f = np.asarray(fx.features(spec.kind, q, qd, u, spec.nl, spec.side, xp=np,
                                    smooth=self.pos_noise[spec.joint]))   # (n, p)
         if spec.kind == "coulomb_friction":   # stuck: whatever holds the joint, up to F
@@ -118,6 +118,14 @@ def best_nl(design: Design, fixed: list[Spec], spec: Spec) -> float:
     friction's level (a log grid around the level a stiction-free fit gives, then refined)."""
     if spec.kind == "unilateral_spring":
         return best_position(design, fixed, spec.kind, spec.joint, spec.side)
+    if spec.kind == "deadzone":   # a log grid of widths up to the largest force the actuator gave
+        top = float(np.max(np.abs(design.prob.actuator_force(design.tr.u[design.rows], spec.actuator))))
+        grid = max(top, 1e-6) * np.geomspace(0.01, 0.9, 30)
+        rss = np.array([design.fit(fixed + [spec._replace(nl=w)])[1] for w in grid])
+        i = int(np.argmin(rss))
+        a_, b_ = grid[max(i - 1, 0)], grid[min(i + 1, len(grid) - 1)]
+        res = minimize_scalar(lambda w: design.fit(fixed + [spec._replace(nl=w)])[1], bounds=(a_, b_), method="bounded")
+        return float(res.x) if res.fun <= rss[i] else float(grid[i])
     j = design.prob.joints.index(spec.joint)
     qd = design.tr.xm[design.rows, design.prob.vel_idx[j]]
     # the stiction-free level: least squares on -tanh(qd/eps) alone
@@ -162,6 +170,9 @@ def candidates(prob: Problem) -> list[Spec]:
         for kind in fx.KINDS:
             if kind == "actuator_gain":
                 out += [Spec(kind, j, actuator=a) for a in prob.actuators if prob.actuator_joint(a) == j]
+                continue
+            if kind == "deadzone":
+                out += [Spec(kind, j, 1.0, actuator=a) for a in prob.actuators if prob.actuator_joint(a) == j]
                 continue
             if kind == "parameter":   # once per constant, on the joint it moves most (below)
                 continue

@@ -50,8 +50,8 @@ def bootstrap(prob, tr, sigma, specs, n_traj, rng, n_boot=BOOTSTRAP):
             if s.nl is not None:
                 j = prob.joints.index(s.joint)
                 q = tr.xm[:, prob.pos_idx[j]]
-                span = 0.1 * (np.quantile(q, 0.998) - np.quantile(q, 0.002)) if s.kind != "coulomb_friction" \
-                    else 0.5 * s.nl
+                span = 0.1 * (np.quantile(q, 0.998) - np.quantile(q, 0.002)) \
+                    if s.kind not in ("coulomb_friction", "deadzone") else 0.5 * s.nl
                 others = cur[:i] + cur[i + 1:]
                 res = minimize_scalar(lambda g: d.fit(others + [s._replace(nl=g)])[1],
                                       bounds=(s.nl - span, s.nl + span), method="bounded")

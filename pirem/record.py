@@ -114,33 +114,44 @@ def record_model(path: str, out: str, n: int = 8, seconds: float = 10.0, dt: flo
     hi = np.where(mj.actuator_ctrllimited, mj.actuator_ctrlrange[:, 1], 1.0)
     mid, half = 0.5 * (lo + hi), 0.5 * amplitude * (hi - lo)
     st = prob.steps
+
+    def one(i: int, tmp: str) -> str:
+        data = mujoco.MjData(mj)
+        for j, adr, dof in zip(prob.joints, st.qpos_adr, st.dofs):
+            data.qpos[adr] += rng.uniform(-1, 1) * (0.2 if prob.is_slide(j) else 0.5)
+            data.qvel[dof] = 0.5 * rng.standard_normal()
+        u = np.stack([mid[a] + excitation(rng, steps + 1, dt, half[a]) for a in range(mj.nu)], axis=1)
+        xs = []
+        for k in range(steps + 1):
+            x = np.empty(len(prob.model.state_names))
+            x[st.pos_idx], x[st.vel_idx] = data.qpos[st.qpos_adr], data.qvel[st.dofs]
+            why = plants.diverged(x, data.time)
+            if why:
+                raise UserError(f"{path}: the simulation diverged ({why}); check the MJCF's stiffness and timestep")
+            xs.append(x)
+            data.ctrl[:] = u[k]
+            mujoco.mj_step(mj, data, nstep=int(round(n_sub)))
+        xm = np.array(xs) + sd * rng.standard_normal((steps + 1, len(prob.model.state_names)))
+        name = f"{prefix}_{i:03d}.csv"
+        recordings.write_csv(os.path.join(tmp, name), np.arange(steps + 1) * dt, xm, u,
+                             prob.model.state_names, prob.controls)
+        return name
+
+    return write_atomically(out, n, one)
+
+
+def write_atomically(out: str, n: int, one: Callable) -> list[str]:
+    """``one(i, tmp) -> file name`` for i < n into a temporary directory beside ``out``, then moved
+    into ``out`` (created) at once; nothing is left behind if any of them fails."""
     parent = os.path.dirname(os.path.abspath(out))
     os.makedirs(parent, exist_ok=True)
     tmp = tempfile.mkdtemp(prefix=".record-", dir=parent)
-    files = []
     try:
-        for i in range(n):
-            data = mujoco.MjData(mj)
-            for j, adr, dof in zip(prob.joints, st.qpos_adr, st.dofs):
-                data.qpos[adr] += rng.uniform(-1, 1) * (0.2 if prob.is_slide(j) else 0.5)
-                data.qvel[dof] = 0.5 * rng.standard_normal()
-            u = np.stack([mid[a] + excitation(rng, steps + 1, dt, half[a]) for a in range(mj.nu)], axis=1)
-            xs = []
-            for k in range(steps + 1):
-                x = np.empty(len(prob.model.state_names))
-                x[st.pos_idx], x[st.vel_idx] = data.qpos[st.qpos_adr], data.qvel[st.dofs]
-                why = plants.diverged(x, data.time)
-                if why:
-                    raise UserError(f"{path}: the simulation diverged ({why}); check the MJCF's stiffness and timestep")
-                xs.append(x)
-                data.ctrl[:] = u[k]
-                mujoco.mj_step(mj, data, nstep=int(round(n_sub)))
-            xm = np.array(xs) + sd * rng.standard_normal((steps + 1, len(prob.model.state_names)))
-            name = f"{prefix}_{i:03d}.csv"
-            recordings.write_csv(os.path.join(tmp, name), np.arange(steps + 1) * dt, xm, u,
-                                 prob.model.state_names, prob.controls)
-            files.append(os.path.join(out, name))
-        os.replace(tmp, out) if not os.path.isdir(out) else _move_into(tmp, out)
+        files = [os.path.join(out, one(i, tmp)) for i in range(n)]
+        if os.path.isdir(out):
+            _move_into(tmp, out)
+        else:
+            os.replace(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
@@ -177,27 +188,17 @@ def record(plant: plants.Plant, out: str, n: int = 8, seconds: float = 10.0, dt:
         dt = plant.task.ctrl_dt
     steps = int(round(seconds / dt))
     rng = np.random.default_rng(seed)
-    parent = os.path.dirname(os.path.abspath(out))
-    os.makedirs(parent, exist_ok=True)
-    tmp = tempfile.mkdtemp(prefix=".record-", dir=parent)
-    files = []
-    try:
-        for i in range(n):
-            x0 = random_start(plant, rng)
-            controls = act if act is not None else excitation(rng, steps, dt, amps[i] * plant.task.u_max)
-            t, _, xm, u = simulate(plant, x0, controls, steps, dt, mj=mj, applied=applied,
-                                   noise_std=noise, rng=rng)
-            name = f"{prefix}_{i:03d}.csv"
-            recordings.write_csv(os.path.join(tmp, name), t, xm, u, plant.state_names)
-            files.append(os.path.join(out, name))
-        if os.path.isdir(out):
-            _move_into(tmp, out)
-        else:
-            os.replace(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return files
+
+    def one(i: int, tmp: str) -> str:
+        x0 = random_start(plant, rng)
+        controls = act if act is not None else excitation(rng, steps, dt, amps[i] * plant.task.u_max)
+        t, _, xm, u = simulate(plant, x0, controls, steps, dt, mj=mj, applied=applied,
+                               noise_std=noise, rng=rng)
+        name = f"{prefix}_{i:03d}.csv"
+        recordings.write_csv(os.path.join(tmp, name), t, xm, u, plant.state_names)
+        return name
+
+    return write_atomically(out, n, one)
 
 
 def parse_args(argv):

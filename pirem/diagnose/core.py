@@ -61,14 +61,14 @@ def entry_key(e: dict) -> tuple:
 
 
 def diagnose(prob: Problem, train, test, seed: int = 0, log=print, with_gp: bool = True,
-             exclude=frozenset(), rejected=()) -> Diagnosis:
+             exclude=frozenset(), rejected=(), started: float | None = None) -> Diagnosis:
     """Steps 1-5 of the method (:mod:`pirem.diagnose`) on training and held-out recordings.
     ``exclude``: keys (:func:`entry_key`) of effects the selection found but that are to be left
     out of the refinement, the intervals and the report (a backward elimination refits without
     them: here, when the corrected model does not predict the held-out recordings better than
     the approximate one; in :func:`pirem.discovery.discover`, by its acceptance rules);
-    ``rejected``: why, for the report."""
-    t0 = time.perf_counter()
+    ``rejected``: why, for the report; ``started``: the perf_counter time the first pass began."""
+    t0 = time.perf_counter() if started is None else started
     tr = transitions(prob, train)
     names = [r.name for r in train]
     sigma0 = robust_sigma(tr.r[:, prob.vel_idx])
@@ -90,32 +90,15 @@ def diagnose(prob: Problem, train, test, seed: int = 0, log=print, with_gp: bool
                      len(train), np.random.default_rng(seed))
     intervals = _intervals(design, specs, effs_linear, effs, boot, standard_intervals(effs, cov), kappa)
     _, rss_final = design.fit(specs)
-    effects_out = []
-    for k, (s, e) in enumerate(zip(specs, effs)):
-        others = specs[:k] + specs[k + 1:]
-        drop = design.bic(design.fit(others)[1], n_params(others)) - design.bic(rss_final, n_params(specs))
-        effects_out.append({
-            "effect": e.kind, "coordinate": prob.model.position_of(e.joint), "joint": e.joint,
-            **({"actuator": e.actuator} if e.kind in fx.ACTUATOR_KINDS else {}),
-            "params": fx.params(e), "units": fx.units(e.kind, prob.is_slide(e.joint), e.param),
-            "interval_95": {key: iv for key, iv in intervals[k].items() if key != "nominal"},
-            **(identifiable(design, s) if e.kind == "parameter" else {}), "excited_trajectories": excited_trajectories(design, effs, e, len(train)),
-            "of_trajectories": len(train),
-            "evidence": {**evidence[k], "bic_gain_drop_one": float(drop)},
-            "mjcf": fx.mjcf(e, prob.damping(e.joint)),
-        })
+    effects_out = _entries(prob, design, specs, effs, intervals, evidence, rss_final, len(train))
     t_fit = time.perf_counter() - t0
-
     fit = _heldout_fit(prob, tr, effs, test, False)
-    if effs and not fit["after"] < fit["before"]:   # no effect that fails to improve the held-out fit
-        errs = [corrected_error(prob, test, effs[:k] + effs[k + 1:]) for k in range(len(effs))]
-        k = int(np.argmin(errs))
-        why = {"effect": effects_out[k]["effect"], "joint": effects_out[k]["joint"],
-               "why": f"the corrected model's held-out error {fit['after']:.4g} is not below the approximate "
-                      f"model's {fit['before']:.4g}; without it {errs[k]:.4g}"}
+    out = _one_to_leave_out(prob, test, effs, effects_out, fit)
+    if out is not None:
+        k, why = out
         log(f"  left out: {specs[k].label} ({why['why']})")
         return diagnose(prob, train, test, seed, log, with_gp, exclude | {entry_key(effects_out[k])},
-                        (*rejected, why))
+                        (*rejected, why), t0)
     if with_gp:
         fit = _heldout_fit(prob, tr, effs, test, with_gp)
     fit["improvement"] = fit["before"] / max(fit["after"], 1e-12)
@@ -137,6 +120,44 @@ def diagnose(prob: Problem, train, test, seed: int = 0, log=print, with_gp: bool
         "seconds": {"fit": t_fit, "total": time.perf_counter() - t0},
     }
     return Diagnosis(report, tr, design, effs, sigma, resid_vel)
+
+
+def _entries(prob: Problem, design: Design, specs, effs, intervals, evidence, rss_final, n_train) -> list[dict]:
+    """report.json's effect entries, each with its drop-one BIC gain against the others."""
+    effects_out = []
+    for k, (s, e) in enumerate(zip(specs, effs)):
+        others = specs[:k] + specs[k + 1:]
+        drop = design.bic(design.fit(others)[1], n_params(others)) - design.bic(rss_final, n_params(specs))
+        effects_out.append({
+            "effect": e.kind, "coordinate": prob.model.position_of(e.joint), "joint": e.joint,
+            **({"actuator": e.actuator} if e.kind in fx.ACTUATOR_KINDS else {}),
+            "params": fx.params(e), "units": fx.units(e.kind, prob.is_slide(e.joint), e.param),
+            "interval_95": {key: iv for key, iv in intervals[k].items() if key != "nominal"},
+            **(identifiable(design, s) if e.kind == "parameter" else {}),
+            "excited_trajectories": excited_trajectories(design, effs, e, n_train),
+            "of_trajectories": n_train,
+            "evidence": {**evidence[k], "bic_gain_drop_one": float(drop)},
+            "mjcf": fx.mjcf(e, prob.damping(e.joint)),
+        })
+    return effects_out
+
+
+def _one_to_leave_out(prob: Problem, test, effs, entries, fit) -> tuple[int, dict] | None:
+    """An effect that should not stay, and why: one that the others, refined, make redundant
+    (drop-one BIC gain <= 0), else, when the corrected model does not predict the held-out
+    recordings better than the approximate one, the effect whose removal helps them most."""
+    drops = [e["evidence"]["bic_gain_drop_one"] for e in entries]
+    if drops and min(drops) <= 0:
+        k = int(np.argmin(drops))
+        return k, {"effect": entries[k]["effect"], "joint": entries[k]["joint"],
+                   "why": f"drop-one BIC gain {drops[k]:.1f} <= 0 after the exact refinement"}
+    if effs and not fit["after"] < fit["before"]:
+        errs = [corrected_error(prob, test, effs[:k] + effs[k + 1:]) for k in range(len(effs))]
+        k = int(np.argmin(errs))
+        return k, {"effect": entries[k]["effect"], "joint": entries[k]["joint"],
+                   "why": f"the corrected model's held-out error {fit['after']:.4g} is not below the approximate "
+                          f"model's {fit['before']:.4g}; without it {errs[k]:.4g}"}
+    return None
 
 
 def identifiable(design: Design, spec: Spec, min_corr: float = 0.99) -> dict:

@@ -287,8 +287,8 @@ def _close(key: str, true: float, est, nominal: float | None = None) -> bool:
 
 
 def score(case: Case, report: dict) -> dict:
-    """ok: every hidden effect found among the first len(truth) on its joint (and actuator or
-    constant), its parameters within 25 % (of the deviation, for a gain or a constant), the
+    """ok: every hidden effect found among the first len(truth) on its joint (and actuator), a
+    constant by its name (its ``joint`` is only the joint it moves most), its parameters within 25 % (of the deviation, for a gain or a constant), the
     held-out error at least halved; for null and oov cases, nothing named."""
     found, why = report["effects"], []
     if not case.truth:
@@ -299,8 +299,8 @@ def score(case: Case, report: dict) -> dict:
         return {"ok": not why, "why": why, "category": case.category}
     top = found[:len(case.truth)]
     for kind, joint, p, extra in case.truth:
-        match = [e for e in top if e["effect"] == kind and e["joint"] == joint and
-                 (kind != "parameter" or e["params"].get("name") == extra) and
+        match = [e for e in top if e["effect"] == kind and
+                 (e["params"].get("name") == extra if kind == "parameter" else e["joint"] == joint) and
                  (kind != "actuator_gain" or not extra or e.get("actuator") == extra)]
         if not match:
             got = ", ".join(f"{e['effect']} on {e['joint']}" for e in top) or "nothing"
@@ -321,7 +321,7 @@ def coverage(case: Case, report: dict) -> tuple[int, int]:
     hit = tot = 0
     for kind, joint, p, extra in case.truth:
         for e in report["effects"]:
-            if e["effect"] == kind and e["joint"] == joint and (kind != "parameter" or e["params"].get("name") == extra):
+            if e["effect"] == kind and (e["params"].get("name") == extra if kind == "parameter" else e["joint"] == joint):
                 for key, v in p.items():
                     iv = e["interval_95"].get(key)
                     if iv is not None and key != "nominal":

@@ -92,6 +92,18 @@ def run_more(i: int, case: hidden_more.Case, seed: int, root: str) -> dict:
                        e["params"]) for e in rep["effects"]], "fit": rep["fit"]}
 
 
+def rescore_more(i: int, case, seed: int, root: str) -> dict:
+    """For --rescore: the saved report of the extended suite's draw i, scored again."""
+    f = os.path.join(root, f"more{i:02d}", "diagnosis", "report.json")
+    if not os.path.isfile(f):
+        return {"i": i, "ok": False, "why": ["no report saved"], "category": case.category, "draw": case, "wall_s": 0.0}
+    with open(f) as fh:
+        rep = json.load(fh)
+    return {"i": i, **hidden_more.score(case, rep), "coverage": hidden_more.coverage(case, rep), "draw": case,
+            "wall_s": rep["seconds"]["total"], "diagnose_s": rep["seconds"]["total"], "fit": rep["fit"],
+            "found": [(e["effect"], e["joint"], e["params"]) for e in rep["effects"]]}
+
+
 def describe(d) -> str:
     if isinstance(d, hidden_more.Case):
         return d.describe()
@@ -113,6 +125,9 @@ def main(argv=None):
     p.add_argument("--suite", choices=("classic", "more", "all"), default="all",
                    help="classic: the analytic plants' force laws; more: hidden_more's categories; all: both")
     p.add_argument("--per-category", type=int, default=5, help="draws per category of the 'more' suite")
+    p.add_argument("--rescore", action="store_true",
+                   help="score the extended suite's reports already in --keep again (same seed and "
+                        "suite), running nothing")
     args = p.parse_args(argv)
     rng = np.random.default_rng(args.seed)
     draws = plan(args.draws, rng) if args.suite != "more" else []
@@ -121,9 +136,11 @@ def main(argv=None):
                                               for n in range(args.per_category)]
     root = args.keep or tempfile.mkdtemp(prefix="pirem-blind-")
     t0 = time.perf_counter()
+    run_more_ = rescore_more if args.rescore else run_more   # --rescore: the extended suite's saved reports
     with ThreadPoolExecutor(args.workers) as pool:
-        futs = [pool.submit(run_one, i, d, args.seed * 1000 + i, root) for i, d in enumerate(draws)]
-        futs += [pool.submit(run_more, len(draws) + i, c, args.seed * 1000 + len(draws) + i, root)
+        futs = [] if args.rescore else [pool.submit(run_one, i, d, args.seed * 1000 + i, root)
+                                        for i, d in enumerate(draws)]
+        futs += [pool.submit(run_more_, len(draws) + i, c, args.seed * 1000 + len(draws) + i, root)
                  for i, c in enumerate(more)]
         results = []
         for f in futs:
@@ -151,7 +168,7 @@ def main(argv=None):
     print(f"diagnose command: median {statistics.median(times):.1f} s, max {max(times):.1f} s "
           f"({args.workers} at a time on {os.cpu_count()} cores); suite {total:.0f} s")
     os.makedirs(os.path.join("runs", "bench"), exist_ok=True)
-    with open(os.path.join("runs", "bench", "diagnose_blind.json"), "w") as f:
+    with open(os.path.join("runs", "bench", "diagnose_blind" + ("_rescored" if args.rescore else "") + ".json"), "w") as f:
         json.dump({"accuracy": acc, "categories": {c: [sum(v), len(v)] for c, v in cats.items()},
                    "coverage": [hit, tot], "seed": args.seed, "draws": len(results), "suite": args.suite,
                    "results": [{**{k: v for k, v in r.items() if k != "draw"}, "draw": describe(r["draw"])}

@@ -158,15 +158,19 @@ def _analytic_case(category: str, base: str, real_fn, truth, single: bool = Fals
 
 def _closed_loop_recording(pl: plants.Plant, out: str, seed: int, mj, applied, seconds: float = 4.0) -> None:
     """One recording of a noisy energy-pumping feedback, u = a u_max sign(q_dot) of the actuated
-    joint (a in [0.5, 0.9]), at the plant's control period, from the plant's start perturbed."""
+    joint (a in [0.4, 0.6]) plus a piecewise-constant random part (+-0.4 u_max; without it u is a
+    multiple of sign(q_dot), so dry friction and a gain are the same regressor and no data can
+    tell them apart), at the plant's control period, from the plant's start perturbed."""
     rng = np.random.default_rng(seed)
-    a = rng.uniform(0.5, 0.9)
+    a = rng.uniform(0.4, 0.6)
     v = pl.state_names.index(pl.approx.velocity_of(pl.approx.actuated))
     x0 = record.random_start(pl, rng)
     dt = pl.task.ctrl_dt
-    t, _, xm, u = record.simulate(pl, x0, lambda x: a * pl.task.u_max * np.sign(x[v] + 1e-3),
-                                  int(round(seconds / dt)), dt, mj=mj, applied=applied,
-                                  noise_std=pl.task.noise_std, rng=rng)
+    n = int(round(seconds / dt))
+    dither = record.excitation(rng, n + 1, dt, 0.4 * pl.task.u_max)
+    k = iter(range(n + 1))
+    t, _, xm, u = record.simulate(pl, x0, lambda x: a * pl.task.u_max * np.sign(x[v] + 1e-3) + dither[next(k)],
+                                  n, dt, mj=mj, applied=applied, noise_std=pl.task.noise_std, rng=rng)
     os.makedirs(out, exist_ok=True)
     recordings.write_csv(os.path.join(out, "rollout.csv"), t, xm, u, pl.state_names)
 

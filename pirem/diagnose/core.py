@@ -144,14 +144,15 @@ def _entries(prob: Problem, design: Design, specs, effs, intervals, evidence, rs
 
 def _one_to_leave_out(prob: Problem, test, effs, entries, fit) -> tuple[int, dict] | None:
     """An effect that should not stay, and why: one that the others, refined, make redundant
-    (drop-one BIC gain <= 0), else, when the corrected model does not predict the held-out
-    recordings better than the approximate one, the effect whose removal helps them most."""
+    (drop-one BIC gain <= 0), else, when the corrected model predicts the held-out recordings
+    worse than the approximate one, the effect whose removal helps them most. (Equal errors
+    keep the effects: the held-out recordings do not excite them, e.g. a spring they never reach.)"""
     drops = [e["evidence"]["bic_gain_drop_one"] for e in entries]
     if drops and min(drops) <= 0:
         k = int(np.argmin(drops))
         return k, {"effect": entries[k]["effect"], "joint": entries[k]["joint"],
                    "why": f"drop-one BIC gain {drops[k]:.1f} <= 0 after the exact refinement"}
-    if effs and not fit["after"] < fit["before"]:
+    if effs and fit["after"] > fit["before"]:
         errs = [corrected_error(prob, test, effs[:k] + effs[k + 1:]) for k in range(len(effs))]
         k = int(np.argmin(errs))
         return k, {"effect": entries[k]["effect"], "joint": entries[k]["joint"],

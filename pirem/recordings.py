@@ -19,6 +19,9 @@ import numpy as np
 from pirem.errors import UserError
 
 
+MAX_ABS = 1e6   # the largest |state| or |control| a recording may hold (a 1e308 row broke the SVD)
+
+
 class Recording(NamedTuple):
     name: str            # file name
     t: np.ndarray        # (T,) s
@@ -95,6 +98,13 @@ def load(path: str, state_names: tuple[str, ...], controls: tuple[str, ...] = ("
             where = f"row {bad[0] + 2}" if is_csv else f"index {bad[0]}"
             raise UserError(f"{path}: {where}, column '{c}': value {cols[c][bad[0]]} is not finite (NaN or inf); "
                             f"remove or repair that sample")
+    for c in need[1:]:
+        bad = np.flatnonzero(np.abs(cols[c]) > MAX_ABS)
+        if bad.size:
+            where = f"row {bad[0] + 2}" if is_csv else f"index {bad[0]}"
+            raise UserError(f"{path}: {where}, column '{c}': value {cols[c][bad[0]]:.4g} is outside +-{MAX_ABS:g}; "
+                            f"states and controls are SI values of a physical system (rad, m, N), and the fits "
+                            f"square and exponentiate them, so larger values are refused")
     dt = np.diff(cols["t"])
     bad = np.flatnonzero(dt <= 0)
     if bad.size:

@@ -126,6 +126,7 @@ GOOD = [[0.0, 0.1, 0.0, 0.0], [0.02, 0.1, 0.01, 0.5], [0.04, 0.1, 0.02, 0.5]]
     ("time", "does not increase"),
     ("nan", "row 3, column 'theta'"),
     ("inf", "not finite"),
+    ("huge", "outside +-1e+06"),
     ("empty_dir", "no recordings"),
     ("unknown_model", "unknown approximate model"),
 ])
@@ -137,6 +138,8 @@ def test_bad_recordings_are_one_line_exit_2_and_nothing_written(tmp_path, case, 
     approx_name = "pendulum"
     if case == "missing_column":
         write_csv(train / "a.csv", ["t", "theta", "u"], [r[:2] + r[3:] for r in GOOD])
+    elif case == "huge":
+        write_csv(train / "a.csv", ["t", "theta", "theta_dot", "u"], [GOOD[0], [0.02, 1e308, 0.0, 0.5], GOOD[2]])
     elif case == "extra_column":
         write_csv(train / "a.csv", ["t", "theta", "theta_dot", "u", "torque"], [r + [0.0] for r in GOOD])
     elif case == "time":

@@ -9,6 +9,8 @@ import sys
 import tempfile
 import time
 
+import numpy as np
+
 from pirem import jax_cache, recordings
 from pirem.diagnose.core import diagnose
 from pirem.diagnose.plots import plots
@@ -41,7 +43,11 @@ def main(argv=None):
     out = args.out or os.path.join("runs", f"diagnose-{time.strftime('%Y%m%d-%H%M%S')}")
     if os.path.exists(out) and (not os.path.isdir(out) or os.listdir(out)):
         raise UserError(f"--out {out}: exists and is not an empty directory; pass a new one")
-    dg = diagnose(prob, train, test, seed=args.seed, with_gp=not args.no_gp, log=print)
+    try:
+        dg = diagnose(prob, train, test, seed=args.seed, with_gp=not args.no_gp, log=print)
+    except (np.linalg.LinAlgError, FloatingPointError) as err:
+        raise UserError(f"--train {args.train}: the fit failed numerically ({str(err).strip() or type(err).__name__}); "
+                        f"check the recordings' scale and that they excite the model (not constant)") from None
     rep = dict(dg.report)
     parent = os.path.dirname(os.path.abspath(out))
     os.makedirs(parent, exist_ok=True)

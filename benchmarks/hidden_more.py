@@ -16,9 +16,11 @@ how its recordings are made. Categories:
 ``single``      one 4 s closed-loop recording to fit (an energy-pumping feedback u = a u_max
                 sign(q_dot) on the actuated joint), another to score; one effect
 ``deadzone``    an analytic plant's motor with a dead band: |u| <= w does nothing, beyond it u - sign(u) w
+``delay``       the control reaches an analytic plant's motor 5-15 ms late (a quarter to three
+                quarters of the 20 ms sample)
 ``null``        nothing hidden (arm2 or an analytic plant): no effect may be reported
-``oov``         out of the vocabulary: the control acts one sample (20 ms) late; no effect may be
-                named (the mismatch stays flagged, unexplained)
+``oov``         out of the vocabulary: a cogging force, A sin(2 pi q / P) on the actuated joint (P 0.4-0.8
+                rad or 0.05-0.1 m); no effect may be named (the mismatch stays flagged, unexplained)
 ==============  =================================================================================
 """
 from __future__ import annotations
@@ -36,7 +38,7 @@ from pirem.diagnose.effects import set_param
 ROOT = hidden.ROOT
 ARM2 = os.path.join(ROOT, "models", "robots", "arm2.xml")
 ARM_FRICTION = os.path.join(ROOT, "models", "arm_friction.xml")
-CATEGORIES = ("mjcf", "multi", "parameter", "deadzone", "single", "null", "oov")
+CATEGORIES = ("mjcf", "multi", "parameter", "deadzone", "delay", "single", "null", "oov")
 
 
 class Case(NamedTuple):
@@ -232,22 +234,54 @@ def _deadzone_case(rng) -> Case:
     return _analytic_case("deadzone", base, real, [("deadzone", pl.approx.actuated, {"width": width}, "")])
 
 
-def _oov_case(rng) -> Case:
-    """The control acts one sample late: recorded with the controls it was given, then the control
-    column moved one row earlier (row k says the control that acts from row k + 1)."""
+def _delay_case(rng) -> Case:
+    """The control reaches the motor tau late: for the first tau s after each new command the
+    motor still gives the previous one (an applied force of the difference, per physics step)."""
     base = str(rng.choice(["pendulum", "cartpole"]))
-    case = _analytic_case("oov", base, lambda mj: (mj, None), [])
+    pl = hidden.base_plant(base)
+    # a whole number of physics steps (the applied force acts per step), 5-15 ms of the 20 ms sample
+    ts = pl.sim_dt
+    tau = ts * int(rng.integers(max(1, round(0.005 / ts)), max(2, round(0.015 / ts)) + 1))
 
-    def write(work, seed):
-        tr, te = case.write(work, seed)
-        for d in (tr, te):
-            for f in sorted(os.listdir(d)):
-                r = recordings.load(os.path.join(d, f), hidden.base_plant(base).state_names)
-                recordings.write_csv(os.path.join(d, f), r.t, r.x, np.append(r.u[1:], 0.0),
-                                     hidden.base_plant(base).state_names)
-        return tr, te
+    def real(mj):
+        dof = mj.jnt_dofadr[mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_JOINT, pl.approx.actuated)]
+        gear = float(mj.actuator_gear[0, 0])
+        s = {"u": 0.0, "prev": 0.0, "since": 0.0, "last": -1.0}
 
-    return case._replace(write=write)
+        def applied(d):
+            if d.time < s["last"]:          # a new recording
+                s.update(u=float(d.ctrl[0]), prev=float(d.ctrl[0]), since=d.time)
+            if d.ctrl[0] != s["u"]:
+                s.update(prev=s["u"], u=float(d.ctrl[0]), since=d.time)
+            s["last"] = d.time
+            q = np.zeros(mj.nv)
+            if d.time - s["since"] < tau - 1e-12:
+                q[dof] = gear * (s["prev"] - s["u"])
+            return q
+        return mj, applied
+
+    return _analytic_case("delay", base, real, [("actuator_delay", pl.approx.actuated, {"delay_s": tau}, "")])
+
+
+def _oov_case(rng) -> Case:
+    """A cogging force on the actuated joint, A sin(2 pi q / P): no effect of the vocabulary."""
+    base = str(rng.choice(["pendulum", "cartpole"]))
+    pl = hidden.base_plant(base)
+    slide = pl.approx.actuated in pl.approx.slide_joints
+    period = float(rng.uniform(0.05, 0.1) if slide else rng.uniform(0.4, 0.8))
+    amp = float(rng.uniform(0.1, 0.2)) * pl.task.u_max
+
+    def real(mj):
+        jid = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_JOINT, pl.approx.actuated)
+        dof, qadr = mj.jnt_dofadr[jid], mj.jnt_qposadr[jid]
+
+        def applied(d):
+            q = np.zeros(mj.nv)
+            q[dof] = amp * np.sin(2 * np.pi * d.qpos[qadr] / period)
+            return q
+        return mj, applied
+
+    return _analytic_case("oov", base, real, [])
 
 
 def draw(category: str, rng: np.random.Generator) -> Case:
@@ -271,6 +305,8 @@ def draw(category: str, rng: np.random.Generator) -> Case:
         return _analytic_case("null", base, lambda mj: (mj, None), [])
     if category == "deadzone":
         return _deadzone_case(rng)
+    if category == "delay":
+        return _delay_case(rng)
     if category == "oov":
         return _oov_case(rng)
     raise KeyError(category)
@@ -316,8 +352,11 @@ def score(case: Case, report: dict) -> dict:
                 continue
             if not _close(key, v, e["params"].get(key), p.get("nominal")):
                 why.append(f"{kind} {key}: {e['params'].get(key)} vs true {v}")
-    if report["fit"]["before"] < 2.0 * report["fit"]["after"]:
-        why.append(f"held-out error {report['fit']['before']:.3f} -> {report['fit']['after']:.3f}, less than twofold")
+    # a delay below one sample moves predictions little (at most the force step over tau): 20 % there
+    need = 1.25 if case.category == "delay" else 2.0
+    if report["fit"]["before"] < need * report["fit"]["after"]:
+        why.append(f"held-out error {report['fit']['before']:.3f} -> {report['fit']['after']:.3f}, "
+                   f"less than {need:g}-fold")
     return {"ok": not why, "why": why, "category": case.category}
 
 

@@ -38,6 +38,7 @@ from pirem.errors import UserError
 MAGNITUDE = {"spring": ("stiffness", 0.0), "unilateral_spring": ("stiffness", 0.0),
              "viscous_damping": ("coefficient", 0.0), "coulomb_friction": ("force", 0.0),
              "quadratic_drag": ("coefficient", 0.0), "actuator_gain": ("gain", 1.0), "deadzone": ("width", 0.0),
+             "actuator_delay": ("delay_s", 0.0),
              "constant_force": ("force", 0.0)}
 
 
@@ -68,6 +69,9 @@ def recording(traj: plants.Trajectory, name: str) -> recordings.Recording:
 def _why_not(e: dict, strongest: dict, single: bool, kinds=None) -> str | None:
     """Rules 1-4 of the module docstring for one reported effect (and, for an MJCF model, that
     its kind is one of ``kinds``, those the model's arrays can hold); None if it passes."""
+    if e["effect"] == "actuator_delay":
+        return ("a control delay cannot go into the model pi^a is planned on (it has no control "
+                "history); the residual GP learns it")
     if kinds is not None and e["effect"] not in kinds:
         return (f"the MJCF approximate model cannot hold a {e['effect']} (its arrays take "
                 f"{', '.join(kinds)}); the residual GP learns it")

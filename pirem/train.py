@@ -124,6 +124,9 @@ def with_approx_effects(plant: plants.Plant, report: str) -> plants.Plant:
         tag = "effects-" + hashlib.sha1(f.read()).hexdigest()[:10]
     print(f"approximate model '{plant.approx.name}' + {len(effs)} effect(s) from {report}: "
           + (", ".join(f"{e.kind} on {e.joint}" for e in effs) or "none"))
+    if any(e.kind == "actuator_delay" for e in effs):
+        raise UserError(f"--approx-effects {report}: the report has an actuator_delay, which the approximate model "
+                        f"pi^a is planned on cannot hold (no control history); remove that effect from the report")
     odd = [e.kind for e in effs if e.kind not in IN_MJMODEL]
     if plant.derived is not None and odd:
         raise UserError(f"--approx-effects {report}: {plant.path} derives its approximate model from the file, "

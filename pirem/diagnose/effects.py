@@ -41,8 +41,9 @@ from pirem.errors import UserError
 
 COULOMB_EPS = 0.05   # rad/s or m/s: the velocity over which Coulomb friction's sign is smoothed
 KINDS = ("spring", "unilateral_spring", "viscous_damping", "coulomb_friction", "quadratic_drag",
-         "actuator_gain", "constant_force", "parameter", "deadzone")
-ACTUATOR_KINDS = ("actuator_gain", "deadzone")   # effects of one actuator, on the force it gives
+         "actuator_gain", "constant_force", "parameter", "deadzone", "actuator_delay")
+ACTUATOR_KINDS = ("actuator_gain", "deadzone", "actuator_delay")   # effects of one actuator
+NOT_FORCES = ("parameter", "actuator_delay")   # a constant of the model; a function of u_{k-1}
 
 
 class Effect(NamedTuple):
@@ -112,6 +113,8 @@ def features(kind: str, q, qd, u, nl=None, side=None, xp=jnp, smooth=None):
         return (-qd * xp.abs(qd))[..., None]
     if kind == "actuator_gain":
         return u[..., None] * one[..., None]
+    if kind == "actuator_delay":   # u: the rate (u_f,{k-1} - u_f,k) / dt (pirem.diagnose.problem.delay_forces)
+        return u[..., None] * one[..., None]
     if kind == "deadzone":   # the actuator's force u_f gives u_f - clip(u_f, -w, w): Q = -clip(u_f, -w, w)
         return (-xp.clip(u, -nl, nl))[..., None] * one[..., None]
     if kind == "constant_force":
@@ -140,6 +143,8 @@ def params(e: Effect) -> dict:
         return {"gain": float(1.0 + c[0])}
     if e.kind == "deadzone":
         return {"width": float(e.nl), "fraction": float(c[0])}
+    if e.kind == "actuator_delay":
+        return {"delay_s": float(c[0])}
     if e.kind == "parameter":
         return {"name": e.param, "value": float(e.nominal + c[0]), "nominal": float(e.nominal)}
     return {"force": float(c[0])}
@@ -162,6 +167,8 @@ def from_params(kind: str, joint: str, p: dict, actuator: str | None = None) -> 
         return Effect(kind, joint, (float(p["gain"]) - 1.0,), actuator=actuator or "")
     if kind == "deadzone":
         return Effect(kind, joint, (float(p.get("fraction", 1.0)),), float(p["width"]), actuator=actuator or "")
+    if kind == "actuator_delay":
+        return Effect(kind, joint, (float(p["delay_s"]),), actuator=actuator or "")
     if kind == "constant_force":
         return Effect(kind, joint, (float(p["force"]),))
     if kind == "parameter":
@@ -181,6 +188,7 @@ def units(kind: str, slide: bool, param: str | None = None) -> dict:
             "quadratic_drag": {"coefficient": f"{f} s^2/{q}^2"},
             "actuator_gain": {"gain": "1"},
             "deadzone": {"width": f, "fraction": "1"},
+            "actuator_delay": {"delay_s": "s"},
             "constant_force": {"force": f}}[kind]
 
 
@@ -204,6 +212,9 @@ def mjcf(e: Effect, joint_damping: float = 0.0) -> str:
     if e.kind == "actuator_gain":
         name = f' name="{e.actuator}"' if e.actuator else ""
         return f'<motor{name} joint="{j}" gear="{p["gain"]:.4g}"/>  (multiply the actuator\'s gear by {p["gain"]:.4g})'
+    if e.kind == "actuator_delay":
+        return (f"no MJCF attribute: the control reaches the actuator{' ' + e.actuator if e.actuator else ''} "
+                f"{p['delay_s']:.4g} s late (delay ctrl by that before each mj_step, e.g. mujoco.sysid's apply_delay)")
     if e.kind == "deadzone":
         return (f"no MJCF attribute: a dead band of the actuator{' ' + e.actuator if e.actuator else ''}: "
                 f"its force u_f becomes sign(u_f) max(|u_f| - {p['width']:.4g}, 0) (filter ctrl before each mj_step)")
@@ -280,7 +291,7 @@ def corrected_mjmodel(mj, effs: list[Effect]):
 
 def natural_variable(kind: str) -> str:
     """What the effect's force is a function of, for plots: 'q', 'qd' or 'u'."""
-    return {"spring": "q", "unilateral_spring": "q", "actuator_gain": "u", "deadzone": "u",
+    return {"spring": "q", "unilateral_spring": "q", "actuator_gain": "u", "deadzone": "u", "actuator_delay": "u",
             "constant_force": "q"}.get(kind, "qd")
 
 
@@ -291,7 +302,7 @@ def effect_forces(model: approx.ApproxModel, effs, x, u, smooth=None):
     std of a measured state, for unilateral springs' expected force (fitting only)."""
     Q = [jnp.zeros((), dtype=x.dtype) for _ in model.joints]
     for e in effs:
-        if e.kind == "parameter":   # a constant of the model, not a force (pirem.diagnose.problem)
+        if e.kind in NOT_FORCES:   # a constant, or a delay (pirem.diagnose.problem.delay_forces)
             continue
         j = model.joints.index(e.joint)
         q = x[model.state_names.index(model.position_of(e.joint))]

@@ -35,6 +35,8 @@ def batch_forces(prob, effs, x: np.ndarray, u: np.ndarray, smooth=None) -> np.nd
         q = x[:, model.state_names.index(model.position_of(e.joint))]
         qd = x[:, model.state_names.index(model.velocity_of(e.joint))]
         s = (smooth or {}).get(e.joint) if e.kind == "unilateral_spring" else None
+        if e.kind in fx.NOT_FORCES:
+            continue
         ue = prob.actuator_force(u, e.actuator) if e.kind in fx.ACTUATOR_KINDS else q * 0.0
         Q[:, j] += np.asarray(fx.force(e, q, qd, ue, xp=np, smooth=s))
     return Q

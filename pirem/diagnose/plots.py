@@ -67,6 +67,8 @@ def effect_fits(dg: Diagnosis, prob: Problem, out: str) -> str:
         var = fx.natural_variable(e.kind)
         xs = {"q": tr.xm[:, prob.pos_idx[j]], "qd": tr.xm[:, prob.vel_idx[j]],
               "u": prob.actuator_force(tr.u, e.actuator) if var == "u" else None}[var]
+        if e.kind == "actuator_delay":   # its variable: the rate at which the actuator's force changed
+            xs = (prob.actuator_force(tr.u_prev, e.actuator) - xs) / tr.dt
         ax.plot(xs, Qhat, ".", ms=1.5, color="0.5", alpha=0.5, label="residual as a force")
         x_lo, x_hi = np.percentile(xs, [1, 99])
         if e.nl is not None:   # the spring's location, what lies beyond it, as much before it

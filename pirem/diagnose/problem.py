@@ -202,6 +202,25 @@ class Transitions(NamedTuple):
     r: np.ndarray      # (n, d) residual x_{k+1} - f^a(x_k, u_k)
     G: np.ndarray      # (n, d, n_joints) d f^a / d Q
     pred: np.ndarray   # (n, d) f^a(x_k, u_k)
+    u_prev: np.ndarray | None = None   # (n,) u_{k-1} (u_0 at a recording's start): for a control delay
+
+
+def delay_forces(prob: Problem, effs, u, u_prev, dt, xp=np):
+    """Q (n, n_joints) of the ``actuator_delay`` effects: a control that reaches the actuator tau
+    s late (tau below the control period) gives u_{k-1} for the first tau s of the period, i.e. on
+    average over it the extra force tau (u_f,{k-1} - u_f,k) / dt (u_f: the actuator's force).
+    ``xp``: jax.numpy for an analytic model inside a traced refinement."""
+    Q = [xp.zeros(len(dt)) for _ in prob.joints]
+    for e in effs:
+        if e.kind != "actuator_delay":
+            continue
+        if prob.mj is None:   # an analytic model's u is the force
+            rate = (xp.asarray(u_prev) - xp.asarray(u)) / dt
+        else:
+            rate = (prob.actuator_force(u_prev, e.actuator) - prob.actuator_force(u, e.actuator)) / dt
+        j = prob.joints.index(e.joint)
+        Q[j] = Q[j] + e.coef[0] * rate
+    return xp.stack(Q, axis=1)
 
 
 def with_constants(params: dict, effs) -> dict:
@@ -238,15 +257,14 @@ def param_sensitivity(prob: Problem, tr: "Transitions", name: str) -> np.ndarray
     return S
 
 
-def predict(prob: Problem, x0, u, dt, effs=(), smooth=None) -> np.ndarray:
+def predict(prob: Problem, x0, u, dt, effs=(), smooth=None, u_prev=None) -> np.ndarray:
     """x_{k+1} (n, d) of the model with the effects from x0 (n, d) under u (n,) over dt (n,):
-    RK4 of the analytic model, or MuJoCo for an MJCF one."""
+    RK4 of the analytic model, or MuJoCo for an MJCF one. ``u_prev``: u_{k-1}, for a delay."""
+    Q = delay_forces(prob, effs, u, u if u_prev is None else u_prev, np.asarray(dt, float))
     if prob.mj is not None:
-        return prob.steps.step(x0, u, dt, tuple(effs), smooth=smooth)
+        return prob.steps.step(x0, u, dt, tuple(effs), Q=Q, smooth=smooth)
     step = step_fn(prob, n_substeps(float(np.max(dt))), tuple(effs), smooth)
-    zero = jnp.zeros(len(prob.joints))
-    return np.asarray(jax.jit(jax.vmap(lambda x, u, dt: step(x, u, zero, dt)))(
-        jnp.asarray(x0), jnp.asarray(u), jnp.asarray(dt)))
+    return np.asarray(jax.jit(jax.vmap(step))(jnp.asarray(x0), jnp.asarray(u), jnp.asarray(Q), jnp.asarray(dt)))
 
 
 def predict_and_sensitivity(prob: Problem, x0, u, dt):
@@ -278,12 +296,13 @@ def transitions(prob: Problem, recs) -> Transitions:
     pred, G = predict_and_sensitivity(prob, x0, u, dt)
     traj = np.concatenate([np.full(len(r.t) - 1, i) for i, r in enumerate(recs)])
     t = np.concatenate([r.t[:-1] for r in recs])
-    return Transitions(traj, t, dt, x0, 0.5 * (x0 + x1), u, x1 - pred, G, pred)
+    u_prev = np.concatenate([np.concatenate([r.u[:1], r.u[:-2]]) for r in recs])
+    return Transitions(traj, t, dt, x0, 0.5 * (x0 + x1), u, x1 - pred, G, pred, u_prev)
 
 
 def one_step_residual(prob: Problem, tr: Transitions, effs) -> np.ndarray:
     """x_{k+1} - f(x_k, u_k) of the approximate model with the effects (exact, not linearized)."""
-    return (2.0 * tr.xm - tr.x0) - predict(prob, tr.x0, tr.u, tr.dt, effs)
+    return (2.0 * tr.xm - tr.x0) - predict(prob, tr.x0, tr.u, tr.dt, effs, u_prev=tr.u_prev)
 
 
 def robust_sigma(a: np.ndarray) -> np.ndarray:

@@ -10,7 +10,7 @@ from scipy.optimize import least_squares
 
 from pirem.diagnose import effects as fx
 from pirem.diagnose.effects import Effect
-from pirem.diagnose.problem import Problem, Transitions, n_substeps, predict, step_fn
+from pirem.diagnose.problem import Problem, Transitions, delay_forces, n_substeps, predict, step_fn
 from pirem.diagnose.selection import Design, Spec
 
 # --- exact refinement and the parameters' standard errors -------------------------------------
@@ -70,7 +70,6 @@ def refine(prob: Problem, tr: Transitions, effs: list[Effect], w: np.ndarray, st
     x0, u, dt = jnp.asarray(tr.x0), jnp.asarray(tr.u), jnp.asarray(tr.dt)
     x1 = jnp.asarray(2.0 * tr.xm - tr.x0)
     vel, wj = np.array(prob.vel_idx), jnp.asarray(w)
-    zero = jnp.zeros(len(prob.joints))
     # Stuck steps of a joint with Coulomb friction are left out: the smooth friction law, started
     # from a noisy velocity near 0, would give them a random sign (the linear fit handles them).
     keep = np.ones(len(tr.t))
@@ -83,9 +82,13 @@ def refine(prob: Problem, tr: Transitions, effs: list[Effect], w: np.ndarray, st
     smooth = {j: np.sqrt(2.0) * s for j, s in (pos_noise or {}).items()}
 
     if prob.mj is None:   # the analytic model: the residual and its Jacobian through JAX
+        u_prev = jnp.asarray(tr.u if tr.u_prev is None else tr.u_prev)
+
         def residual(vec):
-            step = step_fn(prob, n_sub, tuple(_unpack(effs, vec)), smooth)
-            pred = jax.vmap(lambda x, u, dt: step(x, u, zero, dt))(x0, u, dt)
+            fitted = tuple(_unpack(effs, vec))
+            step = step_fn(prob, n_sub, fitted, smooth)
+            Q = delay_forces(prob, fitted, u, u_prev, dt, xp=jnp)
+            pred = jax.vmap(step)(x0, u, Q, dt)
             return ((x1 - pred)[:, vel] * wj[None, :] * keep).ravel()
 
         f_jax, jac_jax = jax.jit(residual), jax.jit(jax.jacfwd(residual))
@@ -95,7 +98,7 @@ def refine(prob: Problem, tr: Transitions, effs: list[Effect], w: np.ndarray, st
         x1_np, keep_np = np.asarray(x1), np.asarray(keep)
 
         def f(vec):
-            pred = predict(prob, tr.x0, tr.u, tr.dt, _unpack(effs, vec), smooth)
+            pred = predict(prob, tr.x0, tr.u, tr.dt, _unpack(effs, vec), smooth, u_prev=tr.u_prev)
             return ((x1_np - pred)[:, vel] * np.asarray(w)[None, :] * keep_np).ravel()
 
         def jac(vec):

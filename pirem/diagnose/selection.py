@@ -79,6 +79,8 @@ class Design:
         q = tr.xm[rows, prob.pos_idx[j]]
         qd = tr.xm[rows, prob.vel_idx[j]]
         u = prob.actuator_force(tr.u[rows], spec.actuator) if spec.kind in fx.ACTUATOR_KINDS else q * 0.0
+        if spec.kind == "actuator_delay":   # the rate (u_f,{k-1} - u_f,k) / dt, times tau
+            u = (prob.actuator_force(tr.u_prev[rows], spec.actuator) - u) / tr.dt[rows]
         f = np.asarray(fx.features(spec.kind, q, qd, u, spec.nl, spec.side, xp=np,
                                    smooth=self.pos_noise[spec.joint]))   # (n, p)
         if spec.kind == "coulomb_friction":   # stuck: whatever holds the joint, up to F
@@ -173,6 +175,9 @@ def candidates(prob: Problem) -> list[Spec]:
                 continue
             if kind == "deadzone":
                 out += [Spec(kind, j, 1.0, actuator=a) for a in prob.actuators if prob.actuator_joint(a) == j]
+                continue
+            if kind == "actuator_delay":
+                out += [Spec(kind, j, actuator=a) for a in prob.actuators if prob.actuator_joint(a) == j]
                 continue
             if kind == "parameter":   # once per constant, on the joint it moves most (below)
                 continue

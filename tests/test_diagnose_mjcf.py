@@ -226,3 +226,22 @@ def test_a_control_delay_below_one_sample_is_found(tmp_path):
         lo, hi = e["interval_95"]["delay_s"]
         assert abs(e["params"]["delay_s"] - truth) < 0.1 * truth and lo <= truth <= hi, (e["params"], lo, hi, truth)
         assert rep["fit"]["after"] < rep["fit"]["before"]
+
+
+def test_a_dead_band_is_found_and_a_gain_is_not_mistaken_for_one(tmp_path):
+    """benchmarks/hidden_more's deadzone draw, seed 0 (a dead band on an analytic plant's motor):
+    named deadzone, width within 5 % and inside its interval, fraction near 1."""
+    import sys
+    sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
+    import hidden_more
+
+    case = hidden_more._deadzone_case(np.random.default_rng(0))
+    truth = case.truth[0][2]["width"]
+    train, test = case.write(str(tmp_path), 0)
+    prob = diagnose.resolve_approx(case.approx)
+    load = lambda d: recordings.load_dir(d, prob.model.state_names, "rec", prob.controls)  # noqa: E731
+    rep = diagnose.diagnose(prob, load(train), load(test), seed=0, log=lambda *a: None, with_gp=False).report
+    assert [e["effect"] for e in rep["effects"]] == ["deadzone"], rep["effects"]
+    e = rep["effects"][0]
+    lo, hi = e["interval_95"]["width"]
+    assert abs(e["params"]["width"] - truth) < 0.05 * truth and lo <= truth <= hi and 0.9 < e["params"]["fraction"] < 1.1

@@ -111,6 +111,12 @@ class Design:
         return self.N * np.log(max(rss, 1e-300) / self.N) + n_params * np.log(self.N)
 
 
+def plausible(spec: Spec, coef) -> bool:
+    """Whether a fitted candidate is the physics it names: a dead band's fraction is near 1 (a
+    band as wide as the commands with a fraction f is an actuator gain of 1 - f, not a dead band)."""
+    return spec.kind != "deadzone" or 0.5 <= coef[0] <= 1.5
+
+
 def n_params(specs) -> int:
     return sum(fx.n_coef(s.kind) + (s.nl is not None) for s in specs)
 
@@ -210,6 +216,8 @@ def select(design: Design, log=None):
             if cand.nl is not None:
                 cand = cand._replace(nl=best_nl(design, chosen, cand))
             coefs, rss = design.fit(chosen + [cand])
+            if not plausible(cand, coefs[-1]):
+                continue
             gain = bic_cur - design.bic(rss, n_params(chosen + [cand]))
             share = (rss_cur - rss) / rss0
             e = cand.effect(coefs[-1])
@@ -250,7 +258,9 @@ def _swaps(design: Design, chosen, evidence, bic_cur, rss_cur, rss0, log):
                 if cand.nl is not None:
                     cand = cand._replace(nl=best_nl(design, others, cand))
                 trial = others[:i] + [cand] + others[i:]
-                _, rss = design.fit(trial)
+                coefs, rss = design.fit(trial)
+                if not plausible(cand, coefs[i]):
+                    continue
                 b = design.bic(rss, n_params(trial))
                 if b < bic_cur - 1e-9 and (best is None or b < best[0]):
                     best = (b, rss, trial, cand)

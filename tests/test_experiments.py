@@ -24,6 +24,7 @@ def smoke(tmp_path_factory):
     return out, r
 
 
+@pytest.mark.slow
 def test_smoke_grid_runs_every_method_and_writes_tables_and_figures(smoke):
     out, r = smoke
     assert r.returncode == 0, r.stderr[-3000:]
@@ -75,6 +76,7 @@ def test_a_crashing_cell_is_recorded_and_the_others_still_run(tmp_path, monkeypa
     assert failed["error"] == recs[0]["error"]
 
 
+@pytest.mark.slow
 def test_grid_over_a_local_ray_instance(tmp_path):
     pytest.importorskip("ray")
     out = tmp_path / "ray"
@@ -102,6 +104,7 @@ def test_bad_grid_input_is_one_line_and_exit_2(args, fragment, tmp_path):
     assert not (tmp_path / "x" / "cells").exists()
 
 
+@pytest.mark.slow
 def test_a_killed_cell_is_resumed_not_restarted(tmp_path):
     """A cell killed mid-run (config.json and a completed rollout, no summary) is continued with
     pirem.train --resume: its completed rollout file is kept as it was, and the cell finishes."""
@@ -153,6 +156,7 @@ def test_extend_continues_only_the_cells_that_stopped_unsolved_below_the_cap(tmp
     assert calls == [(3, None)]
 
 
+@pytest.mark.slow
 def test_model_compare_refits_the_runs_own_models(smoke):
     """benchmarks/model_compare.py refits, from a grid's recorded rollouts, the very models the
     runs used: its residual GP's long-term prediction of PI-REM's rollout 2, and its dynamics GP's

@@ -10,6 +10,8 @@ import time
 import numpy as np
 import pytest
 
+pytestmark = pytest.mark.slow   # end-to-end checks (pytest -m "not slow" skips them)
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 FAST = ["--set", "pia_iters=40", "--set", "pia_restarts=2", "--set", "pia_starts=2", "--set", "policy_iters=20",
         "--set", "gp_steps=10", "--set", "eval_rollouts=2", "--quiet", "--no-plots"]

@@ -16,6 +16,8 @@ PENDULUMS = ["models/pendulum_wall.xml", "models/pendulum_wall_200.xml", "models
 CARTPOLES = ["models/cartpole_spring.xml", "models/cartpole_spring_50.xml", "models/cartpole_spring_120.xml"]
 
 
+pytestmark = pytest.mark.slow   # end-to-end checks (pytest -m "not slow" skips them)
+
 def find_pia(p, seed=0):
     cfg = Config(progress=False)
     sim, task = system.for_plant(p, cfg.approx_max_substep_s), task_arrays(p)

@@ -85,7 +85,7 @@ def test_blind_unilateral_spring_is_named_located_and_fitted(tmp_path):
     deepest = [w["region"][1] if side == "above" else w["region"][0] for w in rep["mismatch"][:5]]
     assert all((q > pos) if side == "above" else (q < pos) for q in deepest)
     assert rep["fit"]["residual_gp"] > rep["fit"]["after"]
-    assert {c["effect"] for c in rep["candidates"]} == set(hidden.RANGES[("pendulum", "hinge")]) | {"parameter", "deadzone"}
+    assert {c["effect"] for c in rep["candidates"]} == set(hidden.RANGES[("pendulum", "hinge")]) | {"parameter", "deadzone", "actuator_delay"}
     for f in ("residual_over_time.png", "effects.png", "heldout_prediction.png"):
         assert (out / f).stat().st_size > 5000
     assert "effect 1: unilateral_spring on theta" in stdout

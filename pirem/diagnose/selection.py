@@ -216,15 +216,16 @@ def select(design: Design, log=None):
             if cand.nl is not None:
                 cand = cand._replace(nl=best_nl(design, chosen, cand))
             coefs, rss = design.fit(chosen + [cand])
-            if not plausible(cand, coefs[-1]):
-                continue
             gain = bic_cur - design.bic(rss, n_params(chosen + [cand]))
             share = (rss_cur - rss) / rss0
             e = cand.effect(coefs[-1])
-            results.append((gain, share, cand, e, rss))
+            ok = plausible(cand, coefs[-1])
+            if ok:
+                results.append((gain, share, cand, e, rss))
             tried.append({"round": rnd + 1, "hypothesis": cand.label, "effect": cand.kind, "joint": cand.joint,
                           "coordinate": prob.model.position_of(cand.joint), "params": fx.params(e),
-                          "bic_gain": float(gain), "share_explained": float(share)})
+                          "bic_gain": float(gain), "share_explained": float(share),
+                          **({} if ok else {"implausible": "a dead band's fraction outside 0.5-1.5"})})
         if not results:
             break
         gain, share, cand, e, rss = max(results, key=lambda r: r[0])

@@ -205,42 +205,42 @@ def test_a_wrong_mass_is_found_as_a_parameter(tmp_path):
     assert e["units"]["value"] == "kg" and e["joint"] == "elbow" and e["mjcf"].startswith('<body name="fore">')
 
 
-def test_a_control_delay_below_one_sample_is_found(tmp_path):
-    """The pendulum's motor gets each new command a whole number of 0.5 ms physics steps late,
-    5-15 ms (the sample is 20 ms; benchmarks/hidden_more's delay draw, seed 1: 10 ms): named
-    actuator_delay, within 10 % and inside its interval, from 8 x 10 s of random excitation."""
-    import sys
-    sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
-    import hidden_more
-
-    for seed, base in ((1, "pendulum"),):
-        case = hidden_more._delay_case(np.random.default_rng(seed))
-        assert case.approx == base
-        truth = case.truth[0][2]["delay_s"]
-        train, test = case.write(str(tmp_path / base), seed)
-        prob = diagnose.resolve_approx(case.approx)
-        load = lambda d: recordings.load_dir(d, prob.model.state_names, "rec", prob.controls)  # noqa: E731
-        rep = diagnose.diagnose(prob, load(train), load(test), seed=0, log=lambda *a: None, with_gp=False).report
-        assert [e["effect"] for e in rep["effects"]] == ["actuator_delay"], rep["effects"]
-        e = rep["effects"][0]
-        lo, hi = e["interval_95"]["delay_s"]
-        assert abs(e["params"]["delay_s"] - truth) < 0.1 * truth and lo <= truth <= hi, (e["params"], lo, hi, truth)
-        assert rep["fit"]["after"] < rep["fit"]["before"]
-
-
-def test_a_dead_band_is_found_and_a_gain_is_not_mistaken_for_one(tmp_path):
-    """benchmarks/hidden_more's deadzone draw, seed 0 (a dead band on an analytic plant's motor):
-    named deadzone, width within 5 % and inside its interval, fraction near 1."""
-    import sys
-    sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
-    import hidden_more
-
-    case = hidden_more._deadzone_case(np.random.default_rng(0))
-    truth = case.truth[0][2]["width"]
-    train, test = case.write(str(tmp_path), 0)
+def _diagnose_draw(case, work, seed: int) -> dict:
+    """Record one of benchmarks/hidden_more's draws and diagnose it (no GP): its report."""
+    train, test = case.write(str(work), seed)
     prob = diagnose.resolve_approx(case.approx)
     load = lambda d: recordings.load_dir(d, prob.model.state_names, "rec", prob.controls)  # noqa: E731
-    rep = diagnose.diagnose(prob, load(train), load(test), seed=0, log=lambda *a: None, with_gp=False).report
+    return diagnose.diagnose(prob, load(train), load(test), seed=0, log=lambda *a: None, with_gp=False).report
+
+
+def _hidden_more():
+    import sys
+    sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
+    import hidden_more
+    return hidden_more
+
+
+def test_a_control_delay_below_one_sample_is_found(tmp_path):
+    """The pendulum's motor gets each new command a whole number of 0.5 ms physics steps late
+    (benchmarks/hidden_more's delay draw, seed 1: 10 ms of the 20 ms sample): named
+    actuator_delay, within 10 % and inside its interval, from 8 x 10 s of random excitation."""
+    case = _hidden_more()._delay_case(np.random.default_rng(1))
+    assert case.approx == "pendulum"
+    truth = case.truth[0][2]["delay_s"]
+    rep = _diagnose_draw(case, tmp_path, 1)
+    assert [e["effect"] for e in rep["effects"]] == ["actuator_delay"], rep["effects"]
+    e = rep["effects"][0]
+    lo, hi = e["interval_95"]["delay_s"]
+    assert abs(e["params"]["delay_s"] - truth) < 0.1 * truth and lo <= truth <= hi, (e["params"], lo, hi, truth)
+    assert rep["fit"]["after"] < rep["fit"]["before"]
+
+
+def test_a_dead_band_is_found(tmp_path):
+    """benchmarks/hidden_more's deadzone draw, seed 0 (a dead band on an analytic plant's motor):
+    named deadzone, width within 5 % and inside its interval, fraction near 1."""
+    case = _hidden_more()._deadzone_case(np.random.default_rng(0))
+    truth = case.truth[0][2]["width"]
+    rep = _diagnose_draw(case, tmp_path, 0)
     assert [e["effect"] for e in rep["effects"]] == ["deadzone"], rep["effects"]
     e = rep["effects"][0]
     lo, hi = e["interval_95"]["width"]

@@ -15,7 +15,7 @@ import numpy as np
 from pirem import approx, derived
 from pirem import plant as plants
 from pirem.diagnose.criteria import SUBSTEP_S
-from pirem.diagnose.effects import effect_forces, mjmodel_params
+from pirem.diagnose.effects import Effect, effect_forces, mjmodel_params
 from pirem.errors import UserError
 
 # --- the problem --------------------------------------------------------------------------
@@ -243,13 +243,11 @@ def param_sensitivity(prob: Problem, tr: "Transitions", name: str) -> np.ndarray
         plus, minus = (prob.steps.with_constants({name: prob.constants[name] + s * h}) for s in (1, -1))
         S = (plus.step(tr.x0, tr.u, tr.dt) - minus.step(tr.x0, tr.u, tr.dt)) / (2 * h)
     else:
-        n_sub, model, nj = n_substeps(float(tr.dt.max())), prob.model, len(prob.joints)
+        n_sub, zero = n_substeps(float(tr.dt.max())), jnp.zeros(len(prob.joints))
 
-        def after(d, x, u, dt):
-            p = dict(prob.params)
-            p[name] = p[name] + d
-            dyn = lambda p_, x_, u_: model.forced(p_, x_, u_, jnp.zeros(nj))  # noqa: E731
-            return approx.rk4_step(dyn, p, x, u, dt, n_sub)
+        def after(d, x, u, dt):   # the step with the constant changed by d (a parameter effect)
+            changed = Effect("parameter", prob.joints[0], (d,), param=name, nominal=prob.params[name])
+            return step_fn(prob, n_sub, (changed,))(x, u, zero, dt)
 
         S = np.asarray(jax.jit(jax.vmap(jax.jacfwd(after), in_axes=(None, 0, 0, 0)))(
             0.0, jnp.asarray(tr.x0), jnp.asarray(tr.u), jnp.asarray(tr.dt)))

@@ -16,8 +16,8 @@ how its recordings are made. Categories:
 ``single``      one 4 s closed-loop recording to fit (an energy-pumping feedback u = a u_max
                 sign(q_dot) on the actuated joint), another to score; one effect
 ``deadzone``    an analytic plant's motor with a dead band: |u| <= w does nothing, beyond it u - sign(u) w
-``delay``       the control reaches an analytic plant's motor 5-15 ms late (a quarter to three
-                quarters of the 20 ms sample)
+``delay``       the control reaches an analytic plant's motor 5-60 ms late (a quarter of the 20 ms
+                sample to three samples)
 ``null``        nothing hidden (arm2 or an analytic plant): no effect may be reported
 ``oov``         out of the vocabulary: a cogging force, A sin(2 pi q / P) on the actuated joint (P 0.4-0.8
                 rad or 0.05-0.1 m); no effect may be named (the mismatch stays flagged, unexplained)
@@ -234,29 +234,31 @@ def _deadzone_case(rng) -> Case:
     return _analytic_case("deadzone", base, real, [("deadzone", pl.approx.actuated, {"width": width}, "")])
 
 
-def _delay_case(rng) -> Case:
-    """The control reaches the motor tau late: for the first tau s after each new command the
-    motor still gives the previous one (an applied force of the difference, per physics step)."""
+def _delay_case(rng, samples: tuple[float, float] = (0.25, 3.0)) -> Case:
+    """The control reaches the motor tau late: at time t the motor gives the command that was
+    current at t - tau (the first command before the recording began), an applied force of the
+    difference from the current one, per physics step. tau: a whole number of physics steps,
+    ``samples`` (a quarter to three of the 20 ms sample periods by default)."""
     base = str(rng.choice(["pendulum", "cartpole"]))
     pl = hidden.base_plant(base)
-    # a whole number of physics steps (the applied force acts per step), 5-15 ms of the 20 ms sample
-    ts = pl.sim_dt
-    tau = ts * int(rng.integers(max(1, round(0.005 / ts)), max(2, round(0.015 / ts)) + 1))
+    ts, period = pl.sim_dt, 0.02   # record.record's default sample period
+    tau = ts * int(rng.integers(max(1, round(samples[0] * period / ts)), round(samples[1] * period / ts) + 1))
 
     def real(mj):
         dof = mj.jnt_dofadr[mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_JOINT, pl.approx.actuated)]
         gear = float(mj.actuator_gear[0, 0])
-        s = {"u": 0.0, "prev": 0.0, "since": 0.0, "last": -1.0}
+        s = {"changes": [], "last": -1.0}   # (time, command) at every change of the command
 
         def applied(d):
-            if d.time < s["last"]:          # a new recording
-                s.update(u=float(d.ctrl[0]), prev=float(d.ctrl[0]), since=d.time)
-            if d.ctrl[0] != s["u"]:
-                s.update(prev=s["u"], u=float(d.ctrl[0]), since=d.time)
+            u = float(d.ctrl[0])
+            if d.time < s["last"] or not s["changes"]:     # a new recording: held before it began
+                s["changes"] = [(-np.inf, u)]
+            if u != s["changes"][-1][1]:
+                s["changes"].append((d.time, u))
             s["last"] = d.time
+            late = [c for t, c in s["changes"] if t <= d.time - tau + 1e-12][-1]
             q = np.zeros(mj.nv)
-            if d.time - s["since"] < tau - 1e-12:
-                q[dof] = gear * (s["prev"] - s["u"])
+            q[dof] = gear * (late - u)
             return q
         return mj, applied
 
@@ -352,7 +354,7 @@ def score(case: Case, report: dict) -> dict:
                 continue
             if not _close(key, v, e["params"].get(key), p.get("nominal")):
                 why.append(f"{kind} {key}: {e['params'].get(key)} vs true {v}")
-    # a delay below one sample moves predictions little (at most the force step over tau): 20 % there
+    # a delay of a fraction of a sample moves predictions little (at most the force step over tau): 20 % there
     need = 1.25 if case.category == "delay" else 2.0
     if report["fit"]["before"] < need * report["fit"]["after"]:
         why.append(f"held-out error {report['fit']['before']:.3f} -> {report['fit']['after']:.3f}, "

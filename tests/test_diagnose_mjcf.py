@@ -220,18 +220,21 @@ def _hidden_more():
     return hidden_more
 
 
-def test_a_control_delay_below_one_sample_is_found(tmp_path):
+@pytest.mark.parametrize("samples", [(0.25, 0.75), (1.2, 2.8)], ids=["below-one-sample", "two-samples"])
+def test_a_control_delay_is_found(tmp_path, samples):
     """The pendulum's motor gets each new command a whole number of 0.5 ms physics steps late
-    (benchmarks/hidden_more's delay draw, seed 1: 10 ms of the 20 ms sample): named
-    actuator_delay, within 10 % and inside its interval, from 8 x 10 s of random excitation."""
-    case = _hidden_more()._delay_case(np.random.default_rng(1))
+    (benchmarks/hidden_more's delay draw, seed 1: 10 ms of the 20 ms sample, or 40.5 ms, two
+    samples and a fraction): named actuator_delay, within 5 % and inside its interval, from
+    8 x 10 s of random excitation; the held-out prediction improves."""
+    case = _hidden_more()._delay_case(np.random.default_rng(1), samples)
     assert case.approx == "pendulum"
     truth = case.truth[0][2]["delay_s"]
+    assert samples[0] * 0.02 <= truth <= samples[1] * 0.02
     rep = _diagnose_draw(case, tmp_path, 1)
     assert [e["effect"] for e in rep["effects"]] == ["actuator_delay"], rep["effects"]
     e = rep["effects"][0]
     lo, hi = e["interval_95"]["delay_s"]
-    assert abs(e["params"]["delay_s"] - truth) < 0.1 * truth and lo <= truth <= hi, (e["params"], lo, hi, truth)
+    assert abs(e["params"]["delay_s"] - truth) < 0.05 * truth and lo <= truth <= hi, (e["params"], lo, hi, truth)
     assert rep["fit"]["after"] < rep["fit"]["before"]
 
 
@@ -245,3 +248,28 @@ def test_a_dead_band_is_found(tmp_path):
     e = rep["effects"][0]
     lo, hi = e["interval_95"]["width"]
     assert abs(e["params"]["width"] - truth) < 0.05 * truth and lo <= truth <= hi and 0.9 < e["params"]["fraction"] < 1.1
+
+
+def test_von_neumann_ratio_tells_noise_from_a_smooth_mismatch():
+    """Against its theoretical values (tolerance 0.05 on 20 000 samples, standard error ~0.01):
+    white noise 2, differenced white noise (the one-step residual's n_{k+1} - n_k) 3; a slow
+    sine plus noise of a tenth its size far below the 1.5 threshold."""
+    from pirem.diagnose.uncertainty import von_neumann_ratio
+    rng = np.random.default_rng(0)
+    n = rng.normal(size=(20001, 1))
+    traj = np.repeat([0, 1], 10000)
+    t = np.arange(20000) * 0.02
+    smooth = np.sin(2 * np.pi * 0.3 * t)[:, None] + 0.1 * n[:-1]
+    ratios = [von_neumann_ratio(r, traj)[0] for r in (n[:-1], np.diff(n, axis=0), smooth)]
+    assert abs(ratios[0] - 2.0) < 0.05 and abs(ratios[1] - 3.0) < 0.05 and ratios[2] < 0.1, ratios
+
+
+def test_an_out_of_vocabulary_mismatch_is_flagged_not_named(tmp_path):
+    """benchmarks/hidden_more's oov draw, seed 1: a cogging force A sin(2 pi theta / P) on the
+    pendulum, spread over every recording, so no window stands out against the noise level it
+    sets. Nothing is named, and the smooth residual is reported under ``unexplained``."""
+    case = _hidden_more()._oov_case(np.random.default_rng(1))
+    assert case.approx == "pendulum"
+    rep = _diagnose_draw(case, tmp_path, 1)
+    assert rep["effects"] == []
+    assert [u["coordinate"] for u in rep["unexplained"] if "von_neumann_ratio" in u] == ["theta"], rep["unexplained"]

@@ -15,6 +15,7 @@ from pirem.diagnose.criteria import (
     HORIZON_S,
     PARAM_FLOORS,
     SHARE_MIN,
+    SMOOTH_RATIO_MAX,
     WINDOW,
     Z2_MIN,
 )
@@ -37,6 +38,7 @@ from pirem.diagnose.uncertainty import (
     bootstrap,
     excited_trajectories,
     mismatch_windows,
+    smooth_mismatch,
 )
 
 # --- the whole diagnosis ---------------------------------------------------------------------
@@ -106,6 +108,7 @@ def diagnose(prob: Problem, train, test, seed: int = 0, log=print, with_gp: bool
     if leftover:
         unexplained = [{"windows": leftover[:20], "n_windows": len(leftover),
                         "model": "residual GP (no named effect fits these)"}]
+    unexplained += smooth_mismatch(prob, tr, resid_vel)
     report = {
         "approx": prob.model.name, "approx_source": prob.source, "approx_params": prob.params,
         "train": names, "test": [r.name for r in test], "n_transitions": int(len(tr.t)),
@@ -116,7 +119,8 @@ def diagnose(prob: Problem, train, test, seed: int = 0, log=print, with_gp: bool
         "fit": fit,
         "rejected": list(rejected),
         "candidates": sorted(tried, key=lambda c: (c["round"], -c["bic_gain"])),
-        "criteria": {"bic_min": BIC_MIN, "share_min": SHARE_MIN, "window_samples": WINDOW, "z2_min": Z2_MIN},
+        "criteria": {"bic_min": BIC_MIN, "share_min": SHARE_MIN, "window_samples": WINDOW, "z2_min": Z2_MIN,
+                     "smooth_ratio_max": SMOOTH_RATIO_MAX},
         "seconds": {"fit": t_fit, "total": time.perf_counter() - t0},
     }
     return Diagnosis(report, tr, design, effs, sigma, resid_vel)

@@ -13,3 +13,6 @@ BOOTSTRAP = 100
 PARAM_FLOORS = ("stiffness", "coefficient", "gain")
 
 
+MAX_DELAY_SAMPLES = 4   # the longest control delay searched, in sample periods
+DELAY_HISTORY = MAX_DELAY_SAMPLES + 1   # earlier controls the transitions carry
+SMOOTH_RATIO_MAX = 1.5  # von Neumann ratio below which a residual counts as structured (noise: >= 2)

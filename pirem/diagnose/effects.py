@@ -43,7 +43,7 @@ COULOMB_EPS = 0.05   # rad/s or m/s: the velocity over which Coulomb friction's 
 KINDS = ("spring", "unilateral_spring", "viscous_damping", "coulomb_friction", "quadratic_drag",
          "actuator_gain", "constant_force", "parameter", "deadzone", "actuator_delay")
 ACTUATOR_KINDS = ("actuator_gain", "deadzone", "actuator_delay")   # effects of one actuator
-NOT_FORCES = ("parameter", "actuator_delay")   # a constant of the model; a function of u_{k-1}
+NOT_FORCES = ("parameter", "actuator_delay")   # a constant of the model; a function of earlier controls
 
 
 class Effect(NamedTuple):
@@ -60,18 +60,19 @@ class Effect(NamedTuple):
 
 
 def n_coef(kind: str) -> int:
-    return 2 if kind == "spring" else 1
+    """Linear coefficients: a spring's two, none for a delay (its delay is its nonlinear parameter)."""
+    return {"spring": 2, "actuator_delay": 0}.get(kind, 1)
 
 
 def has_nl(kind: str) -> bool:
     """Whether the effect has a nonlinear parameter searched on a grid."""
-    return kind in ("unilateral_spring", "coulomb_friction", "deadzone")
+    return kind in ("unilateral_spring", "coulomb_friction", "deadzone", "actuator_delay")
 
 
 def lower_bounds(kind: str) -> list[float]:
     """Sign constraints of the coefficients (physical effects only)."""
     return {"spring": [0.0, -np.inf], "constant_force": [-np.inf], "actuator_gain": [-1.0],
-            "parameter": [-np.inf]}.get(kind, [0.0])
+            "parameter": [-np.inf], "actuator_delay": []}.get(kind, [0.0])
 
 
 def param_unit(name: str) -> str:
@@ -113,8 +114,8 @@ def features(kind: str, q, qd, u, nl=None, side=None, xp=jnp, smooth=None):
         return (-qd * xp.abs(qd))[..., None]
     if kind == "actuator_gain":
         return u[..., None] * one[..., None]
-    if kind == "actuator_delay":   # u: the rate (u_f,{k-1} - u_f,k) / dt (pirem.diagnose.problem.delay_forces)
-        return u[..., None] * one[..., None]
+    if kind == "actuator_delay":   # no coefficient: the force is the delayed control's (problem.delay_forces)
+        return xp.zeros(q.shape + (0,))
     if kind == "deadzone":   # the actuator's force u_f gives u_f - clip(u_f, -w, w): Q = -clip(u_f, -w, w)
         return (-xp.clip(u, -nl, nl))[..., None] * one[..., None]
     if kind == "constant_force":
@@ -144,7 +145,7 @@ def params(e: Effect) -> dict:
     if e.kind == "deadzone":
         return {"width": float(e.nl), "fraction": float(c[0])}
     if e.kind == "actuator_delay":
-        return {"delay_s": float(c[0])}
+        return {"delay_s": float(e.nl)}
     if e.kind == "parameter":
         return {"name": e.param, "value": float(e.nominal + c[0]), "nominal": float(e.nominal)}
     return {"force": float(c[0])}
@@ -168,7 +169,7 @@ def from_params(kind: str, joint: str, p: dict, actuator: str | None = None) -> 
     if kind == "deadzone":
         return Effect(kind, joint, (float(p.get("fraction", 1.0)),), float(p["width"]), actuator=actuator or "")
     if kind == "actuator_delay":
-        return Effect(kind, joint, (float(p["delay_s"]),), actuator=actuator or "")
+        return Effect(kind, joint, (), float(p["delay_s"]), actuator=actuator or "")
     if kind == "constant_force":
         return Effect(kind, joint, (float(p["force"]),))
     if kind == "parameter":

@@ -7,8 +7,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from pirem import gp, learn
-from pirem.diagnose.criteria import HORIZON_S
-from pirem.diagnose.problem import Problem, Transitions, delay_forces, n_substeps, predict, step_fn
+from pirem.diagnose.criteria import DELAY_HISTORY, HORIZON_S
+from pirem.diagnose.problem import (Problem, Transitions, control_history, delay_forces, n_substeps, predict,
+                                    step_fn)
 
 # --- held-out prediction ---------------------------------------------------------------------
 
@@ -24,35 +25,38 @@ def segments(recs, horizon_s: float):
     return out
 
 
-def open_loop(prob: Problem, x0, us, dts, effs=(), add=None, u_prev0=None) -> np.ndarray:
+def open_loop(prob: Problem, x0, us, dts, effs=(), add=None, u_hist0=None) -> np.ndarray:
     """Open-loop predictions (m, H, d) of the model with the effects from x0 (m, d) under us
-    (m, H) over dts (m, H); ``add(x, u) -> dx`` (batched, JAX-traceable) is added after every step
-    (a residual GP's mean); ``u_prev0`` (m,): the control before the first (a delay's; default
-    the first). The analytic model runs as one compiled scan, an MJCF one step by step in MuJoCo."""
-    u_prev0 = us[:, 0] if u_prev0 is None else u_prev0
+    (m, H[, n_act]) over dts (m, H); ``add(x, u) -> dx`` (batched, JAX-traceable) is added after
+    every step (a residual GP's mean); ``u_hist0`` (m, DELAY_HISTORY[, n_act]): the controls before
+    the first, most recent first (a delay's; default the first held). The analytic model runs as
+    one compiled scan, an MJCF one step by step in MuJoCo."""
+    us = np.asarray(us, float)
+    if u_hist0 is None:
+        u_hist0 = np.repeat(us[:, :1], DELAY_HISTORY, axis=1)
     if prob.mj is not None:
-        x, out, u_prev = np.asarray(x0, float), [], u_prev0
+        x, out, hist = np.asarray(x0, float), [], np.asarray(u_hist0, float)
         for h in range(us.shape[1]):
-            x = predict(prob, x, us[:, h], dts[:, h], effs, u_prev=u_prev) + (
+            x = predict(prob, x, us[:, h], dts[:, h], effs, u_hist=hist) + (
                 0.0 if add is None else np.asarray(add(x, us[:, h])))
-            u_prev = us[:, h]
+            hist = np.concatenate([us[:, h:h + 1], hist[:, :-1]], axis=1)
             out.append(x)
         return np.stack(out, axis=1)
     step = step_fn(prob, n_substeps(float(np.max(dts))), tuple(effs))
 
     @jax.jit
-    def roll(x0, us, dts, u_prev0):
+    def roll(x0, us, dts, hist0):
         def body(carry, ud):
-            x, u_prev = carry
-            Q = delay_forces(prob, effs, ud[0], u_prev, ud[1], xp=jnp)
+            x, hist = carry
+            Q = delay_forces(prob, effs, ud[0], hist, ud[1], xp=jnp)
             xn = jax.vmap(step)(x, ud[0], Q, ud[1])
             if add is not None:
                 xn = xn + add(x, ud[0])
-            return (xn, ud[0]), xn
-        _, xs = jax.lax.scan(body, (x0, u_prev0), (us.T, dts.T))
+            return (xn, jnp.concatenate([ud[0][:, None], hist[:, :-1]], axis=1)), xn
+        _, xs = jax.lax.scan(body, (x0, hist0), (jnp.swapaxes(us, 0, 1), dts.T))
         return jnp.swapaxes(xs, 0, 1)
 
-    return np.asarray(roll(jnp.asarray(x0), jnp.asarray(us), jnp.asarray(dts), jnp.asarray(u_prev0)))
+    return np.asarray(roll(jnp.asarray(x0), jnp.asarray(us), jnp.asarray(dts), jnp.asarray(u_hist0)))
 
 
 def multistep_error(prob: Problem, recs, effs=(), add=None, horizon_s=HORIZON_S) -> float:
@@ -62,12 +66,12 @@ def multistep_error(prob: Problem, recs, effs=(), add=None, horizon_s=HORIZON_S)
     H = min(h for _, _, h in segs)
     x0 = np.stack([recs[i].x[s] for i, s, _ in segs])
     us = np.stack([recs[i].u[s:s + H] for i, s, _ in segs])
-    u_prev0 = np.stack([recs[i].u[max(s - 1, 0)] for i, s, _ in segs])
+    u_hist0 = np.stack([control_history(recs[i].u)[s] for i, s, _ in segs])
     dts = np.stack([np.diff(recs[i].t[s:s + H + 1]) for i, s, _ in segs])
     meas = np.stack([recs[i].x[s + 1:s + H + 1] for i, s, _ in segs])
     std = np.maximum(np.concatenate([r.x for r in recs]).std(axis=0), 1e-9)
     with np.errstate(over="ignore", invalid="ignore"):
-        err = (open_loop(prob, x0, us, dts, effs, add, u_prev0) - meas) / std
+        err = (open_loop(prob, x0, us, dts, effs, add, u_hist0) - meas) / std
     err = np.where(np.isfinite(err), err, 1e3)
     return float(np.sqrt(np.mean(np.minimum(err ** 2, 1e6))))
 

@@ -14,7 +14,7 @@ from pirem.diagnose import effects as fx  # noqa: E402
 from pirem.diagnose.core import Diagnosis  # noqa: E402
 from pirem.diagnose.criteria import HORIZON_S  # noqa: E402
 from pirem.diagnose.heldout import open_loop  # noqa: E402
-from pirem.diagnose.problem import Problem, transitions  # noqa: E402
+from pirem.diagnose.problem import Problem, delay_forces, transitions  # noqa: E402
 from pirem.diagnose.uncertainty import contribution  # noqa: E402
 
 
@@ -67,11 +67,11 @@ def effect_fits(dg: Diagnosis, prob: Problem, out: str) -> str:
         var = fx.natural_variable(e.kind)
         xs = {"q": tr.xm[:, prob.pos_idx[j]], "qd": tr.xm[:, prob.vel_idx[j]],
               "u": prob.actuator_force(tr.u, e.actuator) if var == "u" else None}[var]
-        if e.kind == "actuator_delay":   # its variable: the rate at which the actuator's force changed
-            xs = (prob.actuator_force(tr.u_prev, e.actuator) - xs) / tr.dt
+        if e.kind == "actuator_delay":   # its variable: the delayed force less the commanded one
+            xs = delay_forces(prob, [e], tr.u, tr.u_hist, tr.dt)[:, j]
         ax.plot(xs, Qhat, ".", ms=1.5, color="0.5", alpha=0.5, label="residual as a force")
         x_lo, x_hi = np.percentile(xs, [1, 99])
-        if e.nl is not None:   # the spring's location, what lies beyond it, as much before it
+        if e.kind == "unilateral_spring":   # the spring's location, what lies beyond it, as much before it
             depth = max(xs.max() - e.nl, 0.0) if e.side == "above" else max(e.nl - xs.min(), 0.0)
             width = max(0.5, 2.0 * depth)
             x_lo, x_hi = (e.nl - width, e.nl + depth) if e.side == "above" else (e.nl - depth, e.nl + width)
@@ -80,9 +80,12 @@ def effect_fits(dg: Diagnosis, prob: Problem, out: str) -> str:
         q = grid if var == "q" else np.zeros_like(grid)
         qd = grid if var == "qd" else np.zeros_like(grid)
         u = grid if var == "u" else np.zeros_like(grid)
-        ax.plot(grid, np.asarray(fx.force(e, q, qd, u, xp=np)), "C3", lw=2, label="fitted")
+        law = grid if e.kind == "actuator_delay" else np.asarray(fx.force(e, q, qd, u, xp=np))
+        ax.plot(grid, law, "C3", lw=2, label="fitted")
         name = {"q": prob.model.position_of(e.joint), "qd": prob.model.velocity_of(e.joint),
                 "u": f"actuator {e.actuator} force" if e.actuator else "u"}[var]
+        if e.kind == "actuator_delay":
+            name = f"delayed minus commanded force ({fx.params(e)['delay_s'] * 1e3:.3g} ms late)"
         ax.set_xlabel(name)
         ax.set_xlim(x_lo, x_hi)
         ax.set_ylabel(f"generalized force on {e.joint} [{'N' if prob.is_slide(e.joint) else 'N m'}]")

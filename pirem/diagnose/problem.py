@@ -14,7 +14,7 @@ import numpy as np
 
 from pirem import approx, derived
 from pirem import plant as plants
-from pirem.diagnose.criteria import SUBSTEP_S
+from pirem.diagnose.criteria import DELAY_HISTORY, SUBSTEP_S
 from pirem.diagnose.effects import Effect, effect_forces, mjmodel_params
 from pirem.errors import UserError
 
@@ -202,24 +202,46 @@ class Transitions(NamedTuple):
     r: np.ndarray      # (n, d) residual x_{k+1} - f^a(x_k, u_k)
     G: np.ndarray      # (n, d, n_joints) d f^a / d Q
     pred: np.ndarray   # (n, d) f^a(x_k, u_k)
-    u_prev: np.ndarray | None = None   # (n,) u_{k-1} (u_0 at a recording's start): for a control delay
+    u_hist: np.ndarray | None = None   # (n, DELAY_HISTORY[, n_act]) u_{k-1}, u_{k-2}, ... (the
+    #                                    recording's u_0 before its start): for a control delay
 
 
-def delay_forces(prob: Problem, effs, u, u_prev, dt, xp=np):
+def control_history(u: np.ndarray, n: int = DELAY_HISTORY) -> np.ndarray:
+    """(len(u), n, ...) u_{k-1}, ..., u_{k-n} of one recording's controls u (T, ...), the first
+    control held before the recording began."""
+    pad = np.concatenate([np.repeat(u[:1], n, axis=0), u])
+    return np.stack([pad[n - i:n - i + len(u)] for i in range(1, n + 1)], axis=1)
+
+
+def delayed_weights(tau, dt, n: int = DELAY_HISTORY, xp=np):
+    """(len(dt), n + 1) weights of u_k, u_{k-1}, ..., u_{k-n} in the mean over the sample period of
+    a zero-order-held control delayed by tau: hat functions of tau / dt - i, i.e. a delay between
+    two whole samples interpolates linearly between them (tau = 0.3 dt: 0.7 u_k + 0.3 u_{k-1})."""
+    s = xp.asarray(tau) / xp.asarray(dt)
+    i = xp.arange(n + 1) * 1.0
+    return xp.maximum(0.0, 1.0 - xp.abs(s[:, None] - i[None, :]))
+
+
+def delay_forces(prob: Problem, effs, u, u_hist, dt, xp=np):
     """Q (n, n_joints) of the ``actuator_delay`` effects: a control that reaches the actuator tau
-    s late (tau below the control period) gives u_{k-1} for the first tau s of the period, i.e. on
-    average over it the extra force tau (u_f,{k-1} - u_f,k) / dt (u_f: the actuator's force).
-    ``xp``: jax.numpy for an analytic model inside a traced refinement."""
+    s late gives, on average over the sample, sum_i w_i(tau) u_f,{k-i} instead of u_f,k
+    (:func:`delayed_weights`; u_f: the actuator's force), so the extra force is the difference.
+    ``u_hist``: (n, DELAY_HISTORY[, n_act]) the earlier controls, most recent first; ``xp``:
+    jax.numpy for an analytic model inside a traced refinement."""
     Q = [xp.zeros(len(dt)) for _ in prob.joints]
     for e in effs:
         if e.kind != "actuator_delay":
             continue
         if prob.mj is None:   # an analytic model's u is the force
-            rate = (xp.asarray(u_prev) - xp.asarray(u)) / dt
+            now = xp.asarray(u)
+            past = xp.asarray(u_hist)
         else:
-            rate = (prob.actuator_force(u_prev, e.actuator) - prob.actuator_force(u, e.actuator)) / dt
+            now = prob.actuator_force(u, e.actuator)
+            past = np.stack([prob.actuator_force(u_hist[:, i], e.actuator) for i in range(u_hist.shape[1])], axis=1)
+        w = delayed_weights(e.nl, dt, past.shape[1], xp=xp)
+        delayed = w[:, 0] * now + (w[:, 1:] * past).sum(axis=1)
         j = prob.joints.index(e.joint)
-        Q[j] = Q[j] + e.coef[0] * rate
+        Q[j] = Q[j] + delayed - now
     return xp.stack(Q, axis=1)
 
 
@@ -255,10 +277,13 @@ def param_sensitivity(prob: Problem, tr: "Transitions", name: str) -> np.ndarray
     return S
 
 
-def predict(prob: Problem, x0, u, dt, effs=(), smooth=None, u_prev=None) -> np.ndarray:
+def predict(prob: Problem, x0, u, dt, effs=(), smooth=None, u_hist=None) -> np.ndarray:
     """x_{k+1} (n, d) of the model with the effects from x0 (n, d) under u (n,) over dt (n,):
-    RK4 of the analytic model, or MuJoCo for an MJCF one. ``u_prev``: u_{k-1}, for a delay."""
-    Q = delay_forces(prob, effs, u, u if u_prev is None else u_prev, np.asarray(dt, float))
+    RK4 of the analytic model, or MuJoCo for an MJCF one. ``u_hist``: the earlier controls
+    (:class:`Transitions`), for a delay (default: u held)."""
+    if u_hist is None:
+        u_hist = np.repeat(np.asarray(u)[:, None], DELAY_HISTORY, axis=1)
+    Q = delay_forces(prob, effs, u, u_hist, np.asarray(dt, float))
     if prob.mj is not None:
         return prob.steps.step(x0, u, dt, tuple(effs), Q=Q, smooth=smooth)
     step = step_fn(prob, n_substeps(float(np.max(dt))), tuple(effs), smooth)
@@ -294,13 +319,13 @@ def transitions(prob: Problem, recs) -> Transitions:
     pred, G = predict_and_sensitivity(prob, x0, u, dt)
     traj = np.concatenate([np.full(len(r.t) - 1, i) for i, r in enumerate(recs)])
     t = np.concatenate([r.t[:-1] for r in recs])
-    u_prev = np.concatenate([np.concatenate([r.u[:1], r.u[:-2]]) for r in recs])
-    return Transitions(traj, t, dt, x0, 0.5 * (x0 + x1), u, x1 - pred, G, pred, u_prev)
+    u_hist = np.concatenate([control_history(r.u)[:-1] for r in recs])
+    return Transitions(traj, t, dt, x0, 0.5 * (x0 + x1), u, x1 - pred, G, pred, u_hist)
 
 
 def one_step_residual(prob: Problem, tr: Transitions, effs) -> np.ndarray:
     """x_{k+1} - f(x_k, u_k) of the approximate model with the effects (exact, not linearized)."""
-    return (2.0 * tr.xm - tr.x0) - predict(prob, tr.x0, tr.u, tr.dt, effs, u_prev=tr.u_prev)
+    return (2.0 * tr.xm - tr.x0) - predict(prob, tr.x0, tr.u, tr.dt, effs, u_hist=tr.u_hist)
 
 
 def robust_sigma(a: np.ndarray) -> np.ndarray:

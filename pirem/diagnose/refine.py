@@ -2,6 +2,8 @@
 and profile-likelihood intervals (step 4 of :mod:`pirem.diagnose`)."""
 from __future__ import annotations
 
+import io
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -25,7 +27,7 @@ def _pack(effs):
     for e in effs:
         if e.nl is not None:
             vec.append(e.nl)
-            lb.append(0.0 if e.kind == "deadzone" else -np.inf)
+            lb.append(0.0 if e.kind in ("deadzone", "actuator_delay") else -np.inf)
     return np.array(vec, float), np.array(lb, float)
 
 
@@ -82,33 +84,20 @@ def refine(prob: Problem, tr: Transitions, effs: list[Effect], w: np.ndarray, st
     smooth = {j: np.sqrt(2.0) * s for j, s in (pos_noise or {}).items()}
 
     if prob.mj is None:   # the analytic model: the residual and its Jacobian through JAX
-        u_prev = jnp.asarray(tr.u if tr.u_prev is None else tr.u_prev)
+        u_hist = jnp.asarray(tr.u_hist)
 
         def residual(vec):
             fitted = tuple(_unpack(effs, vec))
             step = step_fn(prob, n_sub, fitted, smooth)
-            Q = delay_forces(prob, fitted, u, u_prev, dt, xp=jnp)
+            Q = delay_forces(prob, fitted, u, u_hist, dt, xp=jnp)
             pred = jax.vmap(step)(x0, u, Q, dt)
             return ((x1 - pred)[:, vel] * wj[None, :] * keep).ravel()
 
         f_jax, jac_jax = jax.jit(residual), jax.jit(jax.jacfwd(residual))
         f = lambda vec: np.asarray(f_jax(jnp.asarray(vec)))  # noqa: E731
         jac = lambda vec: np.asarray(jac_jax(jnp.asarray(vec)))  # noqa: E731
-    else:                 # an MJCF model: MuJoCo's prediction, its Jacobian by differences
-        x1_np, keep_np = np.asarray(x1), np.asarray(keep)
-
-        def f(vec):
-            pred = predict(prob, tr.x0, tr.u, tr.dt, _unpack(effs, vec), smooth, u_prev=tr.u_prev)
-            return ((x1_np - pred)[:, vel] * np.asarray(w)[None, :] * keep_np).ravel()
-
-        def jac(vec):
-            cols = []
-            for i in range(vec.size):
-                h = 1e-6 * max(abs(vec[i]), 1e-3)
-                e = np.zeros(vec.size)
-                e[i] = h
-                cols.append((f(vec + e) - f(vec - e)) / (2 * h))
-            return np.stack(cols, axis=1)
+    else:                 # an MJCF model: MuJoCo's prediction, fitted by mujoco.sysid
+        return _refine_sysid(prob, tr, effs, vec0, lb, x1, keep, w, smooth)
     scale = np.maximum(np.abs(vec0), 1e-6)
     res = least_squares(lambda v: f(v * scale), vec0 / scale, jac=lambda v: jac(v * scale) * scale,
                         bounds=(np.where(np.isfinite(lb), lb / scale, -np.inf), np.inf), method="trf",
@@ -122,6 +111,46 @@ def refine(prob: Problem, tr: Transitions, effs: list[Effect], w: np.ndarray, st
         cov = kappa * s2 * cho_solve(cho_factor(J.T @ J), np.eye(vec.size))
     except np.linalg.LinAlgError:
         cov = None
+    return _unpack(effs, [float(v) for v in vec]), cov, kappa
+
+
+def _refine_sysid(prob: Problem, tr: Transitions, effs, vec0, lb, x1, keep, w, smooth):
+    """The exact refinement of an MJCF model's effects on ``mujoco.sysid``: one sysid Parameter
+    per coefficient (a constant's change, a delay, a spring's stiffness, ...) with its bounds,
+    ``sysid.optimize`` (MuJoCo's own least squares, its Jacobian by batched differences of
+    MuJoCo's one-step predictions) and ``sysid.calculate_intervals`` for the covariance, scaled by
+    the residual's long-run factor. What sysid does not do, this module keeps: which effects, and
+    the residual is one-step (from every measured state), not a whole simulated trajectory."""
+    from mujoco import sysid
+
+    vel, w, x1, keep = np.array(prob.vel_idx), np.asarray(w), np.asarray(x1), np.asarray(keep)
+
+    def one(vec):
+        pred = predict(prob, tr.x0, tr.u, tr.dt, _unpack(effs, vec), smooth, u_hist=tr.u_hist)
+        return ((x1 - pred)[:, vel] * w[None, :] * keep).ravel()
+
+    def residual(x, _params):   # sysid's residual_fn: x (p,) or (p, k) for a batch of differences
+        if x.ndim == 1:
+            return [one(x)], None, None
+        return [np.stack([one(x[:, i]) for i in range(x.shape[1])], axis=1)], None, None
+
+    names = [f"{k}:{e.kind}:{e.joint}:{i}" for k, e in enumerate(effs) for i in range(fx.n_coef(e.kind))]
+    names += [f"{k}:{e.kind}:{e.joint}:nl" for k, e in enumerate(effs) if e.nl is not None]
+    scale = np.maximum(np.abs(vec0), 1e-6)
+    span = 1e4 * scale   # MuJoCo's least squares takes finite boxes only: 10^4 times the linear estimate
+    params = sysid.ParameterDict({n: sysid.Parameter(n, nominal=v, min_value=lo if np.isfinite(lo) else v - d,
+                                                     max_value=v + d)
+                                  for n, v, lo, d in zip(names, vec0, lb, span)})
+    best, _ = sysid.optimize(params, residual, optimizer="mujoco", verbose=False, max_iters=30,
+                             x_scale=scale, eps=1e-6, output=io.StringIO())
+    vec = best.as_vector()
+    r = one(vec)
+    kappa = long_run_factor(r.reshape(-1, len(vel)), tr.traj)
+    h = 1e-6 * scale   # the Jacobian at the optimum, central differences (one batch each way)
+    plus, minus = (residual(vec[:, None] + s * np.diag(h), None)[0][0] for s in (1.0, -1.0))
+    J = (plus - minus) / (2.0 * h)[None, :]
+    sigma, _ = sysid.calculate_intervals([r], J)
+    cov = kappa * sigma if np.all(np.isfinite(sigma)) and np.all(np.diag(sigma) >= 0) else None
     return _unpack(effs, [float(v) for v in vec]), cov, kappa
 
 

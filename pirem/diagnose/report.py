@@ -31,9 +31,12 @@ def summary_text(rep: dict) -> str:
                      f"{e['excited_trajectories']}/{e['of_trajectories']} trajectories; BIC gain "
                      f"{e['evidence']['bic_gain']:.0f}, explains {e['evidence']['share_explained']:.0%} of the residual")
         lines.append(f"  MJCF: {e['mjcf']}")
-    if rep["unexplained"]:
-        lines.append(f"unexplained: {rep['unexplained'][0]['n_windows']} windows still beyond noise after the "
-                     f"correction (left to the residual GP)")
+    for u in rep["unexplained"]:
+        if "n_windows" in u:
+            lines.append(f"unexplained: {u['n_windows']} windows still beyond noise after the correction "
+                         f"(left to the residual GP)")
+        else:
+            lines.append(f"unexplained: {u['why']} (left to the residual GP)")
     f = rep["fit"]
     gp = f" ; residual GP only {f['residual_gp']:.3f}" if "residual_gp" in f else ""
     lines.append(f"held-out {HORIZON_S:g} s prediction error (normalized RMSE): approximate {f['before']:.3f} -> "

@@ -8,9 +8,9 @@ import numpy as np
 from scipy.optimize import lsq_linear, minimize_scalar
 
 from pirem.diagnose import effects as fx
-from pirem.diagnose.criteria import BIC_MIN, GRID, MAX_EFFECTS, SHARE_MIN
+from pirem.diagnose.criteria import BIC_MIN, GRID, MAX_DELAY_SAMPLES, MAX_EFFECTS, SHARE_MIN
 from pirem.diagnose.effects import Effect
-from pirem.diagnose.problem import Problem, Transitions, param_sensitivity, robust_sigma
+from pirem.diagnose.problem import Problem, Transitions, delay_forces, param_sensitivity, robust_sigma
 
 # --- least squares over hypotheses ----------------------------------------------------------
 
@@ -79,8 +79,6 @@ class Design:
         q = tr.xm[rows, prob.pos_idx[j]]
         qd = tr.xm[rows, prob.vel_idx[j]]
         u = prob.actuator_force(tr.u[rows], spec.actuator) if spec.kind in fx.ACTUATOR_KINDS else q * 0.0
-        if spec.kind == "actuator_delay":   # the rate (u_f,{k-1} - u_f,k) / dt, times tau
-            u = (prob.actuator_force(tr.u_prev[rows], spec.actuator) - u) / tr.dt[rows]
         f = np.asarray(fx.features(spec.kind, q, qd, u, spec.nl, spec.side, xp=np,
                                    smooth=self.pos_noise[spec.joint]))   # (n, p)
         if spec.kind == "coulomb_friction":   # stuck: whatever holds the joint, up to F
@@ -90,16 +88,33 @@ class Design:
         g = tr.G[rows][:, self.vel, j] * self.w                                                 # (n, nv)
         return (g[:, :, None] * f[:, None, :]).reshape(self.N, f.shape[1])
 
+    def offset(self, spec: Spec) -> np.ndarray:
+        """(N,) the whitened velocity change of the part of an effect that has no coefficient: a
+        control delay's (its delay is its nonlinear parameter); zero for every other kind."""
+        if spec.kind != "actuator_delay":
+            return np.zeros(self.N)
+        tr, rows = self.tr, self.rows
+        Q = delay_forces(self.prob, [spec.effect(())], tr.u[rows], tr.u_hist[rows], tr.dt[rows])
+        return (np.einsum("nvj,nj->nv", tr.G[rows][:, self.vel, :], Q) * self.w).ravel()
+
+    def contribution(self, spec: Spec, coef) -> np.ndarray:
+        """(N,) the whitened velocity change an effect with these coefficients explains."""
+        return self.columns(spec) @ np.asarray(coef, float) + self.offset(spec)
+
     def fit(self, specs: list[Spec]):
         """Bounded linear least squares: coefficients per spec, RSS."""
         if not specs:
             return [], float(self.y @ self.y)
+        y = self.y - sum((self.offset(s) for s in specs), np.zeros(self.N))
         A = np.concatenate([self.columns(s) for s in specs], axis=1)
         lb = np.concatenate([fx.lower_bounds(s.kind) for s in specs])
-        scale = np.maximum(np.sqrt((A ** 2).sum(axis=0)), 1e-12)
-        res = lsq_linear(A / scale, self.y, bounds=(lb * scale, np.full_like(lb, np.inf)), method="bvls")
-        coef = res.x / scale
-        resid = self.y - A @ coef
+        if A.shape[1]:
+            scale = np.maximum(np.sqrt((A ** 2).sum(axis=0)), 1e-12)
+            res = lsq_linear(A / scale, y, bounds=(lb * scale, np.full_like(lb, np.inf)), method="bvls")
+            coef = res.x / scale
+        else:
+            coef = np.zeros(0)
+        resid = y - A @ coef
         out, i = [], 0
         for s in specs:
             k = fx.n_coef(s.kind)
@@ -126,6 +141,15 @@ def best_nl(design: Design, fixed: list[Spec], spec: Spec) -> float:
     friction's level (a log grid around the level a stiction-free fit gives, then refined)."""
     if spec.kind == "unilateral_spring":
         return best_position(design, fixed, spec.kind, spec.joint, spec.side)
+    if spec.kind == "actuator_delay":   # a grid of a tenth of a sample up to MAX_DELAY_SAMPLES, refined
+        dt = float(np.median(design.tr.dt[design.rows]))
+        grid = dt * np.linspace(0.0, MAX_DELAY_SAMPLES, 10 * MAX_DELAY_SAMPLES + 1)
+        rss = np.array([design.fit(fixed + [spec._replace(nl=d)])[1] for d in grid])
+        i = int(np.argmin(rss))
+        a_, b_ = grid[max(i - 1, 0)], grid[min(i + 1, len(grid) - 1)]
+        res = minimize_scalar(lambda d: design.fit(fixed + [spec._replace(nl=d)])[1], bounds=(a_, b_),
+                              method="bounded", options={"xatol": 1e-4 * dt})
+        return float(res.x) if res.fun <= rss[i] else float(grid[i])
     if spec.kind == "deadzone":   # a log grid of widths up to the largest force the actuator gave
         top = float(np.max(np.abs(design.prob.actuator_force(design.tr.u[design.rows], spec.actuator))))
         grid = max(top, 1e-6) * np.geomspace(0.01, 0.9, 30)
@@ -183,7 +207,7 @@ def candidates(prob: Problem) -> list[Spec]:
                 out += [Spec(kind, j, 1.0, actuator=a) for a in prob.actuators if prob.actuator_joint(a) == j]
                 continue
             if kind == "actuator_delay":
-                out += [Spec(kind, j, actuator=a) for a in prob.actuators if prob.actuator_joint(a) == j]
+                out += [Spec(kind, j, 0.0, actuator=a) for a in prob.actuators if prob.actuator_joint(a) == j]
                 continue
             if kind == "parameter":   # once per constant, on the joint it moves most (below)
                 continue

@@ -6,7 +6,7 @@ import numpy as np
 from scipy.optimize import minimize_scalar
 
 from pirem.diagnose import effects as fx
-from pirem.diagnose.criteria import BOOTSTRAP, EXCITED_CHI2, WINDOW, Z2_MIN
+from pirem.diagnose.criteria import BOOTSTRAP, EXCITED_CHI2, SMOOTH_RATIO_MAX, WINDOW, Z2_MIN
 from pirem.diagnose.effects import Effect
 from pirem.diagnose.problem import Problem, Transitions
 from pirem.diagnose.selection import Design, Spec, fitted
@@ -16,6 +16,8 @@ from pirem.diagnose.selection import Design, Spec, fitted
 def _touched(design: Design, spec: Spec) -> bool:
     """Whether the data excite the effect at all (a one-sided spring: some sample beyond its
     position by more than twice the position noise)."""
+    if spec.kind == "actuator_delay":
+        return bool(np.any(design.offset(spec)))
     if spec.kind != "unilateral_spring":
         return bool(np.any(design.columns(spec)))
     j = design.prob.joints.index(spec.joint)
@@ -51,7 +53,7 @@ def bootstrap(prob, tr, sigma, specs, n_traj, rng, n_boot=BOOTSTRAP):
                 j = prob.joints.index(s.joint)
                 q = tr.xm[:, prob.pos_idx[j]]
                 span = 0.1 * (np.quantile(q, 0.998) - np.quantile(q, 0.002)) \
-                    if s.kind not in ("coulomb_friction", "deadzone") else 0.5 * s.nl
+                    if s.kind not in ("coulomb_friction", "deadzone", "actuator_delay") else 0.5 * s.nl
                 others = cur[:i] + cur[i + 1:]
                 res = minimize_scalar(lambda g: d.fit(others + [s._replace(nl=g)])[1],
                                       bounds=(s.nl - span, s.nl + span), method="bounded")
@@ -76,8 +78,7 @@ def bootstrap(prob, tr, sigma, specs, n_traj, rng, n_boot=BOOTSTRAP):
 
 
 def contribution(design: Design, e: Effect) -> np.ndarray:
-    spec = Spec.of(e)
-    return design.columns(spec) @ np.asarray(e.coef)
+    return design.contribution(Spec.of(e), e.coef)
 
 
 def excited_trajectories(design: Design, effs: list[Effect], e: Effect, n_traj: int) -> int:
@@ -124,3 +125,32 @@ def mismatch_windows(prob: Problem, tr: Transitions, resid_vel: np.ndarray, sigm
     return sorted(out, key=lambda w: -w["peak_z2"])
 
 
+
+
+def von_neumann_ratio(res: np.ndarray, traj: np.ndarray) -> np.ndarray:
+    """Per column of res (n, k): sum of squared successive differences over the sum of squares
+    (each recording's mean removed, differences within recordings). Measurement noise gives 2
+    (white) to 3 (the one-step residual's n_{k+1} - n_k); a mismatch that changes smoothly with
+    the state (a force the model lacks) gives far less, because it cancels in the differences."""
+    num, den = np.zeros(res.shape[1]), np.zeros(res.shape[1])
+    for i in np.unique(traj):
+        r = res[traj == i]
+        r = r - r.mean(axis=0)
+        num += (np.diff(r, axis=0) ** 2).sum(axis=0)
+        den += (r * r).sum(axis=0)
+    return num / np.maximum(den, 1e-300)
+
+
+def smooth_mismatch(prob: Problem, tr: Transitions, resid_vel: np.ndarray) -> list[dict]:
+    """A mismatch spread over the whole recordings sets the noise level the windows are measured
+    against, so no window flags it; its residual is smooth in time, which noise is not. One entry
+    per joint whose corrected velocity residual has a von Neumann ratio below SMOOTH_RATIO_MAX."""
+    out = []
+    for j, ratio in enumerate(von_neumann_ratio(resid_vel, tr.traj)):
+        if ratio < SMOOTH_RATIO_MAX:
+            v = prob.model.velocity_of(prob.joints[j])
+            out.append({"coordinate": prob.model.position_of(prob.joints[j]), "von_neumann_ratio": float(ratio),
+                        "model": "residual GP (no named effect fits it)",
+                        "why": f"the one-step residual on {v} is smooth in time (von Neumann ratio {ratio:.2f}; "
+                               f"measurement noise alone gives 2-3): a mismatch spread over the recordings"})
+    return out

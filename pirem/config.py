@@ -47,6 +47,9 @@ class Config:
     # policy improvement (lines 7-10)
     policy_iters: int = 300         # Adam steps per rollout
     policy_lr: float = 0.01
+    # where each improvement starts: "latest", the policy of the rollout just run (the paper), or
+    # "best", the policy of the real rollout with the lowest cost so far (a worse one is discarded)
+    improve_from: str = "latest"
     # evaluation after success
     eval_rollouts: int = 10
     eval_start_std: float = 0.05
@@ -98,6 +101,8 @@ def with_overrides(cfg: Config, items: list[str]) -> Config:
     cfg = dataclasses.replace(cfg, **changes)
     if cfg.discover not in ("auto", "on", "off"):
         raise UserError(f"--set discover={cfg.discover}: expected auto, on or off")
+    if cfg.improve_from not in ("latest", "best"):
+        raise UserError(f"--set improve_from={cfg.improve_from}: expected latest or best")
     for key in ("max_rollouts", "n_basis", "pia_restarts", "pia_iters", "pia_starts", "gp_steps",
                 "policy_iters", "gp_min_capacity", "pia_attempts", "gp_max_points", "pia_sim_rollouts",
                 "replan_effort", "replan_attempts"):

@@ -355,11 +355,24 @@ def learn_from(setup: Setup, state: LoopState, traj: plants.Trajectory) -> LoopS
     jax.block_until_ready(post)
     times = {"gp_fit_s": time.perf_counter() - t}
     t = time.perf_counter()
-    params, prediction = setup.method.improve(setup, state.params, post)               # lines 7-10
+    params, prediction = setup.method.improve(setup, improve_start(setup, state), post)  # lines 7-10
     jax.block_until_ready(prediction)
     times["policy_opt_s"] = time.perf_counter() - t
     return state._replace(params=params, prediction=prediction, X=X, Y=Y, learn_times=times, trajs=trajs,
                           learning_time=state.learning_time + times["gp_fit_s"] + times["policy_opt_s"])
+
+
+def improve_start(setup: Setup, state: LoopState) -> PolicyParams:
+    """The policy the improvement starts from: the one just run (``improve_from`` latest, the
+    paper), or the one of the real rollout with the lowest cost so far (best; a rollout of random
+    controls does not count), read back from policies/ so a resumed run starts from the same."""
+    if setup.cfg.improve_from == "latest":
+        return state.params
+    costs = [(r["real_cost"], r["rollout"]) for r in state.rows if r["rollout"] > 1 or setup.method.uses_pia]
+    if not costs:
+        return state.params
+    n = min(costs)[1]
+    return state.params if n == len(state.rows) else runs.load_policy(setup.rundir.path, n)
 
 
 def all_data(setup: Setup, trajs):

@@ -180,3 +180,33 @@ def test_the_elimination_refits_without_the_weakest_failing_effect(monkeypatch):
     accepted, rejected = discovery.eliminate(prob, ["r1", "r2"], ["r2"], seed=0)
     assert accepted == [alone] and calls == [set(), {("unilateral_spring", "slider", "above", None, None)}]
     assert [r["effect"] for r in rejected] == ["unilateral_spring"] and "drop-one" in rejected[0]["why"]
+
+
+def test_the_improvement_starts_from_the_latest_or_the_best_rollouts_policy(tmp_path):
+    """improve_from=latest (the paper) keeps the policy just run; best reads back the policy of the
+    real rollout with the lowest cost (rollout 1's random controls do not count for PILCO)."""
+    from types import SimpleNamespace
+
+    import jax.numpy as jnp
+
+    from pirem import runs
+    from pirem.config import Config
+    from pirem.loop import METHODS, improve_start
+    from pirem.types import PolicyParams
+
+    def params(v):
+        return PolicyParams(*[jnp.full((2,), float(v)) for _ in PolicyParams._fields])
+
+    rd = runs.RunDir.create(str(tmp_path / "run"), "pendulum", "pirem", 0)
+    for n in (1, 2, 3):
+        rd.write_npz(f"policies/policy_{n:02d}.npz", **params(n)._asdict())
+    rows = tuple({"rollout": n, "real_cost": c} for n, c in ((1, 30.0), (2, 20.0), (3, 35.0)))
+
+    def start(improve_from, method="pirem", rows=rows):
+        setup = SimpleNamespace(cfg=Config(improve_from=improve_from), method=METHODS[method], rundir=rd)
+        return float(improve_start(setup, SimpleNamespace(params=params(3), rows=rows)).targets[0])
+
+    assert start("latest") == 3.0
+    assert start("best") == 2.0
+    cheap_random = ({"rollout": 1, "real_cost": 5.0},) + rows[1:]
+    assert start("best", "pilco", cheap_random) == 2.0 and start("best", "pirem", cheap_random) == 1.0

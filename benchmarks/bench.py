@@ -4,19 +4,20 @@ Times, as medians over repeats after compilation (compile time reported apart):
 
 (a) PILCO's expected return and its gradient at the GPflow peer's sizes (issue 6:
     n = 160 and 320 GP points, E = 3 outputs, D = 4 inputs, H = 40 steps, 30 RBF
-    basis functions; random data), next to the peer's measured 0.80 s and 2.8 s, with
-    the full GP and with the sparse GP (FITC, 128 inducing inputs) that train.py uses
-    past ``gp_max_points`` = 128;
+    basis functions; random data), with the full GP and with the sparse GP (FITC, 128
+    inducing inputs) that train.py uses past ``gp_max_points`` = 128;
 (b) the same for PI-REM's residual model at each shipped plant's sizes (n = the
     128-point cap, the plant's horizon and dimensions);
 (c) one GP hyperparameter fit (100 L-BFGS steps) at n = 128 and 256, in one program and
     spread over the CPU's threads (``gp.fit_parallel``, what train.py uses);
 (d) one full policy optimisation: 50 and 300 Adam steps at the peer's sizes (n = 160);
 (e) a scaling sweep over n (40 ... 1000; full GP, and FITC past 128) and H (10 ... 160);
-and the machine's dense matmul rate (float64), for scale, next to the rate the moment
-matching achieves (counting the issue's ~4 E^2 n^2 D H flops per J + gradient). Prints a
-table and writes ``runs/bench/bench.json`` and ``runs/bench/scaling.png``. ``--quick``:
-fewer repeats, n = 160 only, no sweep.
+and the machine's dense matmul rate and float64 exp rate, for scale, next to the rate the
+moment matching achieves (counting the issue's ~4 E^2 n^2 D H flops per J + gradient). Only
+what it measured: absolute times, no ratio against another implementation's figures (those
+come from another run, on another day; docs/results.md keeps the side-by-side measurement).
+Prints a table and writes ``runs/bench/bench.json`` and ``runs/bench/scaling.png``.
+``--quick``: fewer repeats, n = 160 only, no sweep.
 """
 from __future__ import annotations
 
@@ -34,9 +35,6 @@ import pirem  # noqa: F401  (float64)
 from pirem import gp, learn, plant as plants, policy
 from pirem.predict import Nominal, expected_return, expected_return_state
 from pirem.types import Gaussian, GPPosterior
-
-PEER = {160: 0.80, 320: 2.8}   # s per J + gradient, GPflow PILCO on this machine (issue 6)
-
 
 def random_posterior(key, n: int, D: int, E: int) -> GPPosterior:
     """A well-conditioned GP posterior on random data: what J + grad costs does not depend on
@@ -158,8 +156,6 @@ def plot_sweep(rows, path):
         if r:
             a.loglog([x["n"] for x in r], [1e3 * x["median_s"] for x in r], style,
                      label="full GP" if gp_kind == "full" else f"FITC, {SPARSE_M} inducing")
-    a.loglog([160, 320], [1e3 * PEER[160], 1e3 * PEER[320]], "x:", color="gray", ms=9,
-             label="GPflow PILCO (issue 6, measured)")
     a.set_xlabel("GP points n"); a.set_ylabel("J + gradient [ms]"); a.set_title("H = 40, E = 3, D = 4")
     a.legend(fontsize=8); a.grid(True, which="both", alpha=0.3)
     r = [x for x in rows if x["sweep"] == "H"]
@@ -182,6 +178,15 @@ def bench_gp_fit(n: int, repeats: int, D: int = 4, E: int = 3, parallel: bool = 
     return _time(lambda: fit(data, steps=100), repeats)
 
 
+def exp_rate(n: int = 6_100_000, repeats: int = 5) -> float:
+    """float64 exp per second (XLA, jitted) on n entries: the size of the Q^{ab} entries of one
+    PILCO J at n = 160 (benchmarks/exp_floor.py)."""
+    a = jnp.linspace(-5.0, 0.0, n)
+    f = jax.jit(lambda x: jnp.exp(x).sum())
+    t, _ = _time(lambda: f(a), repeats)
+    return n / t
+
+
 def matmul_gflops(size: int = 1024, repeats: int = 5) -> float:
     a = jnp.ones((size, size))
     f = jax.jit(lambda x: x @ x)
@@ -197,23 +202,23 @@ def main(argv=None):
     rep = args.repeats or (3 if args.quick else 7)
     out = {"device": str(jax.devices()[0]), "cpus": os.cpu_count(), "repeats": rep}
     out["matmul_gflops"] = matmul_gflops()
-    print(f"dense float64 matmul 1024^3: {out['matmul_gflops']:.1f} GFLOP/s ({out['device']})")
+    out["exp_per_s"] = exp_rate()
+    print(f"dense float64 matmul 1024^3: {out['matmul_gflops']:.1f} GFLOP/s; float64 exp: "
+          f"{out['exp_per_s'] / 1e6:.0f} M/s ({out['device']})")
     rows = []
     for n in ((160,) if args.quick else (160, 320)):
         t, c = bench_pilco(n, rep)
         gfl = peer_flops(n) / t / 1e9
         rows.append({"what": "PILCO J+grad (peer sizes)", "n": n, "E": 3, "D": 4, "H": 40, "gp": "full",
-                     "median_s": t, "compile_s": c, "peer_s": PEER[n], "speedup_vs_peer": PEER[n] / t,
-                     "gflops_issue_count": gfl})
+                     "median_s": t, "compile_s": c, "gflops_issue_count": gfl})
         print(f"PILCO J+grad  n={n:4d} E=3 D=4 H=40 full GP: {1e3 * t:8.1f} ms  (compile {c:.1f} s; "
-              f"peer {PEER[n]:.2f} s -> {PEER[n] / t:.0f}x; {gfl:.1f} GFLOP/s by the issue's count)")
+              f"{gfl:.1f} GFLOP/s by the issue's count)")
         if n > SPARSE_M:
             t, c = bench_pilco(n, rep, sparse=True)
             rows.append({"what": "PILCO J+grad (peer sizes)", "n": n, "E": 3, "D": 4, "H": 40, "gp": "fitc",
-                         "m": SPARSE_M, "median_s": t, "compile_s": c, "peer_s": PEER[n],
-                         "speedup_vs_peer": PEER[n] / t})
+                         "m": SPARSE_M, "median_s": t, "compile_s": c})
             print(f"PILCO J+grad  n={n:4d} E=3 D=4 H=40 FITC m={SPARSE_M}: {1e3 * t:6.1f} ms  "
-                  f"(peer {PEER[n]:.2f} s -> {PEER[n] / t:.0f}x)")
+                  f"(compile {c:.1f} s)")
     plants_ = [] if args.quick else ["models/pendulum_wall.xml", "models/cartpole_spring.xml",
                                      "models/cartpole_spring_120.xml"]
     for path in plants_:
@@ -232,9 +237,9 @@ def main(argv=None):
     for iters in ((50,) if args.quick else (50, 300)):
         t, c = bench_policy_opt(160, iters, max(1, rep // 3))
         rows.append({"what": f"policy optimisation, {iters} Adam steps", "n": 160, "E": 3, "D": 4, "H": 40,
-                     "median_s": t, "compile_s": c, **({"peer_s": 52.0} if iters == 50 else {})})
-        print(f"policy opt    n= 160 E=3 D=4 H=40, {iters} steps: {t:8.2f} s   (first call, with compilation, {c:.1f} s"
-              + ("; peer 46-58 s" if iters == 50 else "") + ")")
+                     "median_s": t, "compile_s": c})
+        print(f"policy opt    n= 160 E=3 D=4 H=40, {iters} steps: {t:8.2f} s   (first call, with compilation, "
+              f"{c:.1f} s)")
     out["rows"] = rows
     os.makedirs(os.path.join("runs", "bench"), exist_ok=True)
     if not args.quick:

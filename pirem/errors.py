@@ -1,6 +1,7 @@
 """User-facing errors: one line, exit status 2, no traceback."""
 from __future__ import annotations
 
+import argparse
 import functools
 import sys
 
@@ -24,3 +25,11 @@ def exits_cleanly(main):
             sys.exit(2)
 
     return wrapper
+
+
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse with its errors as a UserError: one ``error:`` line naming the flag and pointing
+    at --help, exit status 2 (argparse itself prints the whole usage first)."""
+
+    def error(self, message):
+        raise UserError(f"{self.prog}: {message}; see {self.prog} --help")

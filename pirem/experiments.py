@@ -33,7 +33,7 @@ from typing import NamedTuple
 
 from tqdm.auto import tqdm
 
-from pirem.errors import UserError, exits_cleanly
+from pirem.errors import ArgumentParser, UserError, exits_cleanly
 from pirem.loop import METHODS as LOOP_METHODS
 
 # A grid column: a method of pirem.loop, with discovery off (the paper's methods) or on, and
@@ -240,7 +240,7 @@ def _report(bar, rec):
 
 
 def parse_args(argv):
-    p = argparse.ArgumentParser(prog="python -m pirem.experiments", description=__doc__,
+    p = ArgumentParser(prog="python -m pirem.experiments", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("grid", help=f"which grid: {', '.join(GRIDS)}")
     p.add_argument("--out", default=None, help="output directory (default runs/<grid>)")

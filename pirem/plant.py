@@ -267,11 +267,18 @@ def _task_numbers(custom: dict, model, name: str, path: str) -> dict:
                             f"the '{name}' state ({', '.join(model.state_names)}) needs {d}")
     if vals["cost_width"].size not in (1, d) or np.any(vals["cost_width"] <= 0):
         raise UserError(f"{path}: task field 'pirem.cost_width' must be 1 or {d} positive values")
+    if np.any(vals["cost_width"] < 1e-6) or np.any(vals["cost_width"] > 1e6):
+        raise UserError(f"{path}: task field 'pirem.cost_width' must lie in [1e-6, 1e6] (state units): the "
+                        f"saturating cost exp(-d^2 / 2 w^2) underflows or flattens beyond that")
     for key in ("ctrl_dt", "horizon_s"):
         if vals[key].size != 1 or vals[key][0] <= 0:
             raise UserError(f"{path}: task field 'pirem.{key}' must be one positive number")
-    if np.any(vals["noise_std"] < 0):
-        raise UserError(f"{path}: task field 'pirem.noise_std' must be >= 0")
+    if np.any(vals["noise_std"] < 0) or np.any(vals["noise_std"] > 1e3):
+        raise UserError(f"{path}: task field 'pirem.noise_std' must lie in [0, 1e3] (state units)")
+    for key in ("start", "goal"):
+        if np.any(np.abs(vals[key]) > 1e6):
+            raise UserError(f"{path}: task field 'pirem.{key}' has a value beyond +-1e6; states are in rad, m, "
+                            f"rad/s and m/s")
     return vals
 
 
@@ -285,8 +292,23 @@ def _u_max(mj, path: str) -> float:
     return float(hi)
 
 
+MAX_SUBSTEPS = 100_000    # physics steps per control period
+MAX_HORIZON_STEPS = 10_000  # control periods per rollout (the paper's horizons: 40-100)
+
+
 def _check_periods(mj, ctrl_dt: float, horizon_s: float, path: str) -> None:
-    n_sub = ctrl_dt / mj.opt.timestep
+    """The timestep, control period and horizon fit together, within sizes a run can take."""
+    ts = float(mj.opt.timestep)
+    if not (np.isfinite(ts) and ts > 0):
+        raise UserError(f"{path}: <option timestep> is {ts}; it must be a positive number of seconds, e.g. 0.0005")
+    if ctrl_dt / ts > MAX_SUBSTEPS + 0.5:
+        raise UserError(f"{path}: pirem.ctrl_dt {ctrl_dt} is {ctrl_dt / ts:.3g} timesteps of {ts}; at most "
+                        f"{MAX_SUBSTEPS} per control period: raise <option timestep> or lower pirem.ctrl_dt")
+    if horizon_s / ctrl_dt > MAX_HORIZON_STEPS + 0.5:
+        raise UserError(f"{path}: pirem.horizon_s {horizon_s} is {horizon_s / ctrl_dt:.3g} control periods; at most "
+                        f"{MAX_HORIZON_STEPS} (the long-term prediction runs over every one): shorten it or "
+                        f"raise pirem.ctrl_dt")
+    n_sub = ctrl_dt / ts
     if abs(n_sub - round(n_sub)) > 1e-6 or round(n_sub) < 1:
         raise UserError(f"{path}: pirem.ctrl_dt {ctrl_dt} is not a multiple of the timestep "
                         f"{mj.opt.timestep}; change <option timestep> or pirem.ctrl_dt")

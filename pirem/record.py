@@ -16,7 +16,6 @@ pirem.noise_std).
 """
 from __future__ import annotations
 
-import argparse
 import os
 import shutil
 import sys
@@ -27,7 +26,7 @@ import mujoco
 import numpy as np
 
 from pirem import jax_cache, plant as plants, policy, recordings, runs
-from pirem.errors import UserError, exits_cleanly
+from pirem.errors import ArgumentParser, UserError, exits_cleanly
 
 
 AMPLITUDE = 0.4   # random excitation: fraction of u_max (at u_max the pendulum spins over the top for good)
@@ -202,7 +201,7 @@ def record(plant: plants.Plant, out: str, n: int = 8, seconds: float = 10.0, dt:
 
 
 def parse_args(argv):
-    p = argparse.ArgumentParser(prog="python -m pirem.record", description=__doc__.split("\n\n")[0])
+    p = ArgumentParser(prog="python -m pirem.record", description=__doc__.split("\n\n")[0])
     p.add_argument("plant", help="MJCF plant with its task, e.g. models/pendulum_wall.xml, or any MuJoCo model "
                                  "with hinge and slide joints (random excitation of every actuator)")
     p.add_argument("--policy", default="random", help="'random' (default) or a pirem.train run directory")

@@ -18,7 +18,6 @@ a GIF with ``--gif``), so no system ffmpeg is needed.
 """
 from __future__ import annotations
 
-import argparse
 import glob
 import json
 import os
@@ -30,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pirem.errors import UserError, exits_cleanly
+from pirem.errors import ArgumentParser, UserError, exits_cleanly
 
 GL_BACKENDS = ("egl", "osmesa")
 GL_INSTALL_HINT = ("install one: apt-get install libegl1 libgl1-mesa-dri (EGL) or libosmesa6 (OSMesa), "
@@ -394,7 +393,7 @@ def render(run_dir: str, rollout: str = "last", out: str | None = None, fps: flo
 
 
 def parse_args(argv):
-    p = argparse.ArgumentParser(prog="python -m pirem.render", description=__doc__.split("\n\n")[0])
+    p = ArgumentParser(prog="python -m pirem.render", description=__doc__.split("\n\n")[0])
     p.add_argument("run_dir", help="a finished run directory written by pirem.train")
     p.add_argument("--rollout", default="last", help="rollout number (1 = pi^a's), 'all' or 'last' (default)")
     p.add_argument("--out", help="output file (default render/<run-name>/rollout_NN.mp4 or all.mp4)")

@@ -22,11 +22,11 @@ import sys
 from pirem import jax_cache, plant as plants, runs
 from pirem.config import Config, from_dict as config_from_dict, with_overrides
 from pirem.diagnose.effects import IN_MJMODEL, load_effects
-from pirem.errors import UserError, exits_cleanly
+from pirem.errors import ArgumentParser, UserError, exits_cleanly
 from pirem.loop import METHODS, get_method, run, with_effects
 
 def parse_args(argv):
-    p = argparse.ArgumentParser(prog="python -m pirem.train", description=__doc__,
+    p = ArgumentParser(prog="python -m pirem.train", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("plant", nargs="?", help="MJCF plant with its task, e.g. models/pendulum_wall.xml, or a "
                                             "shipped plant's name, e.g. pendulum_wall")

@@ -1,7 +1,6 @@
 """``python -m pirem.diagnose``: read recordings, diagnose, write report.json and plots."""
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import shutil
@@ -16,11 +15,11 @@ from pirem.diagnose.core import diagnose
 from pirem.diagnose.plots import plots
 from pirem.diagnose.problem import resolve_approx
 from pirem.diagnose.report import summary_text
-from pirem.errors import UserError, exits_cleanly
+from pirem.errors import ArgumentParser, UserError, exits_cleanly
 
 
 def parse_args(argv):
-    p = argparse.ArgumentParser(prog="python -m pirem.diagnose", description=__doc__.split("\n\n")[0].strip("`"),
+    p = ArgumentParser(prog="python -m pirem.diagnose", description=__doc__.split("\n\n")[0].strip("`"),
                                 epilog="Recordings: CSV/.npz files with t, the state columns and u (see pirem/recordings.py).")
     p.add_argument("--approx", required=True, help="approximate model name (pendulum, cartpole) or an MJCF plant path")
     p.add_argument("--train", required=True, help="directory of recordings to fit")

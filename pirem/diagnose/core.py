@@ -9,10 +9,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from pirem import gp
+from pirem.errors import UserError
 from pirem.diagnose import effects as fx
 from pirem.diagnose.criteria import (
     BIC_MIN,
     HORIZON_S,
+    MIN_SAMPLES,
     PARAM_FLOORS,
     SHARE_MIN,
     SMOOTH_RATIO_MAX,
@@ -71,6 +73,8 @@ def diagnose(prob: Problem, train, test, seed: int = 0, log=print, with_gp: bool
     the approximate one; in :func:`pirem.discovery.discover`, by its acceptance rules);
     ``rejected``: why, for the report; ``started``: the perf_counter time the first pass began."""
     t0 = time.perf_counter() if started is None else started
+    if started is None:
+        check_lengths(train, test)
     tr = transitions(prob, train)
     names = [r.name for r in train]
     sigma0 = robust_sigma(tr.r[:, prob.vel_idx])
@@ -124,6 +128,18 @@ def diagnose(prob: Problem, train, test, seed: int = 0, log=print, with_gp: bool
         "seconds": {"fit": t_fit, "total": time.perf_counter() - t0},
     }
     return Diagnosis(report, tr, design, effs, sigma, resid_vel)
+
+
+def check_lengths(train, test) -> None:
+    """UserError (one line) unless every recording has MIN_SAMPLES samples and there is a test one."""
+    for what, recs in (("training", train), ("test", test)):
+        if not recs:
+            raise UserError(f"no {what} recordings; pass a directory with at least one")
+        for r in recs:
+            if len(r.t) < MIN_SAMPLES:
+                raise UserError(f"{r.name}: {len(r.t)} samples; the diagnosis needs at least {MIN_SAMPLES} per "
+                                f"recording (its mismatch windows average {WINDOW}, its spring search takes the 20 "
+                                f"most extreme): record longer")
 
 
 def _entries(prob: Problem, design: Design, specs, effs, intervals, evidence, rss_final, n_train) -> list[dict]:

@@ -89,9 +89,11 @@ def _attr_values(text: str):
 @st.composite
 def hostile_plant(draw):
     text = draw(st.sampled_from([PENDULUM, CARTPOLE]))
-    custom = [ln for ln in text.splitlines() if "pirem." in ln and "<" in ln]
     for _ in range(draw(st.integers(1, 3))):
+        custom = [ln for ln in text.splitlines() if "pirem." in ln and "<" in ln]
         kind = draw(st.sampled_from(["value", "value", "drop_line", "truncate", "insert", "duplicate"]))
+        if kind in ("drop_line", "duplicate") and not custom or kind == "value" and not _attr_values(text):
+            kind = "insert"
         if kind == "value":
             attr, old = draw(st.sampled_from(_attr_values(text)))
             parts = old.split()

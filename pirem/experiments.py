@@ -142,10 +142,11 @@ def cell_command(cell: Cell, out: str, overrides) -> list[str]:
     return cmd
 
 
-def run_cell(cell: Cell, out: str, overrides, cwd: str, extend_to: int | None = None) -> dict:
+def run_cell(cell: Cell, out: str, overrides, cwd: str, extend_to: int | None = None, retries: int = 1) -> dict:
     """Run one cell as its own process; record its outcome in the cell's directory.
     ``extend_to``: continue a finished cell that stopped unsolved up to that many rollouts
-    (``pirem.train --resume DIR --max-rollouts N``)."""
+    (``pirem.train --resume DIR --max-rollouts N``); ``retries``: how often a run killed by a
+    signal (a killed worker, not a failed run) is continued at once with ``--resume``."""
     d = os.path.join(cwd, cell.dir(out)) if not os.path.isabs(out) else cell.dir(out)
     cmd = cell_command(cell, out, overrides)
     interrupted = os.path.isfile(os.path.join(d, "config.json")) and not os.path.isfile(os.path.join(d, "failed.json"))
@@ -158,13 +159,22 @@ def run_cell(cell: Cell, out: str, overrides, cwd: str, extend_to: int | None = 
     elif os.path.exists(d):
         shutil.rmtree(d)                      # a failed attempt or an empty directory: start clean
     t0 = time.perf_counter()
-    proc = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True)
+    # the cell's process dies with this one (pirem.runs.die_with_parent): a killed grid leaves no
+    # run writing its cell behind, and the rerun resumes the cell alone
+    proc = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True,
+                          env=dict(os.environ, PIREM_PARENT_PID=str(os.getpid())))
     seconds = time.perf_counter() - t0
     os.makedirs(d, exist_ok=True)
     with open(os.path.join(d, "stdout.log"), "a") as f:
         f.write(proc.stdout + proc.stderr)
     if proc.returncode == 0 and os.path.exists(os.path.join(d, "summary.json")):
         return {"cell": cell._asdict(), "status": "done", "seconds": seconds}
+    if proc.returncode < 0 and os.path.isfile(os.path.join(d, "config.json")) and retries > 0:
+        # killed by a signal (not a failure of the run): continue it from its completed rollouts
+        with open(os.path.join(d, "stdout.log"), "a") as f:
+            f.write(f"\n[pirem.experiments: the run was killed by signal {-proc.returncode}; resuming it]\n")
+        rec = run_cell(cell, out, overrides, cwd, extend_to, retries - 1)
+        return rec | {"seconds": rec["seconds"] + seconds}
     err = (proc.stderr.strip().splitlines() or proc.stdout.strip().splitlines() or ["(no output)"])[-1]
     rec = {"cell": cell._asdict(), "status": "failed", "seconds": seconds,
            "returncode": proc.returncode, "error": err}

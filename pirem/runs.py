@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 import subprocess
 import time
 
@@ -166,3 +167,18 @@ def completed_rollouts(path: str) -> list[dict]:
 def load_metrics(path: str) -> list[dict]:
     with open(os.path.join(path, "metrics.jsonl")) as f:
         return [json.loads(line) for line in f if line.strip()]
+
+
+def die_with_parent() -> None:
+    """When started by a grid (``PIREM_PARENT_PID`` set by pirem.experiments), be killed on Linux
+    when that process dies (PR_SET_PDEATHSIG), and exit at once if it is gone already: a killed
+    grid driver (or Ray worker) leaves no run behind still writing its cell."""
+    parent = os.environ.get("PIREM_PARENT_PID")
+    if not parent or not sys.platform.startswith("linux"):
+        return
+    import ctypes
+    import signal
+
+    ctypes.CDLL(None).prctl(1, int(signal.SIGKILL))   # PR_SET_PDEATHSIG
+    if str(os.getppid()) != parent:
+        sys.exit(f"error: the grid process {parent} that started this run has ended")

@@ -137,6 +137,7 @@ def with_approx_effects(plant: plants.Plant, report: str) -> plants.Plant:
 @exits_cleanly
 def main(argv=None):
     args = parse_args(argv)
+    runs.die_with_parent()
     jax_cache.enable()
     if args.resume:
         return resume_main(args)

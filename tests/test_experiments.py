@@ -176,3 +176,63 @@ def test_model_compare_refits_the_runs_own_models(smoke):
         assert row[model]["long_term_rms"] == pytest.approx(metrics[1]["rms_prediction_error"], rel=1e-6)
         for m in ("residual", "dynamics"):
             assert all(np.isfinite(row[m]["one_step_srmse"])) and row[m]["one_step_srmse_mean"] > 0
+
+
+TIMES = ("wall_time_s", "simulation_time_s", "learning_time_s", "discovery_time_s", "replan_time_s", "resumed")
+
+
+def _without_times(summary: dict) -> dict:
+    return {k: v for k, v in summary.items() if k not in TIMES}
+
+
+def _cell_pids(cell_dir) -> list[int]:
+    r = subprocess.run(["pgrep", "-f", f"pirem.train.*{cell_dir}"], capture_output=True, text=True)
+    return [int(p) for p in r.stdout.split()]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("backend", ["local", "ray"])
+@pytest.mark.parametrize("victim", ["worker", "driver"])
+def test_a_grid_survives_a_killed_worker_or_driver(smoke, tmp_path, backend, victim):
+    """The smoke grid's PI-REM cell, killed once its first rollout is written: its worker (the
+    pirem.train process; the driver continues it with --resume at once) or the driver itself
+    (the worker dies with it; rerunning the same command continues the cell). Either way the
+    cell's summary.json equals the uninterrupted grid's (times aside), and the finished rollout
+    is not recomputed."""
+    import signal
+    import time
+
+    if backend == "ray":
+        pytest.importorskip("ray")
+    args = ["smoke", "--methods", "pirem", "--out", str(tmp_path / "grid"), "--quiet", "--workers", "1",
+            *(["--ray", "local"] if backend == "ray" else [])]
+    driver = subprocess.Popen([sys.executable, "-m", "pirem.experiments", *args], cwd=ROOT,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    d = tmp_path / "grid" / "cells" / "pendulum_100" / "pirem" / "seed0"
+    first = d / "rollouts" / "rollout_01.npz"
+    t0 = time.time()
+    while not first.exists():
+        assert driver.poll() is None and time.time() - t0 < 400, "the grid ended before its first rollout"
+        time.sleep(0.2)
+    written = first.stat().st_mtime
+    pids = _cell_pids(d)
+    assert pids, "no pirem.train process for the cell"
+    if victim == "worker":
+        for pid in pids:
+            os.kill(pid, signal.SIGKILL)
+        assert driver.wait(timeout=600) == 0
+    else:
+        driver.kill()
+        driver.wait()
+        t0 = time.time()
+        while _cell_pids(d) and time.time() - t0 < 60:    # the worker dies with its driver
+            time.sleep(0.5)
+        assert not _cell_pids(d), "the cell's run outlived the killed driver"
+        assert not (d / "summary.json").exists()
+        r = run_exp(*args)
+        assert r.returncode == 0, r.stderr[-3000:]
+    assert "resuming" in (d / "stdout.log").read_text()
+    assert first.stat().st_mtime == written
+    ref, _ = smoke
+    expected = json.loads((ref / "cells" / "pendulum_100" / "pirem" / "seed0" / "summary.json").read_text())
+    assert _without_times(json.loads((d / "summary.json").read_text())) == _without_times(expected)

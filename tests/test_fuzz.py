@@ -19,7 +19,7 @@ from unittest import mock
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings, strategies as st
+from hypothesis import HealthCheck, Phase, given, settings, strategies as st
 
 from pirem import plant as plants
 from pirem.errors import UserError
@@ -30,7 +30,9 @@ COUNTS: collections.Counter = collections.Counter()
 
 
 def fuzz(n_long: int, n_quick: int):
+    # no shrinking: a failing case is reported as generated (shrinking reruns whole diagnoses)
     return settings(max_examples=n_long if LONG else n_quick, deadline=None, derandomize=True,
+                    phases=(Phase.explicit, Phase.reuse, Phase.generate),
                     suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow,
                                            HealthCheck.data_too_large, HealthCheck.filter_too_much])
 
@@ -158,6 +160,8 @@ def hostile_recording(draw):
     for _ in range(draw(st.integers(1, 3))):
         kind = draw(st.sampled_from(["cell", "column", "rows", "constant", "repeat", "sep", "bom", "ragged",
                                      "extreme"]))
+        if not rows or not header or len(rows[0]) < 4:   # what is left to perturb
+            kind = "rows" if kind != "column" or not header else kind
         if kind == "cell":
             r, c = draw(st.integers(0, len(rows) - 1)), draw(st.integers(0, 3))
             if c < len(rows[r]):
@@ -177,7 +181,7 @@ def hostile_recording(draw):
                 header.append("extra")
                 rows = [r + ["1"] for r in rows]
         elif kind == "rows":
-            rows = rows[: draw(st.integers(0, 4))]
+            rows = rows[: draw(st.integers(0, 30))]
         elif kind == "constant":   # every sample the same (still increasing time)
             c = draw(st.integers(1, 3))
             rows = [r[:c] + [rows[0][c]] + r[c + 1:] for r in rows]

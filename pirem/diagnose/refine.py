@@ -68,6 +68,8 @@ def refine(prob: Problem, tr: Transitions, effs: list[Effect], w: np.ndarray, st
     if not effs:
         return effs, None, 1.0
     vec0, lb = _pack(effs)
+    # the linear fit of a constant is unbounded (its refinement keeps it positive): start inside
+    vec0 = np.where(np.isfinite(lb), np.maximum(vec0, lb + 1e-6 * np.maximum(np.abs(lb), 1e-9)), vec0)
     n_sub = n_substeps(tr.dt.max())
     x0, u, dt = jnp.asarray(tr.x0), jnp.asarray(tr.u), jnp.asarray(tr.dt)
     x1 = jnp.asarray(2.0 * tr.xm - tr.x0)

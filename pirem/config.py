@@ -59,9 +59,21 @@ class Config:
 
 def from_dict(d: dict) -> Config:
     """The Config a run recorded in its config.json ('config'); keys this version does not
-    know are ignored."""
-    known = {f.name for f in dataclasses.fields(Config)}
-    return Config(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items() if k in known})
+    know are ignored; a known key of the wrong type is a UserError (a damaged config.json)."""
+    out = {}
+    for f in dataclasses.fields(Config):
+        if f.name not in d:
+            continue
+        v, default = d[f.name], getattr(Config(), f.name)
+        v = tuple(v) if isinstance(v, list) else v
+        ok = isinstance(v, type(default)) and (isinstance(v, bool) == isinstance(default, bool)) or \
+            isinstance(default, float) and isinstance(v, int) and not isinstance(v, bool)
+        if not ok:
+            raise UserError(f"config.json: setting '{f.name}' is {v!r}, not a {type(default).__name__}; the run's "
+                            f"config.json is damaged: restore it, or start a new run")
+        out[f.name] = float(v) if isinstance(default, float) else v
+    cfg = Config(**out)
+    return with_overrides(cfg, [])   # the same range checks as --set
 
 
 def _coerce(name: str, typ, text: str):

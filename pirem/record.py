@@ -99,9 +99,8 @@ def record_model(path: str, out: str, n: int = 8, seconds: float = 10.0, dt: flo
     ``noise`` (default 0). ``mj``: the model to simulate instead of the file's (a "real" one)."""
     from pirem.diagnose.problem import mjcf_problem
 
+    check_sizes(n, seconds, dt, noise, amplitude)
     prob = mjcf_problem(path, mj)
-    if n < 1 or seconds <= 0 or dt <= 0 or not 0 < amplitude <= 1:
-        raise UserError("--n, --seconds and --dt must be positive and --amplitude in (0, 1]")
     mj = prob.mj
     if not mj.nu:
         raise UserError(f"{path}: the model has no actuator, so there is no control to excite it with")
@@ -170,16 +169,34 @@ def load_policy(run_dir: str, plant: plants.Plant):
     return policy.controller(runs.load_policy_file(path), plant.task.u_max)
 
 
+MAX_RECORDINGS, MAX_SAMPLES = 10_000, 1_000_000
+
+
+def check_sizes(n: int, seconds: float, dt: float, noise, amplitude) -> None:
+    """The flags of a recording set, within what a run can take (UserError, one line, otherwise)."""
+    if not 1 <= n <= MAX_RECORDINGS:
+        raise UserError(f"--n {n}: must be 1 to {MAX_RECORDINGS} recordings")
+    if not (np.isfinite(seconds) and seconds > 0 and np.isfinite(dt) and dt > 0):
+        raise UserError(f"--seconds {seconds}, --dt {dt}: both must be positive numbers of seconds")
+    if not 2 <= seconds / dt <= MAX_SAMPLES:
+        raise UserError(f"--seconds {seconds} at --dt {dt} is {seconds / dt:.3g} samples; a recording takes 2 to "
+                        f"{MAX_SAMPLES:g}")
+    amps = np.asarray(amplitude, dtype=float)
+    if not (np.all(np.isfinite(amps)) and np.all(amps > 0) and np.all(amps <= 1)):
+        raise UserError(f"--amplitude {amplitude}: must be in (0, 1], a fraction of u_max")
+    if noise is not None and not (np.all(np.isfinite(np.asarray(noise, dtype=float)))
+                                  and np.all(np.asarray(noise, dtype=float) >= 0)
+                                  and np.all(np.asarray(noise, dtype=float) <= 1e3)):
+        raise UserError(f"--noise {noise}: must be a standard deviation in [0, 1e3] (state units)")
+
+
 def record(plant: plants.Plant, out: str, n: int = 8, seconds: float = 10.0, dt: float = 0.02,
            noise=None, seed: int = 0, policy: str = "random", mj=None, applied=None,
            amplitude=AMPLITUDE, prefix: str = "traj") -> list[str]:
     """Write n recordings to the directory ``out`` (created; written complete or not at all).
     ``amplitude``: a fraction of u_max, or one per trajectory."""
-    if n < 1 or seconds <= 0 or dt <= 0:
-        raise UserError("--n, --seconds and --dt must be positive")
+    check_sizes(n, seconds, dt, noise, amplitude)
     amps = np.broadcast_to(np.asarray(amplitude, dtype=float), (n,))
-    if np.any(amps <= 0) or np.any(amps > 1):
-        raise UserError(f"--amplitude {amplitude}: must be in (0, 1], a fraction of u_max")
     noise = plant.task.noise_std if noise is None else noise
     act = None
     if policy != "random":

@@ -19,7 +19,6 @@ a GIF with ``--gif``), so no system ffmpeg is needed.
 from __future__ import annotations
 
 import glob
-import json
 import os
 import re
 import subprocess
@@ -117,13 +116,15 @@ def load_run(path: str) -> Run:
     if not os.path.isfile(os.path.join(path, "summary.json")):
         raise UserError(f"{path}: the run is unfinished (no summary.json); render it once pirem.train "
                         f"has ended, or render a finished run")
-    with open(cfg_file) as f:
-        config = json.load(f)
-    with open(os.path.join(path, "summary.json")) as f:
-        summary = json.load(f)
+    from pirem import runs   # lazily: MuJoCo binds its GL backend at import
+
+    config = runs.read_run_config(cfg_file)
+    summary = runs.read_json(os.path.join(path, "summary.json"))
     rollouts = sorted(glob.glob(os.path.join(path, "rollouts", "rollout_*.npz")))
     if not rollouts:
         raise UserError(f"{path}: the run has no rollouts/rollout_NN.npz to render")
+    for f in rollouts:
+        runs.load_rollout(f)
     return Run(path, os.path.basename(os.path.abspath(path)), config, summary, rollouts)
 
 
@@ -177,13 +178,13 @@ def ghost_states(run: Run, plant, k: int, r, kind: str):
     if kind == "none":
         return None
     if kind == "prediction":
-        pred = r["pred_x_mean"] if "pred_x_mean" in r.files else np.zeros((0,))
+        pred = r["pred_x_mean"] if "pred_x_mean" in r else np.zeros((0,))
         return np.asarray(pred) if pred.size else None
     from pirem import loop, runs, system   # lazily: MuJoCo binds its GL backend at import
     from pirem.config import from_dict
 
     x0 = np.asarray(r["x_true"][0])
-    method = str(r["method"]) if "method" in r.files else run.config.get("method", "pirem")
+    method = str(r["method"]) if "method" in r else run.config.get("method", "pirem")
     pol_file = os.path.join(run.path, "policies", f"policy_{k:02d}.npz")
     # the model rollout k's policy was planned on (with the effects discovery had added by then)
     planned = loop.planned_model(plant, run.path, k)
@@ -199,7 +200,9 @@ def make_clip(run: Run, plant, k: int, fps: float, ghost: str) -> Clip:
     from pirem.cost import saturating_cost
     import jax
 
-    r = np.load(run.rollouts[k - 1])
+    from pirem import runs
+
+    r = runs.load_rollout(run.rollouts[k - 1])
     t_ctrl = np.asarray(r["t"])
     qpos = np.asarray(r["qpos"])
     t_sim = np.arange(len(qpos)) * plant.sim_dt
@@ -214,7 +217,7 @@ def make_clip(run: Run, plant, k: int, fps: float, ghost: str) -> Clip:
         x_frames, np.asarray(task.goal), np.asarray(task.cost_width)))
     u = np.asarray(r["u"], dtype=np.float64)
     idx = np.minimum((times / task.ctrl_dt + 1e-9).astype(int), max(len(u) - 1, 0))
-    method = str(r["method"]) if "method" in r.files else run.config.get("method", "pirem")
+    method = str(r["method"]) if "method" in r else run.config.get("method", "pirem")
     label = f"{plant.name} | {method} | rollout {k} of {len(run.rollouts)}"
     return Clip(label, times, _interp_rows(t_sim, qpos, times), ghost_x, cost,
                 u[idx] if len(u) else np.zeros_like(times))

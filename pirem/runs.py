@@ -108,14 +108,72 @@ def plant_file(config: dict, run_dir: str) -> str:
                     + "; run from the directory the run was trained in, or restore the file")
 
 
+DAMAGED = "damaged or not written by pirem: restore it, or start a new run"
+
+
+def read_json(path: str) -> dict:
+    """A run directory's JSON file as a dict; UserError (one line, naming the file) otherwise."""
+    try:
+        with open(path) as f:
+            doc = json.load(f)
+    except (OSError, ValueError) as err:
+        raise UserError(f"{path}: not readable JSON ({type(err).__name__}); {DAMAGED}") from None
+    if not isinstance(doc, dict):
+        raise UserError(f"{path}: not a JSON object; {DAMAGED}")
+    return doc
+
+
+def read_run_config(path: str) -> dict:
+    """config.json of a run directory, with the fields every reader needs, of the right types."""
+    conf = read_json(path)
+    for key, typ in (("plant", str), ("method", str), ("config", dict)):
+        if not isinstance(conf.get(key), typ):
+            raise UserError(f"{path}: field '{key}' is missing or not a {typ.__name__}; {DAMAGED}")
+    return conf
+
+
+def load_npz(path: str, need=()) -> dict:
+    """Every array of an .npz file (read at once), with the names ``need``; UserError naming the
+    file if it is unreadable or lacks one."""
+    import zipfile
+
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as err:
+        raise UserError(f"{path}: unreadable .npz ({type(err).__name__}); {DAMAGED}") from None
+    missing = [k for k in need if k not in arrays]
+    if missing:
+        raise UserError(f"{path}: lacks {', '.join(missing)}; {DAMAGED}")
+    return arrays
+
+
+ROLLOUT_ARRAYS = ("t", "x_true", "x_meas", "u", "qpos", "status")
+
+
+def load_rollout(path: str) -> dict:
+    """A rollouts/rollout_NN.npz file: its arrays, checked for the fields and matching lengths."""
+    r = load_npz(path, ROLLOUT_ARRAYS)
+    n = len(r["t"]) if r["t"].ndim == 1 else -1
+    if n < 2 or r["x_true"].ndim != 2 or len(r["x_true"]) != n or len(r["x_meas"]) != n or len(r["u"]) != n - 1 \
+            or r["qpos"].ndim != 2 or len(r["qpos"]) < 2 or not np.all(np.isfinite(r["x_true"])):
+        raise UserError(f"{path}: its arrays (t, x_true, x_meas, u, qpos) do not fit together; {DAMAGED}")
+    return r
+
+
 def load_policy_file(file: str):
-    """Policy parameters written by RunDir.write_npz(**params._asdict())."""
+    """Policy parameters written by RunDir.write_npz(**params._asdict()), checked."""
     import jax.numpy as jnp
 
     from pirem.types import PolicyParams
 
-    with np.load(file) as z:
-        return PolicyParams(**{f: jnp.asarray(z[f]) for f in PolicyParams._fields})
+    z = load_npz(file, PolicyParams._fields)
+    c, ell, y = z["centers"], z["log_lengthscale"], z["targets"]
+    if c.ndim != 2 or ell.shape != (c.shape[1],) or y.shape != (c.shape[0],) or not all(
+            np.issubdtype(a.dtype, np.floating) and np.all(np.isfinite(a)) for a in (c, ell, y)):
+        raise UserError(f"{file}: its policy arrays (centers, log_lengthscale, targets) do not fit together; "
+                        f"{DAMAGED}")
+    return PolicyParams(**{f: jnp.asarray(z[f]) for f in PolicyParams._fields})
 
 
 def load_policy(path: str, n: int):
@@ -154,11 +212,15 @@ def completed_rollouts(path: str) -> list[dict]:
         f = os.path.join(path, "rollouts", f"rollout_{n:02d}.npz")
         if not os.path.isfile(f) or not os.path.isfile(os.path.join(path, "policies", f"policy_{n:02d}.npz")):
             break
-        with np.load(f) as z:
-            if "meta" not in z.files:
-                raise UserError(f"{f}: written by an older pirem without resume data; start a new run")
+        z = load_rollout(f)
+        if "meta" not in z:
+            raise UserError(f"{f}: written by an older pirem without resume data; start a new run")
+        try:
             meta = json.loads(str(z["meta"]))
-            traj = Trajectory(z["t"], z["x_true"], z["x_meas"], z["u"], z["qpos"], str(z["status"]))
+            assert isinstance(meta, dict) and isinstance(meta["row"], dict) and "rng_state" in meta
+        except (ValueError, KeyError, AssertionError):
+            raise UserError(f"{f}: its resume data (meta) is unreadable; {DAMAGED}") from None
+        traj = Trajectory(z["t"], z["x_true"], z["x_meas"], z["u"], z["qpos"], str(z["status"]))
         out.append({"traj": traj, **meta})
         n += 1
     return out

@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import hashlib
-import json
 import os
 import sys
 
@@ -64,8 +63,7 @@ def resume_main(args) -> int:
     cfg_file = os.path.join(d, "config.json")
     if not os.path.isfile(cfg_file):
         raise UserError(f"--resume {d}: not a run directory (no config.json)")
-    with open(cfg_file) as f:
-        conf = json.load(f)
+    conf = runs.read_run_config(cfg_file)
     extended = None
     summary_file = os.path.join(d, "summary.json")
     if os.path.isfile(summary_file):
@@ -103,8 +101,9 @@ def resume_main(args) -> int:
 def _extension(d: str, summary_file: str, max_rollouts: int | None) -> dict:
     """The summary of a finished run that ``--resume d --max-rollouts N`` may extend, or a
     UserError saying why it may not."""
-    with open(summary_file) as f:
-        prev = json.load(f)
+    prev = runs.read_json(summary_file)
+    if not isinstance(prev.get("solved"), bool) or not isinstance(prev.get("rollouts"), int):
+        raise UserError(f"{summary_file}: fields 'solved' and 'rollouts' are missing or mistyped; {runs.DAMAGED}")
     if max_rollouts is None:
         raise UserError(f"--resume {d}: the run is finished (summary.json exists); nothing to resume "
                         f"(add --max-rollouts N to extend a run that stopped unsolved)")

@@ -255,12 +255,16 @@ def hostile_report(draw):
         if not rep.get("effects") or not isinstance(rep["effects"], list):
             break
         e = rep["effects"][draw(st.integers(0, len(rep["effects"]) - 1))]
+        if not isinstance(e, dict):
+            break
+        if not isinstance(e.get("params"), dict):
+            kind = "key" if e else "top"
         if kind == "param":
             key = draw(st.sampled_from(sorted(e["params"]) or ["x"]))
-            e["params"][key] = draw(st.sampled_from(JUNK))
+            e["params"][key] = draw(st.sampled_from(JUNK + [0.5, 2.0, 1e-3, -0.7, 1e5]))   # some still valid
         elif kind == "drop_param" and e["params"]:
             e["params"].pop(draw(st.sampled_from(sorted(e["params"]))))
-        elif kind == "key":
+        elif kind == "key" and e:
             e.pop(draw(st.sampled_from(sorted(e))))
         elif kind == "effect":
             e["effect"] = draw(st.sampled_from(["spring", "parameter", "actuator_delay", "deadzone", "backlash", "",
@@ -270,7 +274,7 @@ def hostile_report(draw):
         else:
             rep[draw(st.sampled_from(["effects", "approx"]))] = draw(st.sampled_from(JUNK + ["cartpole"]))
     raw = json.dumps(rep, allow_nan=True)
-    cut = draw(st.sampled_from([None, None, None, len(raw) // 2, 0]))
+    cut = draw(st.sampled_from([None, None, None, None, None, len(raw) // 2, 0]))
     return raw if cut is None else raw[:cut]
 
 

@@ -197,8 +197,11 @@ def test_a_wrong_mass_is_found_as_a_parameter(tmp_path):
     record.record_model(ARM2, str(tmp_path / "test"), n=1, seconds=8, noise=0.002, seed=4, mj=real)
     prob = diagnose.resolve_approx(ARM2)
     load = lambda d: recordings.load_dir(str(tmp_path / d), prob.model.state_names, d, prob.controls)  # noqa: E731
-    rep = diagnose.diagnose(prob, load("train"), load("test"), seed=0, log=lambda *a: None, with_gp=False).report
+    dg = diagnose.diagnose(prob, load("train"), load("test"), seed=0, log=lambda *a: None, with_gp=False)
+    rep = dg.report
     assert [(e["effect"], e["params"]["name"]) for e in rep["effects"]] == [("parameter", "fore.mass")]
+    from pirem.diagnose.plots import plots   # every plot, a constant's effect one included
+    assert len(plots(dg, prob, load("train"), load("test"), str(tmp_path))) == 3
     e = rep["effects"][0]
     lo, hi = e["interval_95"]["value"]
     assert abs(e["params"]["value"] - 0.9) < 0.009 and lo <= 0.9 <= hi and e["params"]["nominal"] == 0.6

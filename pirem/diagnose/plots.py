@@ -69,6 +69,9 @@ def effect_fits(dg: Diagnosis, prob: Problem, out: str) -> str:
               "u": prob.actuator_force(tr.u, e.actuator) if var == "u" else None}[var]
         if e.kind == "actuator_delay":   # its variable: the delayed force less the commanded one
             xs = delay_forces(prob, [e], tr.u, tr.u_hist, tr.dt)[:, j]
+        if e.kind == "parameter":        # its variable: the force the changed constant stands for
+            c = contribution(design, e).reshape(-1, len(prob.vel_idx))
+            xs = (g * c).sum(1) / np.maximum((g * g).sum(1), 1e-12)
         ax.plot(xs, Qhat, ".", ms=1.5, color="0.5", alpha=0.5, label="residual as a force")
         x_lo, x_hi = np.percentile(xs, [1, 99])
         if e.kind == "unilateral_spring":   # the spring's location, what lies beyond it, as much before it
@@ -80,12 +83,15 @@ def effect_fits(dg: Diagnosis, prob: Problem, out: str) -> str:
         q = grid if var == "q" else np.zeros_like(grid)
         qd = grid if var == "qd" else np.zeros_like(grid)
         u = grid if var == "u" else np.zeros_like(grid)
-        law = grid if e.kind == "actuator_delay" else np.asarray(fx.force(e, q, qd, u, xp=np))
+        law = grid if e.kind in fx.NOT_FORCES else np.asarray(fx.force(e, q, qd, u, xp=np))
         ax.plot(grid, law, "C3", lw=2, label="fitted")
         name = {"q": prob.model.position_of(e.joint), "qd": prob.model.velocity_of(e.joint),
                 "u": f"actuator {e.actuator} force" if e.actuator else "u"}[var]
         if e.kind == "actuator_delay":
             name = f"delayed minus commanded force ({fx.params(e)['delay_s'] * 1e3:.3g} ms late)"
+        if e.kind == "parameter":
+            p = fx.params(e)
+            name = f"force of {p['name']} = {p['value']:.4g} instead of {p['nominal']:.4g}"
         ax.set_xlabel(name)
         ax.set_xlim(x_lo, x_hi)
         ax.set_ylabel(f"generalized force on {e.joint} [{'N' if prob.is_slide(e.joint) else 'N m'}]")

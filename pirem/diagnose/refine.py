@@ -69,7 +69,9 @@ def refine(prob: Problem, tr: Transitions, effs: list[Effect], w: np.ndarray, st
         return effs, None, 1.0
     vec0, lb = _pack(effs)
     # the linear fit of a constant is unbounded (its refinement keeps it positive): start inside
-    vec0 = np.where(np.isfinite(lb), np.maximum(vec0, lb + 1e-6 * np.maximum(np.abs(lb), 1e-9)), vec0)
+    bounded = np.isfinite(lb)
+    vec0 = vec0.copy()
+    vec0[bounded] = np.maximum(vec0[bounded], lb[bounded] + 1e-6 * np.maximum(np.abs(lb[bounded]), 1e-9))
     n_sub = n_substeps(tr.dt.max())
     x0, u, dt = jnp.asarray(tr.x0), jnp.asarray(tr.u), jnp.asarray(tr.dt)
     x1 = jnp.asarray(2.0 * tr.xm - tr.x0)
@@ -143,8 +145,11 @@ def _refine_sysid(prob: Problem, tr: Transitions, effs, vec0, lb, x1, keep, w, s
     params = sysid.ParameterDict({n: sysid.Parameter(n, nominal=v, min_value=lo if np.isfinite(lo) else v - d,
                                                      max_value=v + d)
                                   for n, v, lo, d in zip(names, vec0, lb, span)})
-    best, _ = sysid.optimize(params, residual, optimizer="mujoco", verbose=False, max_iters=30,
-                             x_scale=scale, eps=1e-6, output=io.StringIO())
+    # At most 10 Levenberg-Marquardt iterations from the linear estimates (a dry friction's level
+    # and scale trade off along a flat valley where MuJoCo's optimizer would creep on for 20 more
+    # at a change of the objective below 1e-6 of itself), steps below 1e-4 of the scale stop it.
+    best, _ = sysid.optimize(params, residual, optimizer="mujoco", verbose=False, max_iters=10,
+                             x_scale=scale, eps=1e-6, xtol=1e-4, output=io.StringIO())
     vec = best.as_vector()
     r = one(vec)
     kappa = long_run_factor(r.reshape(-1, len(vel)), tr.traj)

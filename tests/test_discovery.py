@@ -194,8 +194,8 @@ def test_the_improvement_starts_from_the_latest_or_the_best_rollouts_policy(tmp_
     from pirem.loop import METHODS, improve_start
     from pirem.types import PolicyParams
 
-    def params(v):
-        return PolicyParams(*[jnp.full((2,), float(v)) for _ in PolicyParams._fields])
+    def params(v):   # an RBF policy of 2 centers on a 3-d state, every entry v
+        return PolicyParams(jnp.full((2, 3), float(v)), jnp.full((3,), float(v)), jnp.full((2,), float(v)))
 
     rd = runs.RunDir.create(str(tmp_path / "run"), "pendulum", "pirem", 0)
     for n in (1, 2, 3):

@@ -64,7 +64,7 @@ def from_dict(d: dict) -> Config:
     for f in dataclasses.fields(Config):
         if f.name not in d:
             continue
-        v, default = d[f.name], getattr(Config(), f.name)
+        v, default = d[f.name], f.default
         v = tuple(v) if isinstance(v, list) else v
         ok = isinstance(v, type(default)) and (isinstance(v, bool) == isinstance(default, bool)) or \
             isinstance(default, float) and isinstance(v, int) and not isinstance(v, bool)

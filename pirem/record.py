@@ -184,9 +184,8 @@ def check_sizes(n: int, seconds: float, dt: float, noise, amplitude) -> None:
     amps = np.asarray(amplitude, dtype=float)
     if not (np.all(np.isfinite(amps)) and np.all(amps > 0) and np.all(amps <= 1)):
         raise UserError(f"--amplitude {amplitude}: must be in (0, 1], a fraction of u_max")
-    if noise is not None and not (np.all(np.isfinite(np.asarray(noise, dtype=float)))
-                                  and np.all(np.asarray(noise, dtype=float) >= 0)
-                                  and np.all(np.asarray(noise, dtype=float) <= 1e3)):
+    sd = None if noise is None else np.asarray(noise, dtype=float)
+    if sd is not None and not (np.all(np.isfinite(sd)) and np.all(sd >= 0) and np.all(sd <= 1e3)):
         raise UserError(f"--noise {noise}: must be a standard deviation in [0, 1e3] (state units)")
 
 

@@ -136,28 +136,34 @@ def n_params(specs) -> int:
     return sum(fx.n_coef(s.kind) + (s.nl is not None) for s in specs)
 
 
+def grid_then_refine(rss_at, grid, xatol: float | None = None) -> float:
+    """The minimiser of ``rss_at`` over ``grid``, refined by a bounded 1-D search between the best
+    point's neighbours (kept only if it does better than that grid point)."""
+    rss = np.array([rss_at(v) for v in grid])
+    i = int(np.argmin(rss))
+    a, b = grid[max(i - 1, 0)], grid[min(i + 1, len(grid) - 1)]
+    res = minimize_scalar(rss_at, bounds=(a, b), method="bounded",
+                          **({} if xatol is None else {"options": {"xatol": xatol}}))
+    return float(res.x) if res.fun <= rss[i] else float(grid[i])
+
+
 def best_nl(design: Design, fixed: list[Spec], spec: Spec) -> float:
-    """The nonlinear parameter of a candidate: a unilateral spring's position, or Coulomb
-    friction's level (a log grid around the level a stiction-free fit gives, then refined)."""
+    """The nonlinear parameter of a candidate: a unilateral spring's position, a delay, a dead
+    band's width, or Coulomb friction's level (a log grid around the level a stiction-free fit
+    gives), each on a grid, then refined (:func:`grid_then_refine`)."""
     if spec.kind == "unilateral_spring":
         return best_position(design, fixed, spec.kind, spec.joint, spec.side)
-    if spec.kind == "actuator_delay":   # a grid of a tenth of a sample up to MAX_DELAY_SAMPLES, refined
+
+    def rss_at(v):
+        return design.fit(fixed + [spec._replace(nl=v)])[1]
+
+    if spec.kind == "actuator_delay":   # a grid of a tenth of a sample up to MAX_DELAY_SAMPLES
         dt = float(np.median(design.tr.dt[design.rows]))
-        grid = dt * np.linspace(0.0, MAX_DELAY_SAMPLES, 10 * MAX_DELAY_SAMPLES + 1)
-        rss = np.array([design.fit(fixed + [spec._replace(nl=d)])[1] for d in grid])
-        i = int(np.argmin(rss))
-        a_, b_ = grid[max(i - 1, 0)], grid[min(i + 1, len(grid) - 1)]
-        res = minimize_scalar(lambda d: design.fit(fixed + [spec._replace(nl=d)])[1], bounds=(a_, b_),
-                              method="bounded", options={"xatol": 1e-4 * dt})
-        return float(res.x) if res.fun <= rss[i] else float(grid[i])
+        return grid_then_refine(rss_at, dt * np.linspace(0.0, MAX_DELAY_SAMPLES, 10 * MAX_DELAY_SAMPLES + 1),
+                                1e-4 * dt)
     if spec.kind == "deadzone":   # a log grid of widths up to the largest force the actuator gave
         top = float(np.max(np.abs(design.prob.actuator_force(design.tr.u[design.rows], spec.actuator))))
-        grid = max(top, 1e-6) * np.geomspace(0.01, 0.9, 30)
-        rss = np.array([design.fit(fixed + [spec._replace(nl=w)])[1] for w in grid])
-        i = int(np.argmin(rss))
-        a_, b_ = grid[max(i - 1, 0)], grid[min(i + 1, len(grid) - 1)]
-        res = minimize_scalar(lambda w: design.fit(fixed + [spec._replace(nl=w)])[1], bounds=(a_, b_), method="bounded")
-        return float(res.x) if res.fun <= rss[i] else float(grid[i])
+        return grid_then_refine(rss_at, max(top, 1e-6) * np.geomspace(0.01, 0.9, 30))
     j = design.prob.joints.index(spec.joint)
     qd = design.tr.xm[design.rows, design.prob.vel_idx[j]]
     # the stiction-free level: least squares on -tanh(qd/eps) alone
@@ -165,13 +171,7 @@ def best_nl(design: Design, fixed: list[Spec], spec: Spec) -> float:
     f = -np.tanh(qd / fx.COULOMB_EPS)
     a = (g * f[:, None]).ravel()
     F0 = max(float(a @ design.y) / max(float(a @ a), 1e-300), 1e-6)
-    grid = F0 * np.geomspace(0.3, 3.0, 25)
-    rss = np.array([design.fit(fixed + [spec._replace(nl=F)])[1] for F in grid])
-    i = int(np.argmin(rss))
-    a_, b_ = grid[max(i - 1, 0)], grid[min(i + 1, len(grid) - 1)]
-    res = minimize_scalar(lambda F: design.fit(fixed + [spec._replace(nl=F)])[1], bounds=(a_, b_),
-                          method="bounded", options={"xatol": 1e-4 * F0})
-    return float(res.x) if res.fun <= rss[i] else float(grid[i])
+    return grid_then_refine(rss_at, F0 * np.geomspace(0.3, 3.0, 25), 1e-4 * F0)
 
 
 def best_position(design: Design, fixed: list[Spec], kind: str, joint: str, side: str, lo=None, hi=None):
@@ -187,12 +187,8 @@ def best_position(design: Design, fixed: list[Spec], kind: str, joint: str, side
         grid = np.unique(np.concatenate([np.linspace(lo, hi, GRID), edge, 0.5 * (srt[-21:-1] + srt[-20:])]))
     else:
         grid = np.linspace(lo, hi, GRID)
-    rss = np.array([design.fit(fixed + [Spec(kind, joint, g, side)])[1] for g in grid])
-    i = int(np.argmin(rss))
-    a, b = grid[max(i - 1, 0)], grid[min(i + 1, len(grid) - 1)]
-    res = minimize_scalar(lambda g: design.fit(fixed + [Spec(kind, joint, g, side)])[1], bounds=(a, b),
-                          method="bounded", options={"xatol": 1e-4 * max(hi - lo, 1e-9)})
-    return float(res.x) if res.fun <= rss[i] else float(grid[i])
+    return grid_then_refine(lambda g: design.fit(fixed + [Spec(kind, joint, g, side)])[1], grid,
+                            1e-4 * max(hi - lo, 1e-9))
 
 
 def candidates(prob: Problem) -> list[Spec]:

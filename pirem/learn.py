@@ -53,15 +53,33 @@ def bound_penalty(xs, bound):
 def _approx_return(params, sim, task, x0s, horizon, noise=None):
     """Mean over start states of sum_t c(x_t) on the approximate model (deterministic),
     plus :func:`bound_penalty` where the task bounds the search (``pirem.pia_bounds``)."""
+    return _approx_return_posterior(policy.as_posterior(params), sim, task, x0s, horizon, noise)
+
+
+def _approx_return_posterior(pi, sim, task, x0s, horizon, noise=None):
+    """:func:`_approx_return` of a policy in its posterior form (``policy.as_posterior``)."""
 
     def one(x0, w):
-        xs, _ = sim.closed_loop(params, x0, horizon, task.u_max, w)
+        xs, _ = sim.closed_loop_posterior(pi, x0, horizon, task.u_max, w)
         J = jnp.sum(jax.vmap(saturating_cost, in_axes=(0, None, None))(xs, task.goal, task.width))
         return J if task.bound is None else J + bound_penalty(xs, task.bound)
 
     if noise is None:
         return jnp.mean(jax.vmap(lambda x0: one(x0, None))(x0s))
     return jnp.mean(jax.vmap(one)(x0s, noise))
+
+
+def _restart_returns(params, sim, task, x0s, horizon, noise=None):
+    """:func:`_approx_return` of each of R stacked policies: (R,).
+
+    The policies' posterior forms (a 30-point Cholesky each) are computed one at a time
+    (``lax.map``), the rollouts for all R at once (``vmap``). A vmapped Cholesky or triangular
+    solve is one batched LAPACK call, which jaxlib 0.10 splits over the CPU thread pool and
+    waits for; inside a compiled loop that wait can deadlock, every pool thread parked
+    (deterministically at R = 64 on the pendulum; 4 times in ~70 discovery runs at R = 16).
+    See also :func:`pirem.gp.fit`."""
+    posts = jax.lax.map(policy.as_posterior, params)
+    return jax.vmap(lambda pi: _approx_return_posterior(pi, sim, task, x0s, horizon, noise))(posts)
 
 
 class OptState(NamedTuple):
@@ -75,24 +93,45 @@ def _adam(lr):
     return optax.chain(optax.clip_by_global_norm(10.0), optax.adam(lr))
 
 
+def _update(opt, s: OptState, value, grad) -> OptState:
+    """One Adam step of one policy from its loss value and gradient, keeping the best
+    parameters seen; a non-finite step restarts from the best parameters so far."""
+    finite = jnp.isfinite(value) & jnp.all(jnp.array([jnp.all(jnp.isfinite(g)) for g in jax.tree.leaves(grad)]))
+    better = finite & (value < s.best_value)
+    best_params = jax.tree.map(lambda a, b: jnp.where(better, a, b), s.params, s.best_params)
+    best_value = jnp.where(better, value, s.best_value)
+    grad = jax.tree.map(lambda g: jnp.where(finite, g, 0.0), grad)
+    updates, opt_state = opt.update(grad, s.opt_state, s.params)
+    params = optax.apply_updates(s.params, updates)
+    params = jax.tree.map(lambda a, b: jnp.where(finite, a, b), params, s.best_params)
+    return OptState(params, opt_state, best_params, best_value)
+
+
 def _chunk(loss, lr, n_steps, state: OptState, *args):
     """n_steps of Adam on loss(params, *args), keeping the best parameters seen."""
     opt = _adam(lr)
 
     def step(s: OptState, _):
         value, grad = jax.value_and_grad(loss)(s.params, *args)
-        finite = jnp.isfinite(value) & jnp.all(jnp.array([jnp.all(jnp.isfinite(g)) for g in jax.tree.leaves(grad)]))
-        better = finite & (value < s.best_value)
-        best_params = jax.tree.map(lambda a, b: jnp.where(better, a, b), s.params, s.best_params)
-        best_value = jnp.where(better, value, s.best_value)
-        grad = jax.tree.map(lambda g: jnp.where(finite, g, 0.0), grad)
-        updates, opt_state = opt.update(grad, s.opt_state, s.params)
-        params = optax.apply_updates(s.params, updates)
-        # A diverged step restarts from the best parameters so far.
-        params = jax.tree.map(lambda a, b: jnp.where(finite, a, b), params, s.best_params)
-        return OptState(params, opt_state, best_params, best_value), value
+        return _update(opt, s, value, grad), value
 
     return jax.lax.scan(step, state, None, length=n_steps)
+
+
+def _chunk_restarts(losses, lr, n_steps, states: OptState):
+    """n_steps of Adam on each of R stacked policies at once; ``losses(params) -> (R,)``, the
+    r-th entry a function of the r-th policy only. Equal, restart for restart, to
+    :func:`_chunk` run on each alone (one VJP with unit cotangents gives every restart's own
+    gradient; the optimizer steps are vmapped). Returns the states and the values (R, n_steps)."""
+    opt = _adam(lr)
+
+    def step(s: OptState, _):
+        values, vjp = jax.vjp(losses, s.params)
+        (grad,) = vjp(jnp.ones_like(values))
+        return jax.vmap(lambda s1, v, g: _update(opt, s1, v, g))(s, values, grad), values
+
+    states, values = jax.lax.scan(step, states, None, length=n_steps)
+    return states, values.T
 
 
 def _run(chunk_fn, state, iters, chunk, desc, progress, *args):
@@ -111,8 +150,8 @@ def _run(chunk_fn, state, iters, chunk, desc, progress, *args):
 
 @partial(jax.jit, static_argnames=("sim", "horizon", "n_steps", "lr"))
 def _pia_chunk(states, sim, task, x0s, horizon, n_steps, lr, noise=None):
-    loss = lambda p: _approx_return(p, sim, task, x0s, horizon, noise)  # noqa: E731
-    return jax.vmap(lambda s: _chunk(loss, lr, n_steps, s))(states)
+    losses = lambda p: _restart_returns(p, sim, task, x0s, horizon, noise)  # noqa: E731
+    return _chunk_restarts(losses, lr, n_steps, states)
 
 
 def find_initial_policy(sim: Analytic, task: TaskArrays, horizon: int, key, *, n_basis: int,

@@ -62,7 +62,11 @@ class Analytic:
     def closed_loop(self, params: PolicyParams, x0, horizon: int, u_max, noise=None):
         """Rollout of pi: xs (N+1, d), us (N,). Traceable (inside jit and grad). ``noise`` (N, d):
         what the policy sees is x_t + noise_t (measurement noise); None: the state itself."""
-        pi = policy.as_posterior(params)
+        return self.closed_loop_posterior(policy.as_posterior(params), x0, horizon, u_max, noise)
+
+    def closed_loop_posterior(self, pi, x0, horizon: int, u_max, noise=None):
+        """:meth:`closed_loop` for a policy already in its posterior form
+        (``policy.as_posterior(params)``): no linear algebra inside, so it vmaps freely."""
 
         def one(x, w):
             u = policy.action(pi, x if w is None else x + w, u_max)

@@ -1,0 +1,70 @@
+"""The pi^a search optimises R restarts as one program (learn._chunk_restarts): each restart's
+result must be the one it gets alone (learn._chunk on learn._approx_return), to 1e-10, and
+the program must not hold a batched LAPACK call (jaxlib 0.10 can deadlock on one inside a
+compiled loop: see learn._restart_returns)."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pirem import learn, policy, system
+from pirem import plant as plants
+from pirem.loop import policy_spread, task_arrays
+
+MODEL = "models/pendulum_wall.xml"
+
+
+def _search_problem(restarts: int, horizon: int = 20, n_starts: int = 3):
+    p = plants.load(MODEL)
+    sim = system.for_plant(p, 0.02)
+    task = task_arrays(p)
+    task = task._replace(width=4.0 * task.width)   # the search's first, widest stage: a live gradient
+    keys = jax.random.split(jax.random.PRNGKey(3), restarts)
+    params = jax.vmap(lambda k: policy.init_params(k, task.start, policy_spread(p, task), 10))(keys)
+    x0s = task.start[None] + 0.05 * jax.random.normal(jax.random.PRNGKey(4), (n_starts, 2))
+    noise = 0.01 * jax.random.normal(jax.random.PRNGKey(5), (n_starts, horizon, 2))
+    return sim, task, params, x0s, noise, horizon
+
+
+def _fresh(params, lr, restarts):
+    return learn.OptState(params, jax.vmap(learn._adam(lr).init)(params), params,
+                          jnp.full(restarts, jnp.inf, dtype=jnp.float64))
+
+
+def _alone(loss, lr, steps, p_r):
+    return jax.jit(lambda s: learn._chunk(loss, lr, steps, s))(
+        learn.OptState(p_r, learn._adam(lr).init(p_r), p_r, jnp.asarray(jnp.inf)))
+
+
+def _assert_states_close(alone, together_r, rtol):
+    for a, b in zip(jax.tree.leaves(alone), jax.tree.leaves(together_r)):
+        np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=rtol, atol=rtol)
+
+
+def test_restarts_as_one_program_equal_each_restart_alone():
+    """One step: values, gradients and the new parameters to 1e-10. Fifteen steps: the values
+    to 1e-10, the parameters to 1e-6 (the gradients agree to ~1e-12 relative, not bit for bit:
+    the batched program sums in another order, and a closed-loop swing-up's gradient amplifies
+    that difference over the steps)."""
+    R, lr = 4, 0.05
+    sim, task, params, x0s, noise, H = _search_problem(R)
+    loss = lambda p: learn._approx_return(p, sim, task, x0s, H, noise)  # noqa: E731
+    for steps, rtol in ((1, 1e-10), (15, 1e-6)):
+        together, values = learn._pia_chunk(_fresh(params, lr, R), sim, task, x0s, H, steps, lr, noise)
+        assert values.shape == (R, steps)
+        for r in range(R):
+            alone, v_r = _alone(loss, lr, steps, jax.tree.map(lambda a: a[r], params))
+            np.testing.assert_allclose(values[r], v_r, rtol=1e-10, atol=1e-10)
+            _assert_states_close(alone, jax.tree.map(lambda x: x[r], together), rtol)
+    # the search made progress: every restart's best value is below its first one
+    assert np.all(np.asarray(together.best_value) < values[:, 0])
+
+
+def test_the_restart_program_holds_no_batched_lapack_call():
+    R = 8
+    sim, task, params, x0s, noise, H = _search_problem(R)
+    text = learn._pia_chunk.lower(_fresh(params, 0.05, R), sim, task, x0s, H, 2, 0.05, noise).as_text()
+    calls = [ln for ln in text.splitlines() if "lapack_" in ln and "custom_call" in ln]
+    assert calls, "expected the policies' Cholesky factorisations in the program"
+    for ln in calls:
+        # operands of a batched call have a leading restart dimension: tensor<8x10x10xf64>
+        assert f"tensor<{R}x" not in ln, ln

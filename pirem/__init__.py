@@ -15,10 +15,13 @@ variable yourself, for the setting to take effect.
 import os
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-# XLA's CPU runtime can wedge (every worker parked on a futex, the process idle forever) in its
-# multi-threaded Eigen pool on large vmapped programs: seen here in 2 of 14 runs of the
-# 16-restart re-planning search of discovery. Single-threaded Eigen avoids it; add the flag
-# unless XLA_FLAGS already says otherwise.
+# XLA's CPU runtime can wedge (every worker parked on a futex, the process idle forever) on a
+# batched LAPACK call inside a compiled loop: jaxlib 0.10 splits the batch over its thread pool
+# and waits for it (jax::ParallelBatchMap). The flag below does not prevent that (wedges were
+# seen with it, and benchmarks/lapack_wedge.py reproduces one with either setting); what does is
+# keeping such calls unbatched: lax.map over the GP outputs (gp.fit, gp.posterior) and over the
+# pi^a search's restarts (learn._restart_returns). Single-threaded Eigen stays the default as it
+# measured no slower here (J + gradient at n = 160: 41.6 ms against 49.1 ms multi-threaded).
 if "xla_cpu_multi_thread_eigen" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false").strip()
 

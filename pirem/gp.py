@@ -13,14 +13,13 @@ nothing to the evidence and nothing to predictions; every array keeps its shape.
 """
 from __future__ import annotations
 
-import os
-from concurrent.futures import ThreadPoolExecutor
 from functools import partial
 
 import jax
 import jax.numpy as jnp
 import optax
 
+from pirem import threads
 from pirem.types import GPData, GPParams, GPPosterior
 
 # Jitter ladder for Cholesky: sqrt(float64 eps) ~ 1.5e-8 first, then larger,
@@ -141,22 +140,16 @@ def fit(data: GPData, steps: int = 100) -> tuple[GPParams, jnp.ndarray]:
 
 def fit_parallel(data: GPData, steps: int = 100, workers: int | None = None) -> tuple[GPParams, jnp.ndarray]:
     """:func:`fit`, one output GP per call, the calls spread over ``workers`` threads (default:
-    the CPU count). The outputs' evidence maximisations are independent, so this returns
+    the cores this process may use). The outputs' evidence maximisations are independent, so this returns
     :func:`fit`'s result (same code per output; equal to 1e-10 in ``tests/test_gp.py``) in
     less time: XLA runs calls from two threads on two cores (the GIL is released while a
     compiled program runs). Measured at the cart-pole's size (n = 128, D = 10, E = 4):
     3.9 s one output after another, 2.6 s on 2 threads. Every call has the shape of one
     output, so it compiles once whatever E is."""
     E = data.Y.shape[1]
-    workers = min(E, workers or os.cpu_count() or 1)
-    if workers <= 1:
+    if min(E, workers or threads.cores()) <= 1:
         return fit(data, steps=steps)
-
-    def one(e):
-        return jax.block_until_ready(fit(data._replace(Y=data.Y[:, e:e + 1]), steps=steps))
-
-    with ThreadPoolExecutor(workers) as pool:
-        parts = list(pool.map(one, range(E)))
+    parts = threads.map_on_cores(lambda e: fit(data._replace(Y=data.Y[:, e:e + 1]), steps=steps), range(E), workers)
     params = GPParams(*(jnp.concatenate([p[0][k] for p in parts]) for k in range(3)))
     return params, jnp.concatenate([p[1] for p in parts])
 

@@ -68,3 +68,15 @@ def test_the_restart_program_holds_no_batched_lapack_call():
     for ln in calls:
         # operands of a batched call have a leading restart dimension: tensor<8x10x10xf64>
         assert f"tensor<{R}x" not in ln, ln
+
+
+def test_restarts_split_over_threads_equal_one_program():
+    """learn._on_cores runs contiguous groups of restarts on threads: restart for restart the
+    one-program result (one step: 1e-10), in the original order, for groups of unequal size too."""
+    R, lr = 5, 0.05
+    sim, task, params, x0s, noise, H = _search_problem(R)
+    fn = lambda s: learn._pia_chunk(s, sim, task, x0s, H, 1, lr, noise)  # noqa: E731
+    one, v_one = fn(_fresh(params, lr, R))
+    split, v_split = learn._on_cores(fn, _fresh(params, lr, R), workers=2)   # groups of 3 and 2
+    np.testing.assert_allclose(v_split, v_one, rtol=1e-10, atol=1e-10)
+    _assert_states_close(one, split, 1e-10)

@@ -16,5 +16,5 @@ def enable() -> str | None:
     if cache.lower() == "off":
         return None
     jax.config.update("jax_compilation_cache_dir", cache)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     return cache

@@ -154,18 +154,25 @@ def _pia_chunk(states, sim, task, x0s, horizon, n_steps, lr, noise=None):
     return _chunk_restarts(losses, lr, n_steps, states)
 
 
-def _on_cores(chunk_fn, states: OptState, workers: int | None):
-    """``chunk_fn(states)`` with the restarts split into contiguous groups, one group per
-    thread (:func:`pirem.threads.map_on_cores`). The restarts are independent, so this is
-    ``chunk_fn(states)`` restart for restart (``tests/test_learn.py``); on this 2-core machine
-    the pendulum's 16-restart search takes 3.1 ms per Adam step on 2 threads against 8.2 ms in
-    one program, the cart-pole's 13.1 against 25.5 ms."""
+# Restarts per compiled program of the pi^a search: fixed, so that the result does not depend
+# on how many cores run the programs (a different batch size is another program, whose
+# rounding differs, and the search amplifies rounding into another local optimum).
+RESTARTS_PER_PROGRAM = 4
+
+
+def _on_cores(chunk_fn, states: OptState, workers: int | None, group: int = RESTARTS_PER_PROGRAM):
+    """``chunk_fn(states)`` with the restarts split into contiguous groups of ``group``, the
+    groups run on up to ``workers`` threads (default one per core;
+    :func:`pirem.threads.map_on_cores`). The restarts are independent, so this is
+    ``chunk_fn(states)`` restart for restart to rounding (``tests/test_learn.py``). Per Adam
+    step on this 2-core machine, 16 restarts: pendulum 6.2 ms in groups of 4 against 12.1 ms in
+    one program, cart-pole 17.7 against 34.1 ms; 8 restarts: 3.0 against 6.6 ms and 10.0
+    against 19.3 ms."""
     R = states.best_value.shape[0]
-    groups = [g for g in np.array_split(np.arange(R), min(R, workers or threads.cores())) if len(g)]
-    if len(groups) == 1:
+    if R <= group:
         return chunk_fn(states)
-    parts = threads.map_on_cores(chunk_fn, [jax.tree.map(lambda a, g=g: a[g[0]:g[-1] + 1], states)
-                                            for g in groups], len(groups))
+    parts = threads.map_on_cores(chunk_fn, [jax.tree.map(lambda a, i=i: a[i:i + group], states)
+                                            for i in range(0, R, group)], workers)
     return (jax.tree.map(lambda *a: jnp.concatenate(a), *[p[0] for p in parts]),
             jnp.concatenate([p[1] for p in parts]))
 
@@ -175,8 +182,8 @@ def find_initial_policy(sim: Analytic, task: TaskArrays, horizon: int, key, *, n
                         start_std, spread, width_schedule=WIDTH_SCHEDULE, chunk: int = 50,
                         progress: bool = True, noise_std=None, workers: int | None = None):
     """pi^a: gradient descent on the approximate model's return from ``restarts``
-    random policies at once (vmapped; split over ``workers`` threads, default one per core:
-    :func:`_on_cores`), averaged over ``n_starts`` start states
+    random policies at once (vmapped, in groups of :data:`RESTARTS_PER_PROGRAM` on ``workers``
+    threads, default one per core: :func:`_on_cores`), averaged over ``n_starts`` start states
     drawn from N(start, diag(start_std^2)); with ``noise_std`` (d,), the policy sees each
     start's states through a fixed draw of measurement noise N(0, diag(noise_std^2)) per step,
     as on the real system.

@@ -72,11 +72,17 @@ def test_the_restart_program_holds_no_batched_lapack_call():
 
 def test_restarts_split_over_threads_equal_one_program():
     """learn._on_cores runs contiguous groups of restarts on threads: restart for restart the
-    one-program result (one step: 1e-10), in the original order, for groups of unequal size too."""
+    one-program result (one step: 1e-10), in the original order, with a last group shorter than
+    the others; and the same result whatever the number of threads (the groups, not the cores,
+    fix the programs)."""
     R, lr = 5, 0.05
     sim, task, params, x0s, noise, H = _search_problem(R)
     fn = lambda s: learn._pia_chunk(s, sim, task, x0s, H, 1, lr, noise)  # noqa: E731
     one, v_one = fn(_fresh(params, lr, R))
-    split, v_split = learn._on_cores(fn, _fresh(params, lr, R), workers=2)   # groups of 3 and 2
+    split, v_split = learn._on_cores(fn, _fresh(params, lr, R), workers=2, group=2)   # 2, 2, 1
     np.testing.assert_allclose(v_split, v_one, rtol=1e-10, atol=1e-10)
     _assert_states_close(one, split, 1e-10)
+    serial, v_serial = learn._on_cores(fn, _fresh(params, lr, R), workers=1, group=2)
+    np.testing.assert_array_equal(np.asarray(v_serial), np.asarray(v_split))
+    for a, b in zip(jax.tree.leaves(serial), jax.tree.leaves(split)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))

@@ -23,6 +23,7 @@ class Config:
     pia_attempts: int = 3           # fresh batches of restarts while pi^a fails the approximate task
     pia_starts: int = 8             # start states averaged over, N(start, pia_start_std^2)
     pia_start_std: float = 0.05
+    pia_select_starts: int = 0      # > 0: the restart kept is chosen on this many fresh starts (see replan_select_starts)
     # the cost-width continuation (multiples of sigma_c, widest first) of the pi^a search, and of
     # a policy search whose expected return starts saturated; --set width_schedule=4,2,1
     width_schedule: tuple = (4.0, 2.0, 1.0)
@@ -34,6 +35,9 @@ class Config:
     replan_effort: int = 2          # the re-planning search: this many times pi^a's restarts and steps
     replan_attempts: int = 3        # fresh batches while the re-planned pi^a fails the corrected task
     replan_noise: bool = True       # the re-planning search sees the plant's measurement noise
+    # after the re-planning search, keep the restart with the lowest mean cost on this many fresh
+    # start states and noise draws on the corrected model (0: the lowest value in the search)
+    replan_select_starts: int = 0
     replan_keep_data: bool = True   # after a re-plan the GP keeps the earlier rollouts (re-expressed
                                     # against the new nominal); false: it learns only from those after
     # the ablation "re-planning search, no discovery": pi^a's own search (line 1) is the
@@ -120,4 +124,7 @@ def with_overrides(cfg: Config, items: list[str]) -> Config:
                 "replan_effort", "replan_attempts"):
         if getattr(cfg, key) < 1:
             raise UserError(f"--set {key}={getattr(cfg, key)}: must be at least 1")
+    for key in ("pia_select_starts", "replan_select_starts"):
+        if not 0 <= getattr(cfg, key) <= 4096:
+            raise UserError(f"--set {key}={getattr(cfg, key)}: must be between 0 (off) and 4096")
     return cfg

@@ -180,7 +180,8 @@ def _on_cores(chunk_fn, states: OptState, workers: int | None, group: int = REST
 def find_initial_policy(sim: Analytic, task: TaskArrays, horizon: int, key, *, n_basis: int,
                         restarts: int, iters: int, lr: float, n_starts: int,
                         start_std, spread, width_schedule=WIDTH_SCHEDULE, chunk: int = 50,
-                        progress: bool = True, noise_std=None, workers: int | None = None):
+                        progress: bool = True, noise_std=None, workers: int | None = None,
+                        select_starts: int = 0):
     """pi^a: gradient descent on the approximate model's return from ``restarts``
     random policies at once (vmapped, in groups of :data:`RESTARTS_PER_PROGRAM` on ``workers``
     threads, default one per core: :func:`_on_cores`), averaged over ``n_starts`` start states
@@ -192,7 +193,9 @@ def find_initial_policy(sim: Analytic, task: TaskArrays, horizon: int, key, *, n
     ``width_schedule[0]`` times sigma_c, whose gradient reaches a random policy
     far from the goal, then each narrower stage starts where the last one
     ended, ending at the task's own sigma_c. Returns the best policy under the
-    task's cost and the final return of every restart."""
+    task's cost and the final return of every restart. With ``select_starts`` > 0 the restart
+    kept is the one with the lowest return on that many fresh start states and noise draws
+    (:func:`_held_out_returns`), not on the search's own: the search fits its few draws."""
     k_init, k_x0 = jax.random.split(key)
     keys = jax.random.split(k_init, restarts)
     params = jax.vmap(lambda k: policy.init_params(k, task.start, spread, n_basis))(keys)
@@ -200,7 +203,7 @@ def find_initial_policy(sim: Analytic, task: TaskArrays, horizon: int, key, *, n
     x0s = x0s.at[0].set(task.start)
     noise = None
     if noise_std is not None:
-        noise = jnp.asarray(noise_std) * jax.random.normal(jax.random.fold_in(k_x0, 1),
+        noise = jnp.asarray(noise_std)[None, None, :] * jax.random.normal(jax.random.fold_in(k_x0, 1),
                                                            (n_starts, horizon, task.start.shape[0]))
     for i, factor in enumerate(width_schedule):
         # The bound (pirem.pia_bounds) joins in the last stage only: the wide stages find a
@@ -215,7 +218,27 @@ def find_initial_policy(sim: Analytic, task: TaskArrays, horizon: int, key, *, n
         states, _ = _run(fn, states, iters, chunk, desc, progress)
         params = states.best_params
     best = int(jnp.argmin(states.best_value))
+    if select_starts > 0 and restarts > 1:
+        best = int(np.argmin(_held_out_returns(params, sim, staged, horizon, key, select_starts, start_std,
+                                               noise_std, workers)))
     return jax.tree.map(lambda a: a[best], params), np.asarray(states.best_value)
+
+
+_returns_jit = jax.jit(_restart_returns, static_argnames=("sim", "horizon"))
+
+
+def _held_out_returns(params, sim, task, horizon, key, n_starts, start_std, noise_std, workers):
+    """Each restart's :func:`_approx_return` on ``n_starts`` start states and measurement-noise
+    draws that the search did not see (forward only, no gradient): (R,)."""
+    k_x0, k_w = jax.random.split(jax.random.fold_in(key, 0x5E1EC7))
+    d = task.start.shape[0]
+    x0s = task.start[None, :] + start_std * jax.random.normal(k_x0, (n_starts, d))
+    noise = None if noise_std is None else jnp.asarray(noise_std)[None, None, :] * jax.random.normal(k_w, (n_starts, horizon, d))
+    R = jax.tree.leaves(params)[0].shape[0]
+    g = RESTARTS_PER_PROGRAM
+    parts = threads.map_on_cores(lambda p: _returns_jit(p, sim, task, x0s, horizon, noise),
+                                 [jax.tree.map(lambda a, i=i: a[i:i + g], params) for i in range(0, R, g)], workers)
+    return np.concatenate([np.asarray(p) for p in parts])
 
 
 # --- Algorithm 1, line 6: the residual GP ----------------------------------------------

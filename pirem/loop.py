@@ -165,7 +165,7 @@ def initial_policy(plant: plants.Plant, cfg: Config, sim: system.Analytic, task:
             sim, task, plant.horizon, k, n_basis=cfg.n_basis, restarts=cfg.pia_restarts,
             iters=cfg.pia_iters, lr=cfg.pia_lr, n_starts=cfg.pia_starts, start_std=cfg.pia_start_std,
             spread=spread, width_schedule=cfg.width_schedule, progress=cfg.progress,
-            noise_std=np.asarray(plant.task.noise_std) if noise else None)
+            noise_std=np.asarray(plant.task.noise_std) if noise else None, select_starts=cfg.pia_select_starts)
         if float(np.min(values)) < best_value:
             best, best_value = pia, float(np.min(values))
         if solves_approximate_task(plant, sim.nominal(best, task.start, plant.horizon, task.u_max)):
@@ -208,9 +208,10 @@ def pilco_in_simulation(plant: plants.Plant, cfg: Config, run_path: str, sub: st
 
 def replan_search(cfg: Config) -> Config:
     """The re-planning search's settings: ``replan_effort`` times pi^a's restarts and Adam steps,
-    ``replan_attempts`` batches."""
+    ``replan_attempts`` batches, the restart kept chosen on ``replan_select_starts`` fresh starts."""
     return dataclasses.replace(cfg, pia_restarts=cfg.replan_effort * cfg.pia_restarts,
-                               pia_iters=cfg.replan_effort * cfg.pia_iters, pia_attempts=cfg.replan_attempts)
+                               pia_iters=cfg.replan_effort * cfg.pia_iters, pia_attempts=cfg.replan_attempts,
+                               pia_select_starts=cfg.replan_select_starts)
 
 
 def find_pia(plant: plants.Plant, cfg: Config, sim, task: learn.TaskArrays, run_path: str):

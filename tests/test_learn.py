@@ -86,3 +86,23 @@ def test_restarts_split_over_threads_equal_one_program():
     np.testing.assert_array_equal(np.asarray(v_serial), np.asarray(v_split))
     for a, b in zip(jax.tree.leaves(serial), jax.tree.leaves(split)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_the_restart_kept_can_be_chosen_on_fresh_starts():
+    """select_starts > 0: the restart returned is the one with the lowest return on fresh start
+    states and noise draws, each return as learn._approx_return computes it for that restart."""
+    R = 3
+    sim, task, params, x0s, noise, H = _search_problem(R)
+    key = jax.random.PRNGKey(7)
+    held = learn._held_out_returns(params, sim, task, H, key, 6, 0.05, 0.01 * np.ones(2), workers=2)
+    k_x0, k_w = jax.random.split(jax.random.fold_in(key, 0x5E1EC7))
+    x6 = task.start[None] + 0.05 * jax.random.normal(k_x0, (6, 2))
+    w6 = 0.01 * jax.random.normal(k_w, (6, H, 2))
+    for r in range(R):
+        ref = learn._approx_return(jax.tree.map(lambda a: a[r], params), sim, task, x6, H, w6)
+        np.testing.assert_allclose(held[r], ref, rtol=1e-10)
+    p = plants.load(MODEL)
+    chosen, _ = learn.find_initial_policy(sim, task, H, key, n_basis=10, restarts=R, iters=4, lr=0.05, n_starts=3,
+                                          start_std=0.05, spread=policy_spread(p, task), width_schedule=(4.0,),
+                                          chunk=2, progress=False, noise_std=0.01 * np.ones(2), select_starts=6)
+    assert np.isfinite(np.asarray(chosen.targets)).all()

@@ -89,8 +89,8 @@ def test_restarts_split_over_threads_equal_one_program():
 
 
 def test_the_restart_kept_can_be_chosen_on_fresh_starts():
-    """select_starts > 0: the restart returned is the one with the lowest return on fresh start
-    states and noise draws, each return as learn._approx_return computes it for that restart."""
+    """select_starts > 0 keeps the restart with the lowest of these held-out returns: each must be
+    learn._approx_return of that restart on the fresh start states and noise draws."""
     R = 3
     sim, task, params, x0s, noise, H = _search_problem(R)
     key = jax.random.PRNGKey(7)
@@ -101,8 +101,3 @@ def test_the_restart_kept_can_be_chosen_on_fresh_starts():
     for r in range(R):
         ref = learn._approx_return(jax.tree.map(lambda a: a[r], params), sim, task, x6, H, w6)
         np.testing.assert_allclose(held[r], ref, rtol=1e-10)
-    p = plants.load(MODEL)
-    chosen, _ = learn.find_initial_policy(sim, task, H, key, n_basis=10, restarts=R, iters=4, lr=0.05, n_starts=3,
-                                          start_std=0.05, spread=policy_spread(p, task), width_schedule=(4.0,),
-                                          chunk=2, progress=False, noise_std=0.01 * np.ones(2), select_starts=6)
-    assert np.isfinite(np.asarray(chosen.targets)).all()

@@ -160,21 +160,30 @@ def _pia_chunk(states, sim, task, x0s, horizon, n_steps, lr, noise=None):
 RESTARTS_PER_PROGRAM = 4
 
 
-def _on_cores(chunk_fn, states: OptState, workers: int | None, group: int = RESTARTS_PER_PROGRAM):
-    """``chunk_fn(states)`` with the restarts split into contiguous groups of ``group``, the
-    groups run on up to ``workers`` threads (default one per core;
-    :func:`pirem.threads.map_on_cores`). The restarts are independent, so this is
-    ``chunk_fn(states)`` restart for restart to rounding (``tests/test_learn.py``). Per Adam
-    step on this 2-core machine, 16 restarts: pendulum 6.2 ms in groups of 4 against 12.1 ms in
-    one program, cart-pole 17.7 against 34.1 ms; 8 restarts: 3.0 against 6.6 ms and 10.0
-    against 19.3 ms."""
-    R = states.best_value.shape[0]
+def _on_cores(fn, stacked, workers: int | None, group: int = RESTARTS_PER_PROGRAM):
+    """``fn(stacked)`` for a pytree ``stacked`` whose leaves have the restarts on axis 0: the
+    restarts split into contiguous groups of ``group``, the groups run on up to ``workers``
+    threads (default one per core; :func:`pirem.threads.map_on_cores`), the outputs' leaves
+    concatenated back on axis 0. The restarts are independent, so this is ``fn(stacked)``
+    restart for restart to rounding (``tests/test_learn.py``). Per Adam step on this 2-core
+    machine, 16 restarts: pendulum 6.2 ms in groups of 4 against 12.1 ms in one program,
+    cart-pole 17.7 against 34.1 ms; 8 restarts: 3.0 against 6.6 ms and 10.0 against 19.3 ms."""
+    R = jax.tree.leaves(stacked)[0].shape[0]
     if R <= group:
-        return chunk_fn(states)
-    parts = threads.map_on_cores(chunk_fn, [jax.tree.map(lambda a, i=i: a[i:i + group], states)
-                                            for i in range(0, R, group)], workers)
-    return (jax.tree.map(lambda *a: jnp.concatenate(a), *[p[0] for p in parts]),
-            jnp.concatenate([p[1] for p in parts]))
+        return fn(stacked)
+    parts = threads.map_on_cores(fn, [jax.tree.map(lambda a, i=i: a[i:i + group], stacked)
+                                      for i in range(0, R, group)], workers)
+    return jax.tree.map(lambda *a: jnp.concatenate(a), *parts)
+
+
+def _start_draws(k_x0, k_w, task: TaskArrays, n_starts: int, start_std, horizon: int, noise_std=None):
+    """``n_starts`` start states N(start, diag(start_std^2)) and, with ``noise_std`` (d,), a
+    measurement-noise draw per start and step (None without)."""
+    d = task.start.shape[0]
+    x0s = task.start[None, :] + start_std * jax.random.normal(k_x0, (n_starts, d))
+    if noise_std is None:
+        return x0s, None
+    return x0s, jnp.asarray(noise_std)[None, None, :] * jax.random.normal(k_w, (n_starts, horizon, d))
 
 
 def find_initial_policy(sim: Analytic, task: TaskArrays, horizon: int, key, *, n_basis: int,
@@ -199,12 +208,8 @@ def find_initial_policy(sim: Analytic, task: TaskArrays, horizon: int, key, *, n
     k_init, k_x0 = jax.random.split(key)
     keys = jax.random.split(k_init, restarts)
     params = jax.vmap(lambda k: policy.init_params(k, task.start, spread, n_basis))(keys)
-    x0s = task.start[None, :] + start_std * jax.random.normal(k_x0, (n_starts, task.start.shape[0]))
+    x0s, noise = _start_draws(k_x0, jax.random.fold_in(k_x0, 1), task, n_starts, start_std, horizon, noise_std)
     x0s = x0s.at[0].set(task.start)
-    noise = None
-    if noise_std is not None:
-        noise = jnp.asarray(noise_std)[None, None, :] * jax.random.normal(jax.random.fold_in(k_x0, 1),
-                                                           (n_starts, horizon, task.start.shape[0]))
     for i, factor in enumerate(width_schedule):
         # The bound (pirem.pia_bounds) joins in the last stage only: the wide stages find a
         # swing-up, the last one pulls it inside the bounds.
@@ -230,15 +235,9 @@ _returns_jit = jax.jit(_restart_returns, static_argnames=("sim", "horizon"))
 def _held_out_returns(params, sim, task, horizon, key, n_starts, start_std, noise_std, workers):
     """Each restart's :func:`_approx_return` on ``n_starts`` start states and measurement-noise
     draws that the search did not see (forward only, no gradient): (R,)."""
-    k_x0, k_w = jax.random.split(jax.random.fold_in(key, 0x5E1EC7))
-    d = task.start.shape[0]
-    x0s = task.start[None, :] + start_std * jax.random.normal(k_x0, (n_starts, d))
-    noise = None if noise_std is None else jnp.asarray(noise_std)[None, None, :] * jax.random.normal(k_w, (n_starts, horizon, d))
-    R = jax.tree.leaves(params)[0].shape[0]
-    g = RESTARTS_PER_PROGRAM
-    parts = threads.map_on_cores(lambda p: _returns_jit(p, sim, task, x0s, horizon, noise),
-                                 [jax.tree.map(lambda a, i=i: a[i:i + g], params) for i in range(0, R, g)], workers)
-    return np.concatenate([np.asarray(p) for p in parts])
+    x0s, noise = _start_draws(*jax.random.split(jax.random.fold_in(key, 0x5E1EC7)), task, n_starts, start_std,
+                              horizon, noise_std)
+    return np.asarray(_on_cores(lambda p: _returns_jit(p, sim, task, x0s, horizon, noise), params, workers))
 
 
 # --- Algorithm 1, line 6: the residual GP ----------------------------------------------

@@ -23,7 +23,6 @@ class Config:
     pia_attempts: int = 3           # fresh batches of restarts while pi^a fails the approximate task
     pia_starts: int = 8             # start states averaged over, N(start, pia_start_std^2)
     pia_start_std: float = 0.05
-    pia_select_starts: int = 0      # > 0: the restart kept is chosen on this many fresh starts (see replan_select_starts)
     # the cost-width continuation (multiples of sigma_c, widest first) of the pi^a search, and of
     # a policy search whose expected return starts saturated; --set width_schedule=4,2,1
     width_schedule: tuple = (4.0, 2.0, 1.0)
@@ -32,16 +31,20 @@ class Config:
     # discovery (pirem.discovery): after a failed rollout, diagnose, correct f^a, re-plan pi^a.
     # auto: on for the methods that start from pi^a on an analytic model with pirem, off otherwise
     discover: str = "auto"          # auto | on | off
-    replan_effort: int = 2          # the re-planning search: this many times pi^a's restarts and steps
-    replan_attempts: int = 3        # fresh batches while the re-planned pi^a fails the corrected task
+    # the re-planning search (successive halving over the width schedule's stages): random
+    # policies optimised in each stage, the best on fresh draws going on, and Adam steps per stage
+    replan_restarts: tuple = (64, 16, 8)
+    replan_iters: tuple = (250, 250, 500)
     replan_noise: bool = True       # the re-planning search sees the plant's measurement noise
-    # after the re-planning search, keep the restart with the lowest mean cost on this many fresh
-    # start states and noise draws on the corrected model (0: the lowest value in the search)
-    replan_select_starts: int = 0
+    # the restart kept: the highest success rate (the plant's rule) over this many simulated
+    # rollouts on the corrected model with the real rollouts' start spread and noise
+    replan_success_draws: int = 64
+    replan_success_target: float = 0.8  # below this rate, another batch (up to replan_attempts)
+    replan_attempts: int = 3
     replan_keep_data: bool = True   # after a re-plan the GP keeps the earlier rollouts (re-expressed
                                     # against the new nominal); false: it learns only from those after
     # the ablation "re-planning search, no discovery": pi^a's own search (line 1) is the
-    # re-planning one (replan_effort x restarts and steps, replan_attempts, replan_noise)
+    # re-planning one (replan_restarts, replan_iters, replan_noise, the success-rate choice)
     pia_robust: bool = False
     # residual GP (line 6)
     gp_steps: int = 100             # L-BFGS steps of evidence maximisation
@@ -121,10 +124,22 @@ def with_overrides(cfg: Config, items: list[str]) -> Config:
         raise UserError(f"--set improve_from={cfg.improve_from}: expected latest or best")
     for key in ("max_rollouts", "n_basis", "pia_restarts", "pia_iters", "pia_starts", "gp_steps",
                 "policy_iters", "gp_min_capacity", "pia_attempts", "gp_max_points", "pia_sim_rollouts",
-                "replan_effort", "replan_attempts"):
+                "replan_attempts"):
         if getattr(cfg, key) < 1:
             raise UserError(f"--set {key}={getattr(cfg, key)}: must be at least 1")
-    for key in ("pia_select_starts", "replan_select_starts"):
-        if not 0 <= getattr(cfg, key) <= 4096:
-            raise UserError(f"--set {key}={getattr(cfg, key)}: must be between 0 (off) and 4096")
-    return cfg
+    if not 0 <= cfg.replan_success_draws <= 4096:
+        raise UserError(f"--set replan_success_draws={cfg.replan_success_draws}: must be between 0 (choose by "
+                        f"return) and 4096")
+    if not 0.0 <= cfg.replan_success_target <= 1.0:
+        raise UserError(f"--set replan_success_target={cfg.replan_success_target}: must be a rate in [0, 1]")
+    n = len(cfg.width_schedule)
+    for key in ("replan_restarts", "replan_iters"):
+        v = getattr(cfg, key)
+        if len(v) != n or any(x != int(x) or x < 1 for x in v):
+            raise UserError(f"--set {key}={','.join(f'{x:g}' for x in v)}: expected {n} whole numbers >= 1, one "
+                            f"per stage of width_schedule ({','.join(f'{w:g}' for w in cfg.width_schedule)})")
+    if any(b > a for a, b in zip(cfg.replan_restarts, cfg.replan_restarts[1:])):
+        raise UserError(f"--set replan_restarts={','.join(f'{x:g}' for x in cfg.replan_restarts)}: the restarts "
+                        f"may only shrink from one stage to the next, e.g. 64,16,8")
+    return dataclasses.replace(cfg, replan_restarts=tuple(int(x) for x in cfg.replan_restarts),
+                               replan_iters=tuple(int(x) for x in cfg.replan_iters))

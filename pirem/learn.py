@@ -186,47 +186,66 @@ def _start_draws(k_x0, k_w, task: TaskArrays, n_starts: int, start_std, horizon:
     return x0s, jnp.asarray(noise_std)[None, None, :] * jax.random.normal(k_w, (n_starts, horizon, d))
 
 
-def find_initial_policy(sim: Analytic, task: TaskArrays, horizon: int, key, *, n_basis: int,
-                        restarts: int, iters: int, lr: float, n_starts: int,
-                        start_std, spread, width_schedule=WIDTH_SCHEDULE, chunk: int = 50,
-                        progress: bool = True, noise_std=None, workers: int | None = None,
-                        select_starts: int = 0):
-    """pi^a: gradient descent on the approximate model's return from ``restarts``
-    random policies at once (vmapped, in groups of :data:`RESTARTS_PER_PROGRAM` on ``workers``
-    threads, default one per core: :func:`_on_cores`), averaged over ``n_starts`` start states
-    drawn from N(start, diag(start_std^2)); with ``noise_std`` (d,), the policy sees each
-    start's states through a fixed draw of measurement noise N(0, diag(noise_std^2)) per step,
-    as on the real system.
+def _per_stage(value, n_stages: int, what: str) -> tuple:
+    """An int (every stage) or one value per stage of the width schedule, as a tuple."""
+    out = tuple(int(v) for v in value) if isinstance(value, (tuple, list)) else (int(value),) * n_stages
+    if len(out) != n_stages:
+        raise ValueError(f"{what}: {len(out)} values for {n_stages} stages of the width schedule")
+    return out
 
-    The cost width is annealed (continuation): the first ``iters`` steps use
-    ``width_schedule[0]`` times sigma_c, whose gradient reaches a random policy
-    far from the goal, then each narrower stage starts where the last one
-    ended, ending at the task's own sigma_c. Returns the best policy under the
-    task's cost and the final return of every restart. With ``select_starts`` > 0 the restart
-    kept is the one with the lowest return on that many fresh start states and noise draws
-    (:func:`_held_out_returns`), not on the search's own: the search fits its few draws."""
+
+def _take(params, idx):
+    return jax.tree.map(lambda a: a[jnp.asarray(idx)], params)
+
+
+def find_initial_policy(sim: Analytic, task: TaskArrays, horizon: int, key, *, n_basis: int,
+                        restarts, iters, lr: float, n_starts: int,
+                        start_std, spread, width_schedule=WIDTH_SCHEDULE, chunk: int = 50,
+                        progress: bool = True, noise_std=None, workers: int | None = None):
+    """pi^a: gradient descent on the approximate model's return from random policies at once
+    (vmapped, in groups of :data:`RESTARTS_PER_PROGRAM` on ``workers`` threads, default one
+    per core: :func:`_on_cores`), averaged over ``n_starts`` start states drawn from
+    N(start, diag(start_std^2)); with ``noise_std`` (d,), the policy sees each start's states
+    through a fixed draw of measurement noise N(0, diag(noise_std^2)) per step, as on the real
+    system.
+
+    The cost width is annealed (continuation): the first stage uses ``width_schedule[0]``
+    times sigma_c, whose gradient reaches a random policy far from the goal, then each narrower
+    stage starts where the last one ended, ending at the task's own sigma_c. ``restarts`` and
+    ``iters`` (Adam steps) are one int for every stage or one per stage. Where the restarts
+    shrink from one stage to the next (successive halving: many cheap starts, the promising
+    ones optimised further), the ones that go on are those with the lowest return at the task's
+    own width on start states and noise draws the search does not see
+    (:func:`_held_out_returns`).
+
+    Returns the last stage's restarts, stacked and sorted by their best return under the task's
+    cost (lowest first), and those returns."""
+    n_stages = len(width_schedule)
+    rs, its = _per_stage(restarts, n_stages, "restarts"), _per_stage(iters, n_stages, "iters")
     k_init, k_x0 = jax.random.split(key)
-    keys = jax.random.split(k_init, restarts)
+    keys = jax.random.split(k_init, rs[0])
     params = jax.vmap(lambda k: policy.init_params(k, task.start, spread, n_basis))(keys)
     x0s, noise = _start_draws(k_x0, jax.random.fold_in(k_x0, 1), task, n_starts, start_std, horizon, noise_std)
     x0s = x0s.at[0].set(task.start)
     for i, factor in enumerate(width_schedule):
+        if rs[i] < jax.tree.leaves(params)[0].shape[0]:
+            held = _held_out_returns(params, sim, task, horizon, jax.random.fold_in(key, i), n_starts, start_std,
+                                     noise_std, workers)
+            params = _take(params, np.argsort(held, kind="stable")[: rs[i]])
         # The bound (pirem.pia_bounds) joins in the last stage only: the wide stages find a
         # swing-up, the last one pulls it inside the bounds.
-        last = i == len(width_schedule) - 1
+        last = i == n_stages - 1
         staged = task._replace(width=task.width * factor, bound=task.bound if last else None)
-        states = OptState(params, jax.vmap(_adam(lr).init)(params), params,
-                          jnp.full(restarts, jnp.inf, dtype=jnp.float64))
+        n = jax.tree.leaves(params)[0].shape[0]
+        states = OptState(params, jax.vmap(_adam(lr).init)(params), params, jnp.full(n, jnp.inf, dtype=jnp.float64))
         fn = lambda s: _on_cores(lambda g: _pia_chunk(g, sim, staged, x0s, horizon, chunk, lr, noise),  # noqa: E731
                                  s, workers)
-        desc = f"pi^a stage {i + 1}/{len(width_schedule)} (width x{factor:g})"
-        states, _ = _run(fn, states, iters, chunk, desc, progress)
+        desc = f"pi^a stage {i + 1}/{n_stages} (width x{factor:g}, {n} restarts)"
+        states, _ = _run(fn, states, its[i], chunk, desc, progress)
         params = states.best_params
-    best = int(jnp.argmin(states.best_value))
-    if select_starts > 0 and restarts > 1:
-        best = int(np.argmin(_held_out_returns(params, sim, staged, horizon, key, select_starts, start_std,
-                                               noise_std, workers)))
-    return jax.tree.map(lambda a: a[best], params), np.asarray(states.best_value)
+    values = np.asarray(states.best_value)
+    order = np.argsort(values, kind="stable")
+    return _take(params, order), values[order]
 
 
 _returns_jit = jax.jit(_restart_returns, static_argnames=("sim", "horizon"))
@@ -238,6 +257,25 @@ def _held_out_returns(params, sim, task, horizon, key, n_starts, start_std, nois
     x0s, noise = _start_draws(*jax.random.split(jax.random.fold_in(key, 0x5E1EC7)), task, n_starts, start_std,
                               horizon, noise_std)
     return np.asarray(_on_cores(lambda p: _returns_jit(p, sim, task, x0s, horizon, noise), params, workers))
+
+
+@partial(jax.jit, static_argnames=("sim", "horizon"))
+def _restart_rollouts(params, sim, task, x0s, horizon, noise=None):
+    posts = jax.lax.map(policy.as_posterior, params)     # unbatched LAPACK: see _restart_returns
+    one = lambda pi, x0, w: sim.closed_loop_posterior(pi, x0, horizon, task.u_max, w)[0]  # noqa: E731
+    over_draws = jax.vmap(one, in_axes=(None, 0, None if noise is None else 0))
+    return jax.vmap(lambda pi: over_draws(pi, x0s, noise))(posts)
+
+
+def held_out_rollouts(params, sim, task, horizon, key, n_draws, start_std, noise_std=None,
+                      workers: int | None = None) -> np.ndarray:
+    """The closed-loop trajectories of each of R stacked policies on the approximate model from
+    ``n_draws`` start states N(start, diag(start_std^2)), each seen through a measurement-noise
+    draw N(0, diag(noise_std^2)) per step (none without ``noise_std``), as the real rollouts
+    are: states (R, n_draws, N+1, d), for a success rate per policy. The draws depend on
+    ``key`` only, so every policy is judged on the same ones."""
+    x0s, noise = _start_draws(*jax.random.split(key), task, n_draws, start_std, horizon, noise_std)
+    return np.asarray(_on_cores(lambda p: _restart_rollouts(p, sim, task, x0s, horizon, noise), params, workers))
 
 
 # --- Algorithm 1, line 6: the residual GP ----------------------------------------------

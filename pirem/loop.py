@@ -148,32 +148,101 @@ def solves_approximate_task(plant: plants.Plant, nominal: Nominal) -> bool:
     return plants.succeeded(plant, plants.Trajectory(t, xa, xa, np.asarray(nominal.ua), xa[:1], "ok"))
 
 
+class Search(NamedTuple):
+    """How pi^a is searched for on a differentiable model (:func:`initial_policy`).
+
+    restarts, iters: per stage of the cost-width schedule (restarts that shrink between stages:
+    successive halving); attempts: fresh batches while the result does not solve the task;
+    noise: the search sees the plant's measurement noise; success_draws: > 0, each final
+    restart is judged by its success rate over that many simulated rollouts with the start
+    spread and measurement noise of the real ones, and the task counts as solved at a rate of
+    ``success_target`` (0: the lowest return is kept, solved when its nominal succeeds)."""
+
+    restarts: tuple
+    iters: tuple
+    attempts: int
+    noise: bool
+    success_draws: int = 0
+    success_target: float = 1.0
+
+
+def pia_search(cfg: Config) -> Search:
+    """Line 1's search: ``pia_restarts`` random policies through every stage, ``pia_iters`` steps
+    each, the lowest return kept, ``pia_attempts`` batches while its nominal fails the task."""
+    n = len(cfg.width_schedule)
+    return Search((cfg.pia_restarts,) * n, (cfg.pia_iters,) * n, cfg.pia_attempts, False)
+
+
+def replan_search(cfg: Config) -> Search:
+    """The re-planning search on a corrected model (and ``pia_robust``'s): ``replan_restarts``
+    and ``replan_iters`` per stage, the plant's noise inside (``replan_noise``), the restart kept
+    the one that succeeds most often in ``replan_success_draws`` simulated rollouts,
+    ``replan_attempts`` batches while that rate is below ``replan_success_target``."""
+    return Search(cfg.replan_restarts, cfg.replan_iters, cfg.replan_attempts, cfg.replan_noise,
+                  cfg.replan_success_draws, cfg.replan_success_target)
+
+
+def success_rates(plant: plants.Plant, cfg: Config, sim, task: learn.TaskArrays, params, key, n_draws: int):
+    """Each of R stacked policies' success rate (the plant's rule) on the approximate model, over
+    ``n_draws`` rollouts from start + N(0, pia_start_std^2) seen through the plant's measurement
+    noise (when ``cfg.noise``), the same draws for every policy: (R,)."""
+    noise = np.asarray(plant.task.noise_std) if cfg.noise else None
+    xs = learn.held_out_rollouts(params, sim, task, plant.horizon, key, n_draws, cfg.pia_start_std, noise)
+    t = np.arange(xs.shape[2]) * plant.task.ctrl_dt
+    ok = [[plants.succeeded(plant, plants.Trajectory(t, x, x, None, None, "ok")) for x in per] for per in xs]
+    return np.mean(np.asarray(ok, dtype=float), axis=1)
+
+
+class Found(NamedTuple):
+    """What :func:`initial_policy` returns: the policy, and (success_draws > 0) its success rate
+    on the approximate model over that many simulated rollouts (else None)."""
+
+    params: PolicyParams
+    success_rate: float | None
+
+
 def initial_policy(plant: plants.Plant, cfg: Config, sim: system.Analytic, task: learn.TaskArrays, key,
-                   noise: bool = False):
+                   search: Search | None = None) -> Found:
     """Algorithm 1, line 1, on a differentiable model: pi^a by gradient descent through it
-    (:func:`learn.find_initial_policy`). pi^a is meant to solve the approximate task: when the
-    best of a batch of restarts does not, a fresh batch is tried, up to ``cfg.pia_attempts``
-    batches; the best policy seen is returned either way."""
+    (:func:`learn.find_initial_policy`; ``search`` default :func:`pia_search`). pi^a is meant to
+    solve the approximate task: when the kept policy of a batch of restarts does not, a fresh
+    batch is tried, up to ``search.attempts`` batches; the best policy seen is returned either
+    way (by success rate, then return, where success_draws > 0; by return otherwise)."""
+    search = search or pia_search(cfg)
     spread = policy_spread(plant, task)
     if plant.task.pia_bounds:     # pirem.pia_bounds: the search only, not the task's own cost
         bound = [plant.task.pia_bounds.get(s, np.inf) for s in plant.state_names]
         task = task._replace(bound=jnp.asarray(bound, dtype=jnp.float64))
-    best, best_value = None, np.inf
-    for attempt in range(cfg.pia_attempts):
+    best, best_score, rate = None, None, None
+    for attempt in range(search.attempts):
         k = key if attempt == 0 else jax.random.fold_in(key, attempt)
-        pia, values = learn.find_initial_policy(
-            sim, task, plant.horizon, k, n_basis=cfg.n_basis, restarts=cfg.pia_restarts,
-            iters=cfg.pia_iters, lr=cfg.pia_lr, n_starts=cfg.pia_starts, start_std=cfg.pia_start_std,
+        finals, values = learn.find_initial_policy(
+            sim, task, plant.horizon, k, n_basis=cfg.n_basis, restarts=search.restarts,
+            iters=search.iters, lr=cfg.pia_lr, n_starts=cfg.pia_starts, start_std=cfg.pia_start_std,
             spread=spread, width_schedule=cfg.width_schedule, progress=cfg.progress,
-            noise_std=np.asarray(plant.task.noise_std) if noise else None, select_starts=cfg.pia_select_starts)
-        if float(np.min(values)) < best_value:
-            best, best_value = pia, float(np.min(values))
-        if solves_approximate_task(plant, sim.nominal(best, task.start, plant.horizon, task.u_max)):
+            noise_std=np.asarray(plant.task.noise_std) if search.noise else None)
+        if search.success_draws > 0:
+            rates = success_rates(plant, cfg, sim, task, finals, jax.random.fold_in(key, 0x5CCE55), search.success_draws)
+            i = int(np.lexsort((values, -rates))[0])         # the highest rate, then the lowest return
+            score = (float(rates[i]), -float(values[i]))
+        else:
+            i, score = 0, (0.0, -float(values[0]))
+        if best_score is None or score > best_score:
+            best, best_score = learn._take(finals, i), score
+            rate = score[0] if search.success_draws > 0 else None
+        if search.success_draws > 0:
+            solved = best_score[0] >= search.success_target
+        else:
+            solved = solves_approximate_task(plant, sim.nominal(best, task.start, plant.horizon, task.u_max))
+        if solved:
             break
-        if attempt + 1 < cfg.pia_attempts:
-            print(f"pi^a batch {attempt + 1} does not solve the approximate task; trying "
-                  f"{cfg.pia_restarts} more restarts", flush=True)
-    return best
+        if attempt + 1 < search.attempts:
+            what = (f"succeeds in {100 * best_score[0]:.0f} % of {search.success_draws} simulated rollouts "
+                    f"(target {100 * search.success_target:.0f} %)" if search.success_draws > 0
+                    else "does not solve the approximate task")
+            print(f"pi^a batch {attempt + 1}: the best policy {what}; trying {search.restarts[0]} more restarts",
+                  flush=True)
+    return Found(best, rate)
 
 
 def simulated_plant(plant: plants.Plant) -> plants.Plant:
@@ -206,23 +275,13 @@ def pilco_in_simulation(plant: plants.Plant, cfg: Config, run_path: str, sub: st
     return runs.load_policy_file(os.path.join(out, "policies", "final.npz"))
 
 
-def replan_search(cfg: Config) -> Config:
-    """The re-planning search's settings: ``replan_effort`` times pi^a's restarts and Adam steps,
-    ``replan_attempts`` batches, the restart kept chosen on ``replan_select_starts`` fresh starts."""
-    return dataclasses.replace(cfg, pia_restarts=cfg.replan_effort * cfg.pia_restarts,
-                               pia_iters=cfg.replan_effort * cfg.pia_iters, pia_attempts=cfg.replan_attempts,
-                               pia_select_starts=cfg.replan_select_starts)
-
-
 def find_pia(plant: plants.Plant, cfg: Config, sim, task: learn.TaskArrays, run_path: str):
     """Algorithm 1, line 1: gradient descent through a differentiable approximate model,
     else PILCO in simulation on it. ``cfg.pia_robust`` (an ablation) uses the re-planning
     search (:func:`replan_search`, with the plant's noise when ``replan_noise``) for it."""
-    if sim.differentiable and cfg.pia_robust:
-        return initial_policy(plant, replan_search(cfg), sim, task, jax.random.PRNGKey(cfg.seed),
-                              noise=cfg.replan_noise)
     if sim.differentiable:
-        return initial_policy(plant, cfg, sim, task, jax.random.PRNGKey(cfg.seed))
+        search = replan_search(cfg) if cfg.pia_robust else pia_search(cfg)
+        return initial_policy(plant, cfg, sim, task, jax.random.PRNGKey(cfg.seed), search).params
     return pilco_in_simulation(plant, cfg, run_path)
 
 
@@ -412,24 +471,30 @@ def discover_after(setup: Setup, state: LoopState, traj: plants.Trajectory, n: i
         setup.rundir.write_json(f"discovery/after_{n:02d}.json", record)
         return setup, state, False
     t = time.perf_counter()
-    setup, state = apply_finding(setup, state, record, n)
+    setup, state, model_success = apply_finding(setup, state, record, n)
     record["replan_s"] = time.perf_counter() - t
+    record["replan_model_success_rate"] = model_success
     setup.rundir.write_npz(f"policies/pia_{n:02d}.npz", **state.params._asdict())
     setup.rundir.write_json(f"discovery/after_{n:02d}.json", record)
-    print(f"  pi^a re-planned on '{setup.plant.approx.name}' in {record['replan_s']:.1f} s", flush=True)
+    rate = "" if model_success is None else \
+        f"; it succeeds in {100 * model_success:.0f} % of {setup.cfg.replan_success_draws} simulated rollouts"
+    print(f"  pi^a re-planned on '{setup.plant.approx.name}' in {record['replan_s']:.1f} s{rate}", flush=True)
     return setup, state._replace(trajs=trajs, replan_time=state.replan_time + record["replan_s"]), True
 
 
 def apply_finding(setup: Setup, state: LoopState, found: dict, n: int, replanned: PolicyParams | None = None):
     """The approximate model plus the effects ``found`` accepted after rollout n, pi^a re-planned on
-    it (or ``replanned``, when resuming), its nominal, and the data re-expressed against it."""
+    it (or ``replanned``, when resuming), its nominal, and the data re-expressed against it.
+    Returns (setup, state, the re-planned pi^a's success rate on the corrected model, or None
+    when it was not measured: resumed, or a derived model)."""
     plant = corrected_plant(setup.plant, found["accepted"], n)
     sim = system.for_plant(plant, setup.cfg.approx_max_substep_s)
-    params = replanned
+    params, model_success = replanned, None
     if params is None and sim.differentiable:
-        params = initial_policy(plant, replan_search(setup.cfg), sim, setup.task,
-                                jax.random.fold_in(jax.random.PRNGKey(setup.cfg.seed), 1000 + n),
-                                noise=setup.cfg.replan_noise)
+        found_pia = initial_policy(plant, setup.cfg, sim, setup.task,
+                                   jax.random.fold_in(jax.random.PRNGKey(setup.cfg.seed), 1000 + n),
+                                   replan_search(setup.cfg))
+        params, model_success = found_pia
     elif params is None:
         params = pilco_in_simulation(plant, setup.cfg, setup.rundir.path, f"pia_search_after{n:02d}")
     nominal = sim.nominal(params, setup.task.start, plant.horizon, setup.task.u_max)
@@ -438,7 +503,7 @@ def apply_finding(setup: Setup, state: LoopState, found: dict, n: int, replanned
     gp_from = state.gp_from if setup.cfg.replan_keep_data else n
     X, Y = all_data(setup, state.trajs[gp_from:])
     return setup, state._replace(params=params, prediction=None, X=X, Y=Y, effects=effects, gp_from=gp_from,
-                                 learn_times={"gp_fit_s": 0.0, "policy_opt_s": 0.0})
+                                 learn_times={"gp_fit_s": 0.0, "policy_opt_s": 0.0}), model_success
 
 
 def corrected_plant(plant: plants.Plant, accepted: list[dict], n: int) -> plants.Plant:
@@ -510,7 +575,7 @@ def restore(setup: Setup, params: PolicyParams, done: list, rng):
                                learning_time=state.learning_time + found["seconds"],
                                replan_time=state.replan_time + found.get("replan_s", 0.0))
         if found["accepted"]:
-            setup, state = apply_finding(setup, state, found, k, replanned=runs.load_pia(setup.rundir.path, k))
+            setup, state, _ = apply_finding(setup, state, found, k, replanned=runs.load_pia(setup.rundir.path, k))
     X, Y = all_data(setup, state.trajs[state.gp_from:])
     state = state._replace(params=params, X=X, Y=Y)   # params: the policy the last completed rollout ran
     redo = not solved and len(done) < setup.cfg.max_rollouts

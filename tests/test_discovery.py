@@ -98,7 +98,8 @@ def test_block_bootstrap_from_one_recording_covers_the_true_stiffness():
     assert min(widths) > 0
 
 
-FAST = ["--set", "pia_iters=60", "--set", "pia_restarts=4", "--set", "pia_starts=2", "--set", "replan_effort=1",
+FAST = ["--set", "pia_iters=60", "--set", "pia_restarts=4", "--set", "pia_starts=2", "--set", "replan_restarts=4,4,4",
+        "--set", "replan_iters=60,60,60",
         "--set", "policy_iters=20", "--set", "gp_steps=10", "--set", "eval_rollouts=2", "--quiet", "--no-plots"]
 
 
@@ -116,6 +117,7 @@ def test_rollout_2_is_pi_a_replanned_on_the_corrected_model(discovered_run):
     assert "discovery after rollout 1" in stdout and "re-planned" in stdout
     found = json.loads((out / "discovery" / "after_01.json").read_text())
     assert [e["effect"] for e in found["accepted"]] == ["unilateral_spring"]
+    assert 0.0 <= found["replan_model_success_rate"] <= 1.0 and "simulated rollouts" in stdout
     with np.load(out / "policies" / "pia_01.npz") as a, np.load(out / "policies" / "policy_02.npz") as b:
         assert all(np.array_equal(a[k], b[k]) for k in a.files)
     r1, r2 = np.load(out / "rollouts" / "rollout_01.npz"), np.load(out / "rollouts" / "rollout_02.npz")

@@ -2,9 +2,12 @@
 result must be the one it gets alone (learn._chunk on learn._approx_return), to 1e-10, and
 the program must not hold a batched LAPACK call (jaxlib 0.10 can deadlock on one inside a
 compiled loop: see learn._restart_returns)."""
+import re
+
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from pirem import learn, policy, system
 from pirem import plant as plants
@@ -88,9 +91,10 @@ def test_restarts_split_over_threads_equal_one_program():
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
-def test_the_restart_kept_can_be_chosen_on_fresh_starts():
-    """select_starts > 0 keeps the restart with the lowest of these held-out returns: each must be
-    learn._approx_return of that restart on the fresh start states and noise draws."""
+def test_the_restarts_that_go_on_are_chosen_on_fresh_starts():
+    """Between the stages of the successive halving, the restarts with the lowest of these held-out
+    returns go on: each must be learn._approx_return of that restart on the fresh start states
+    and noise draws."""
     R = 3
     sim, task, params, x0s, noise, H = _search_problem(R)
     key = jax.random.PRNGKey(7)
@@ -101,3 +105,61 @@ def test_the_restart_kept_can_be_chosen_on_fresh_starts():
     for r in range(R):
         ref = learn._approx_return(jax.tree.map(lambda a: a[r], params), sim, task, x6, H, w6)
         np.testing.assert_allclose(held[r], ref, rtol=1e-10)
+
+
+def test_held_out_rollouts_equal_each_policy_rolled_out_alone():
+    """learn.held_out_rollouts (the re-planning search's success rates come from it) must be, for
+    every policy and draw, the closed loop of that policy alone on that start and noise, to 1e-10."""
+    R, n = 3, 4
+    sim, task, params, _, _, H = _search_problem(R)
+    key = jax.random.PRNGKey(11)
+    xs = learn.held_out_rollouts(params, sim, task, H, key, n, 0.05, 0.01 * np.ones(2), workers=2)
+    assert xs.shape == (R, n, H + 1, 2)
+    x0s, noise = learn._start_draws(*jax.random.split(key), task, n, 0.05, H, 0.01 * np.ones(2))
+    for r in range(R):
+        p_r = jax.tree.map(lambda a: a[r], params)
+        for j in range(n):
+            alone, _ = sim.closed_loop(p_r, x0s[j], H, task.u_max, noise[j])
+            np.testing.assert_allclose(xs[r, j], np.asarray(alone), rtol=1e-10, atol=1e-10)
+
+
+def test_successive_halving_keeps_the_restarts_with_the_lowest_held_out_returns(monkeypatch):
+    """restarts (6, 3, 2): each narrower stage starts from the restarts with the lowest held-out
+    returns at the task's width, and the result is the last stage's, sorted by return."""
+    p = plants.load(MODEL)
+    sim, task = system.for_plant(p, 0.02), task_arrays(p)
+    seen = []
+    real = learn._held_out_returns
+
+    def spy(params, *a, **k):
+        out = real(params, *a, **k)
+        seen.append((np.asarray(params.centers), out))
+        return out
+
+    monkeypatch.setattr(learn, "_held_out_returns", spy)
+    runs_ = []
+    real_run = learn._run
+    monkeypatch.setattr(learn, "_run", lambda fn, s, *a: runs_.append(np.asarray(s.params.centers)) or real_run(fn, s, *a))
+    finals, values = learn.find_initial_policy(sim, task, 20, jax.random.PRNGKey(0), n_basis=5, restarts=(6, 3, 2),
+                                               iters=(50, 50, 50), lr=0.03, n_starts=2, start_std=0.05,
+                                               spread=policy_spread(p, task), progress=False)
+    assert [c.shape[0] for c in runs_] == [6, 3, 2] and len(seen) == 2
+    for (before, held), after in zip(seen, runs_[1:]):
+        keep = np.argsort(held, kind="stable")[: after.shape[0]]
+        np.testing.assert_array_equal(after, before[keep])
+    assert values.shape == (2,) and values[0] <= values[1] and finals.centers.shape[0] == 2
+
+
+@pytest.mark.parametrize("setting, message", [
+    ("replan_restarts=64,16", "expected 3 whole numbers >= 1, one per stage of width_schedule"),
+    ("replan_restarts=8,16,4", "may only shrink"),
+    ("replan_iters=250,0.5,500", "expected 3 whole numbers"),
+    ("replan_success_target=1.5", "must be a rate in [0, 1]"),
+])
+def test_bad_re_planning_search_settings_are_one_line_errors(setting, message):
+    from pirem.config import Config, with_overrides
+    from pirem.errors import UserError
+    with pytest.raises(UserError, match=re.escape(message)):
+        with_overrides(Config(), [setting])
+    cfg = with_overrides(Config(), ["replan_restarts=32,8,4", "replan_iters=100,100,200"])
+    assert cfg.replan_restarts == (32, 8, 4) and all(isinstance(v, int) for v in cfg.replan_iters)

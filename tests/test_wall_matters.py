@@ -21,7 +21,7 @@ pytestmark = pytest.mark.slow   # end-to-end checks (pytest -m "not slow" skips 
 def find_pia(p, seed=0):
     cfg = Config(progress=False)
     sim, task = system.for_plant(p, cfg.approx_max_substep_s), task_arrays(p)
-    params = initial_policy(p, cfg, sim, task, jax.random.PRNGKey(seed))
+    params = initial_policy(p, cfg, sim, task, jax.random.PRNGKey(seed)).params
     return params, sim.nominal(params, task.start, p.horizon, task.u_max)
 
 

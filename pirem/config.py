@@ -40,7 +40,10 @@ class Config:
     # rollouts on the corrected model with the real rollouts' start spread and noise
     replan_success_draws: int = 64
     replan_success_target: float = 0.8  # below this rate, another batch (up to replan_attempts)
-    replan_attempts: int = 3
+    replan_attempts: int = 3        # full batches at most
+    # first a probe batch of a quarter the restarts (its own random policies); the full
+    # batches only if it falls short of the target
+    replan_probe: bool = True
     replan_keep_data: bool = True   # after a re-plan the GP keeps the earlier rollouts (re-expressed
                                     # against the new nominal); false: it learns only from those after
     # the ablation "re-planning search, no discovery": pi^a's own search (line 1) is the

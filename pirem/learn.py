@@ -194,7 +194,8 @@ def _per_stage(value, n_stages: int, what: str) -> tuple:
     return out
 
 
-def _take(params, idx):
+def select_restarts(params, idx):
+    """The restarts idx (an index or indices) of stacked policy parameters."""
     return jax.tree.map(lambda a: a[jnp.asarray(idx)], params)
 
 
@@ -231,7 +232,7 @@ def find_initial_policy(sim: Analytic, task: TaskArrays, horizon: int, key, *, n
         if rs[i] < jax.tree.leaves(params)[0].shape[0]:
             held = _held_out_returns(params, sim, task, horizon, jax.random.fold_in(key, i), n_starts, start_std,
                                      noise_std, workers)
-            params = _take(params, np.argsort(held, kind="stable")[: rs[i]])
+            params = select_restarts(params, np.argsort(held, kind="stable")[: rs[i]])
         # The bound (pirem.pia_bounds) joins in the last stage only: the wide stages find a
         # swing-up, the last one pulls it inside the bounds.
         last = i == n_stages - 1
@@ -245,7 +246,7 @@ def find_initial_policy(sim: Analytic, task: TaskArrays, horizon: int, key, *, n
         params = states.best_params
     values = np.asarray(states.best_value)
     order = np.argsort(values, kind="stable")
-    return _take(params, order), values[order]
+    return select_restarts(params, order), values[order]
 
 
 _returns_jit = jax.jit(_restart_returns, static_argnames=("sim", "horizon"))

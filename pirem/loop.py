@@ -156,7 +156,9 @@ class Search(NamedTuple):
     noise: the search sees the plant's measurement noise; success_draws: > 0, each final
     restart is judged by its success rate over that many simulated rollouts with the start
     spread and measurement noise of the real ones, and the task counts as solved at a rate of
-    ``success_target`` (0: the lowest return is kept, solved when its nominal succeeds)."""
+    ``success_target`` (0: the lowest return is kept, solved when its nominal succeeds); probe:
+    the first batch has a quarter of the restarts in every stage, and the ``attempts`` full
+    batches run only while the task is not solved (an easy corrected task costs a quarter)."""
 
     restarts: tuple
     iters: tuple
@@ -164,6 +166,18 @@ class Search(NamedTuple):
     noise: bool
     success_draws: int = 0
     success_target: float = 1.0
+    probe: bool = False          # first a batch of a quarter the restarts; the full ones only if it falls short
+
+    def batches(self) -> list[tuple[int | None, tuple]]:
+        """(attempt, restarts per stage) of each batch in the order tried: the probe first
+        (attempt None: its own random policies), then full batches 0 .. attempts - 1, which
+        are the same with or without the probe."""
+        quarter = tuple(max(1, r // 4) for r in self.restarts)
+        probe = [(None, quarter)] if self.probe and quarter != self.restarts else []
+        return probe + [(a, self.restarts) for a in range(self.attempts)]
+
+
+PROBE_KEY = 0x9B0BE     # the probe batch's random policies: fold_in(key, PROBE_KEY)
 
 
 def pia_search(cfg: Config) -> Search:
@@ -179,7 +193,7 @@ def replan_search(cfg: Config) -> Search:
     the one that succeeds most often in ``replan_success_draws`` simulated rollouts,
     ``replan_attempts`` batches while that rate is below ``replan_success_target``."""
     return Search(cfg.replan_restarts, cfg.replan_iters, cfg.replan_attempts, cfg.replan_noise,
-                  cfg.replan_success_draws, cfg.replan_success_target)
+                  cfg.replan_success_draws, cfg.replan_success_target, cfg.replan_probe)
 
 
 def success_rates(plant: plants.Plant, cfg: Config, sim, task: learn.TaskArrays, params, key, n_draws: int):
@@ -206,18 +220,21 @@ def initial_policy(plant: plants.Plant, cfg: Config, sim: system.Analytic, task:
     """Algorithm 1, line 1, on a differentiable model: pi^a by gradient descent through it
     (:func:`learn.find_initial_policy`; ``search`` default :func:`pia_search`). pi^a is meant to
     solve the approximate task: when the kept policy of a batch of restarts does not, a fresh
-    batch is tried, up to ``search.attempts`` batches; the best policy seen is returned either
-    way (by success rate, then return, where success_draws > 0; by return otherwise)."""
+    batch is tried (:meth:`Search.batches`: the probe, then up to ``search.attempts`` full
+    ones); the best policy seen is returned either way (by success rate, then return, where
+    success_draws > 0; by return otherwise)."""
     search = search or pia_search(cfg)
     spread = policy_spread(plant, task)
     if plant.task.pia_bounds:     # pirem.pia_bounds: the search only, not the task's own cost
         bound = [plant.task.pia_bounds.get(s, np.inf) for s in plant.state_names]
         task = task._replace(bound=jnp.asarray(bound, dtype=jnp.float64))
     best, best_score, rate = None, None, None
-    for attempt in range(search.attempts):
-        k = key if attempt == 0 else jax.random.fold_in(key, attempt)
+    batches = search.batches()
+    for b, (attempt, restarts) in enumerate(batches):
+        k = jax.random.fold_in(key, PROBE_KEY) if attempt is None else key if attempt == 0 else \
+            jax.random.fold_in(key, attempt)
         finals, values = learn.find_initial_policy(
-            sim, task, plant.horizon, k, n_basis=cfg.n_basis, restarts=search.restarts,
+            sim, task, plant.horizon, k, n_basis=cfg.n_basis, restarts=restarts,
             iters=search.iters, lr=cfg.pia_lr, n_starts=cfg.pia_starts, start_std=cfg.pia_start_std,
             spread=spread, width_schedule=cfg.width_schedule, progress=cfg.progress,
             noise_std=np.asarray(plant.task.noise_std) if search.noise else None)
@@ -228,7 +245,7 @@ def initial_policy(plant: plants.Plant, cfg: Config, sim: system.Analytic, task:
         else:
             i, score = 0, (0.0, -float(values[0]))
         if best_score is None or score > best_score:
-            best, best_score = learn._take(finals, i), score
+            best, best_score = learn.select_restarts(finals, i), score
             rate = score[0] if search.success_draws > 0 else None
         if search.success_draws > 0:
             solved = best_score[0] >= search.success_target
@@ -236,12 +253,12 @@ def initial_policy(plant: plants.Plant, cfg: Config, sim: system.Analytic, task:
             solved = solves_approximate_task(plant, sim.nominal(best, task.start, plant.horizon, task.u_max))
         if solved:
             break
-        if attempt + 1 < search.attempts:
+        if b + 1 < len(batches):
             what = (f"succeeds in {100 * best_score[0]:.0f} % of {search.success_draws} simulated rollouts "
                     f"(target {100 * search.success_target:.0f} %)" if search.success_draws > 0
                     else "does not solve the approximate task")
-            print(f"pi^a batch {attempt + 1}: the best policy {what}; trying {search.restarts[0]} more restarts",
-                  flush=True)
+            print(f"pi^a batch {b + 1}: the best policy {what}; trying {batches[b + 1][1][0]} more "
+                  f"restarts", flush=True)
     return Found(best, rate)
 
 

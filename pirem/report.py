@@ -103,11 +103,12 @@ def write_table(rows, path_md: str, path_csv: str, title: str) -> None:
             "| solved / runs |")
     lines = [f"### {title}", "", head, "|" + "---|" * 12]
     for r in rows:
+        paper = {k: "–" if r[k] is None else r[k] for k in r if k.startswith("paper_")}   # a method the paper lacks
         lines.append(
-            f"| {r['method']} | {r['stiffness_N_per_m']:g} | {r['rollouts']} | {r['paper_rollouts']} | "
-            f"{r['real_experience_s']} | {r['paper_real_experience_s']} | {r['simulation_time_s']} | "
-            f"{r['paper_simulation_time_s']} | {r['learning_time_s']} | {r['wall_time_s']} | "
-            f"{r['paper_real_time_s']} | {r['solved']} / {r['runs']}"
+            f"| {r['method']} | {r['stiffness_N_per_m']:g} | {r['rollouts']} | {paper['paper_rollouts']} | "
+            f"{r['real_experience_s']} | {paper['paper_real_experience_s']} | {r['simulation_time_s']} | "
+            f"{paper['paper_simulation_time_s']} | {r['learning_time_s']} | {r['wall_time_s']} | "
+            f"{paper['paper_real_time_s']} | {r['solved']} / {r['runs']}"
             + (f" ({r['failed']} crashed)" if r["failed"] else "")
             + (f" ({r['missing']} not run)" if r["missing"] else "") + " |")
     lines += ["", "mean ± std over seeds; `≥`: some seeds stopped at max_rollouts unsolved, so the "

@@ -163,3 +163,14 @@ def test_bad_re_planning_search_settings_are_one_line_errors(setting, message):
         with_overrides(Config(), [setting])
     cfg = with_overrides(Config(), ["replan_restarts=32,8,4", "replan_iters=100,100,200"])
     assert cfg.replan_restarts == (32, 8, 4) and all(isinstance(v, int) for v in cfg.replan_iters)
+
+
+def test_the_probe_batch_comes_first_and_leaves_the_full_batches_unchanged():
+    """replan_probe: a quarter of the restarts first; the full batches after it are the ones a
+    search without the probe runs (same attempts, so the same random policies)."""
+    from pirem.config import Config, with_overrides
+    from pirem.loop import replan_search
+    on = replan_search(Config())
+    off = replan_search(with_overrides(Config(), ["replan_probe=false"]))
+    assert on.batches()[0] == (None, (16, 4, 2))
+    assert on.batches()[1:] == off.batches() == [(a, (64, 16, 8)) for a in range(Config().replan_attempts)]

@@ -94,11 +94,15 @@ class Analytic:
         """d x_{t+1} / d Q for a constant extra generalized force Q over the period, by autodiff."""
         return np.asarray(_force_jacobian(self, jnp.asarray(x, jnp.float64), jnp.asarray(u, jnp.float64)))
 
+    def _key(self):
+        # the force key too: one corrected model's name with other effect values is another model
+        return (self.model.name, self.model.force_key, tuple(sorted(self.params.items())), self.ctrl_dt, self.n_sub)
+
     def __hash__(self):
-        return hash((self.model.name, tuple(sorted(self.params.items())), self.ctrl_dt, self.n_sub))
+        return hash(self._key())
 
     def __eq__(self, other):
-        return isinstance(other, Analytic) and hash(self) == hash(other)
+        return isinstance(other, Analytic) and self._key() == other._key()
 
 
 @partial(jax.jit, static_argnames=("sim", "horizon"))

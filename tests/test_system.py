@@ -73,3 +73,24 @@ def test_force_sensitivity_autodiff_matches_mujoco_differences(pair, x, u):
     ends = [np.asarray(a.with_forces(f"const{sgn}", lambda x_, u_, q=sgn * h: jnp.array([q])).step(
         jnp.asarray(x, jnp.float64), u)) for sgn in (1.0, -1.0)]
     np.testing.assert_allclose(ga[:, 0], (ends[0] - ends[1]) / (2 * h), rtol=1e-6, atol=1e-9)
+
+
+def test_corrections_with_one_tag_and_other_values_are_other_compiled_models():
+    """A corrected model is a static argument of jit: two corrections tagged alike (the same
+    name, e.g. 'cartpole+after01' in two runs in one process) but with other effect values must
+    not share compiled code (they did: a later run's re-plan used the first run's tether)."""
+    from pirem import plant as plants
+    from pirem.loop import corrected_plant, task_arrays
+    from pirem.policy import init_params
+
+    p = plants.load("models/cartpole_spring.xml")
+    task = task_arrays(p)
+    params = init_params(jax.random.PRNGKey(0), task.start, jnp.ones(4), 10)
+    spring = lambda k: [{"effect": "spring", "joint": "slider", "params": {"stiffness": k, "rest_position": 0.0}}]  # noqa: E731
+    sims = [system.for_plant(corrected_plant(p, spring(k), 1), 0.02) for k in (25.0, 120.0)]
+    assert sims[0].name == sims[1].name and sims[0] != sims[1]
+    ends = [np.asarray(s.nominal(params, task.start, 20, task.u_max).xa[-1]) for s in sims]
+    alone = [np.asarray(system.for_plant(corrected_plant(p, spring(120.0), 1), 0.02).nominal(
+        params, task.start, 20, task.u_max).xa[-1])]
+    assert np.abs(ends[0] - ends[1]).max() > 1e-3
+    np.testing.assert_array_equal(ends[1], alone[0])

@@ -38,6 +38,7 @@ class ApproxModel:
     actuated: str = ""
     seed_params: dict | None = None
     slide_joints: tuple[str, ...] = ()
+    force_key: str = ""      # what with_forces added, exactly (compiled code is cached by name and this)
 
     def position_of(self, joint: str) -> str:
         """The state coordinate that is ``joint``'s position (e.g. 'theta')."""
@@ -81,10 +82,11 @@ def open_loop(model: ApproxModel, params, x0, us, dt: float, n_sub: int):
     return jnp.concatenate([x0[None], xs])
 
 
-def with_forces(model: ApproxModel, name: str, forces: Callable) -> ApproxModel:
+def with_forces(model: ApproxModel, name: str, forces: Callable, key: str | None = None) -> ApproxModel:
     """``model`` with extra generalized forces ``forces(x, u) -> Q`` (one per joint) in its
-    equations of motion: e.g. the effects that pirem.diagnose found. ``name`` must be unique
-    per force law (compiled code is cached by it)."""
+    equations of motion: e.g. the effects that pirem.diagnose found. Compiled code is cached by
+    the model's name and ``force_key``: ``key`` must identify the force law exactly, its
+    parameters included (default: ``name``, which then must)."""
     if model.forced is None:
         raise ValueError(f"approximate model '{model.name}' takes no generalized forces")
 
@@ -95,7 +97,8 @@ def with_forces(model: ApproxModel, name: str, forces: Callable) -> ApproxModel:
         return forced(p, x, u, jnp.zeros(len(model.joints), dtype=jnp.result_type(x)))
 
     return ApproxModel(name, model.state_names, model.coords, model.read_params, dynamics, forced,
-                       model.actuated, model.seed_params, model.slide_joints)
+                       model.actuated, model.seed_params, model.slide_joints,
+                       f"{model.force_key}+{name if key is None else key}")
 
 
 def get(name: str) -> ApproxModel:

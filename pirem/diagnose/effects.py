@@ -350,5 +350,9 @@ def load_effects(path: str, model: approx.ApproxModel) -> list[Effect]:
 
 
 def corrected_model(model: approx.ApproxModel, effs: list[Effect], tag: str) -> approx.ApproxModel:
-    """The approximate model with the effects' forces in its equations of motion."""
-    return approx.with_forces(model, f"{model.name}+{tag}", lambda x, u: effect_forces(model, effs, x, u))
+    """The approximate model with the effects' forces in its equations of motion, named
+    MODEL+TAG and keyed by the effects themselves (two corrections with one tag but other
+    values are other models to the compiled-code cache)."""
+    effs = tuple(effs)
+    return approx.with_forces(model, f"{model.name}+{tag}", lambda x, u: effect_forces(model, effs, x, u),
+                              key=repr(effs))

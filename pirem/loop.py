@@ -166,13 +166,15 @@ class Search(NamedTuple):
     noise: bool
     success_draws: int = 0
     success_target: float = 1.0
-    probe: bool = False          # first a batch of a quarter the restarts; the full ones only if it falls short
+    probe: bool = False          # first a batch of a quarter the restarts (>= one group); the full ones if it falls short
 
     def batches(self) -> list[tuple[int | None, tuple]]:
         """(attempt, restarts per stage) of each batch in the order tried: the probe first
         (attempt None: its own random policies), then full batches 0 .. attempts - 1, which
         are the same with or without the probe."""
-        quarter = tuple(max(1, r // 4) for r in self.restarts)
+        # a quarter, but never fewer than one program's group of restarts: a smaller group is a
+        # program of another shape, traced and compiled anew, which costs what the probe saves
+        quarter = tuple(max(r // 4, min(r, learn.RESTARTS_PER_PROGRAM)) for r in self.restarts)
         probe = [(None, quarter)] if self.probe and quarter != self.restarts else []
         return probe + [(a, self.restarts) for a in range(self.attempts)]
 

@@ -172,5 +172,5 @@ def test_the_probe_batch_comes_first_and_leaves_the_full_batches_unchanged():
     from pirem.loop import replan_search
     on = replan_search(Config())
     off = replan_search(with_overrides(Config(), ["replan_probe=false"]))
-    assert on.batches()[0] == (None, (16, 4, 2))
+    assert on.batches()[0] == (None, (16, 4, 4))   # at least a group of RESTARTS_PER_PROGRAM
     assert on.batches()[1:] == off.batches() == [(a, (64, 16, 8)) for a in range(Config().replan_attempts)]

@@ -230,11 +230,10 @@ def initial_policy(plant: plants.Plant, cfg: Config, sim: system.Analytic, task:
     if plant.task.pia_bounds:     # pirem.pia_bounds: the search only, not the task's own cost
         bound = [plant.task.pia_bounds.get(s, np.inf) for s in plant.state_names]
         task = task._replace(bound=jnp.asarray(bound, dtype=jnp.float64))
-    best, best_score, rate = None, None, None
+    best, best_score = None, None
     batches = search.batches()
     for b, (attempt, restarts) in enumerate(batches):
-        k = jax.random.fold_in(key, PROBE_KEY) if attempt is None else key if attempt == 0 else \
-            jax.random.fold_in(key, attempt)
+        k = jax.random.fold_in(key, PROBE_KEY if attempt is None else attempt) if attempt != 0 else key
         finals, values = learn.find_initial_policy(
             sim, task, plant.horizon, k, n_basis=cfg.n_basis, restarts=restarts,
             iters=search.iters, lr=cfg.pia_lr, n_starts=cfg.pia_starts, start_std=cfg.pia_start_std,
@@ -248,7 +247,6 @@ def initial_policy(plant: plants.Plant, cfg: Config, sim: system.Analytic, task:
             i, score = 0, (0.0, -float(values[0]))
         if best_score is None or score > best_score:
             best, best_score = learn.select_restarts(finals, i), score
-            rate = score[0] if search.success_draws > 0 else None
         if search.success_draws > 0:
             solved = best_score[0] >= search.success_target
         else:
@@ -261,7 +259,7 @@ def initial_policy(plant: plants.Plant, cfg: Config, sim: system.Analytic, task:
                     else "does not solve the approximate task")
             print(f"pi^a batch {b + 1}: the best policy {what}; trying {batches[b + 1][1][0]} more "
                   f"restarts", flush=True)
-    return Found(best, rate)
+    return Found(best, best_score[0] if search.success_draws > 0 else None)
 
 
 def simulated_plant(plant: plants.Plant) -> plants.Plant:

@@ -28,7 +28,8 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from pirem import plant as plants, policy, runs, system  # noqa: E402
 from pirem.config import Config, with_overrides  # noqa: E402
-from pirem.loop import corrected_plant, initial_policy, real_cost, replan_search, success_rates, task_arrays  # noqa: E402
+from pirem.loop import (corrected_plant, initial_policy, real_cost, replan_search, search_model, success_rates,  # noqa: E402
+                        task_arrays)
 
 
 def _plant_of(run_dir: str) -> plants.Plant:
@@ -62,7 +63,8 @@ def main(argv=None) -> int:
         if args.as_run:
             params = runs.load_pia(d, 1)
         else:
-            params = initial_policy(corrected, cfg, sim, task, key, replan_search(cfg)).params
+            params = initial_policy(corrected, cfg, search_model(plant, sim, found["accepted"], cfg), task, key,
+                                    replan_search(cfg)).params
         seconds = time.perf_counter() - t
         draws = max(cfg.replan_success_draws, 1)
         model = float(success_rates(corrected, cfg, sim, task, jax.tree.map(lambda a: a[None], params),

@@ -44,6 +44,10 @@ class Config:
     # first a probe batch of a quarter the restarts (its own random policies); the full
     # batches only if it falls short of the target
     replan_probe: bool = True
+    # the search's and the success rate's simulated rollouts each draw the accepted effects'
+    # coefficients from their 95 % intervals, the std this times (interval width / 3.92);
+    # 0: the point estimate only (pirem.uncertain)
+    replan_param_spread: float = 1.0
     replan_keep_data: bool = True   # after a re-plan the GP keeps the earlier rollouts (re-expressed
                                     # against the new nominal); false: it learns only from those after
     # the ablation "re-planning search, no discovery": pi^a's own search (line 1) is the
@@ -135,6 +139,9 @@ def with_overrides(cfg: Config, items: list[str]) -> Config:
                         f"return) and 4096")
     if not 0.0 <= cfg.replan_success_target <= 1.0:
         raise UserError(f"--set replan_success_target={cfg.replan_success_target}: must be a rate in [0, 1]")
+    if not 0.0 <= cfg.replan_param_spread <= 10.0:
+        raise UserError(f"--set replan_param_spread={cfg.replan_param_spread}: must be between 0 (the point "
+                        f"estimate only) and 10 (times the intervals' std)")
     n = len(cfg.width_schedule)
     for key in ("replan_restarts", "replan_iters"):
         v = getattr(cfg, key)

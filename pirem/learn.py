@@ -50,26 +50,31 @@ def bound_penalty(xs, bound):
     return BOUND_WEIGHT * jnp.sum(jnp.where(jnp.isfinite(bound)[None, :], excess, 0.0) ** 2)
 
 
-def _approx_return(params, sim, task, x0s, horizon, noise=None):
+def _approx_return(params, sim, task, x0s, horizon, noise=None, theta=None):
     """Mean over start states of sum_t c(x_t) on the approximate model (deterministic),
-    plus :func:`bound_penalty` where the task bounds the search (``pirem.pia_bounds``)."""
-    return _approx_return_posterior(policy.as_posterior(params), sim, task, x0s, horizon, noise)
+    plus :func:`bound_penalty` where the task bounds the search (``pirem.pia_bounds``).
+    ``theta`` (n, p): each start's draw of the model's uncertain coefficients
+    (``sim.draw_coefs``; None: the model's own)."""
+    return _approx_return_posterior(policy.as_posterior(params), sim, task, x0s, horizon, noise, theta)
 
 
-def _approx_return_posterior(pi, sim, task, x0s, horizon, noise=None):
+def _draw_axes(noise, theta):
+    """vmap's in_axes for (x0s, noise, theta), either of the last two possibly None."""
+    return 0, None if noise is None else 0, None if theta is None else 0
+
+
+def _approx_return_posterior(pi, sim, task, x0s, horizon, noise=None, theta=None):
     """:func:`_approx_return` of a policy in its posterior form (``policy.as_posterior``)."""
 
-    def one(x0, w):
-        xs, _ = sim.closed_loop_posterior(pi, x0, horizon, task.u_max, w)
+    def one(x0, w, th):
+        xs, _ = sim.closed_loop_posterior(pi, x0, horizon, task.u_max, w, th)
         J = jnp.sum(jax.vmap(saturating_cost, in_axes=(0, None, None))(xs, task.goal, task.width))
         return J if task.bound is None else J + bound_penalty(xs, task.bound)
 
-    if noise is None:
-        return jnp.mean(jax.vmap(lambda x0: one(x0, None))(x0s))
-    return jnp.mean(jax.vmap(one)(x0s, noise))
+    return jnp.mean(jax.vmap(one, in_axes=_draw_axes(noise, theta))(x0s, noise, theta))
 
 
-def _restart_returns(params, sim, task, x0s, horizon, noise=None):
+def _restart_returns(params, sim, task, x0s, horizon, noise=None, theta=None):
     """:func:`_approx_return` of each of R stacked policies: (R,).
 
     The policies' posterior forms (a 30-point Cholesky each) are computed one at a time
@@ -79,7 +84,7 @@ def _restart_returns(params, sim, task, x0s, horizon, noise=None):
     (deterministically at R = 64 on the pendulum; 4 times in ~70 discovery runs at R = 16).
     See also :func:`pirem.gp.fit`."""
     posts = jax.lax.map(policy.as_posterior, params)
-    return jax.vmap(lambda pi: _approx_return_posterior(pi, sim, task, x0s, horizon, noise))(posts)
+    return jax.vmap(lambda pi: _approx_return_posterior(pi, sim, task, x0s, horizon, noise, theta))(posts)
 
 
 class OptState(NamedTuple):
@@ -149,8 +154,8 @@ def _run(chunk_fn, state, iters, chunk, desc, progress, *args):
 
 
 @partial(jax.jit, static_argnames=("sim", "horizon", "n_steps", "lr"))
-def _pia_chunk(states, sim, task, x0s, horizon, n_steps, lr, noise=None):
-    losses = lambda p: _restart_returns(p, sim, task, x0s, horizon, noise)  # noqa: E731
+def _pia_chunk(states, sim, task, x0s, horizon, n_steps, lr, noise=None, theta=None):
+    losses = lambda p: _restart_returns(p, sim, task, x0s, horizon, noise, theta)  # noqa: E731
     return _chunk_restarts(losses, lr, n_steps, states)
 
 
@@ -228,6 +233,7 @@ def find_initial_policy(sim: Analytic, task: TaskArrays, horizon: int, key, *, n
     params = jax.vmap(lambda k: policy.init_params(k, task.start, spread, n_basis))(keys)
     x0s, noise = _start_draws(k_x0, jax.random.fold_in(k_x0, 1), task, n_starts, start_std, horizon, noise_std)
     x0s = x0s.at[0].set(task.start)
+    theta = sim.draw_coefs(jax.random.fold_in(k_x0, 2), n_starts)
     for i, factor in enumerate(width_schedule):
         if rs[i] < jax.tree.leaves(params)[0].shape[0]:
             held = _held_out_returns(params, sim, task, horizon, jax.random.fold_in(key, i), n_starts, start_std,
@@ -239,7 +245,7 @@ def find_initial_policy(sim: Analytic, task: TaskArrays, horizon: int, key, *, n
         staged = task._replace(width=task.width * factor, bound=task.bound if last else None)
         n = jax.tree.leaves(params)[0].shape[0]
         states = OptState(params, jax.vmap(_adam(lr).init)(params), params, jnp.full(n, jnp.inf, dtype=jnp.float64))
-        fn = lambda s: _on_cores(lambda g: _pia_chunk(g, sim, staged, x0s, horizon, chunk, lr, noise),  # noqa: E731
+        fn = lambda s: _on_cores(lambda g: _pia_chunk(g, sim, staged, x0s, horizon, chunk, lr, noise, theta),  # noqa: E731
                                  s, workers)
         desc = f"pi^a stage {i + 1}/{n_stages} (width x{factor:g}, {n} restarts)"
         states, _ = _run(fn, states, its[i], chunk, desc, progress)
@@ -255,17 +261,18 @@ _returns_jit = jax.jit(_restart_returns, static_argnames=("sim", "horizon"))
 def _held_out_returns(params, sim, task, horizon, key, n_starts, start_std, noise_std, workers):
     """Each restart's :func:`_approx_return` on ``n_starts`` start states and measurement-noise
     draws that the search did not see (forward only, no gradient): (R,)."""
-    x0s, noise = _start_draws(*jax.random.split(jax.random.fold_in(key, 0x5E1EC7)), task, n_starts, start_std,
-                              horizon, noise_std)
-    return np.asarray(_on_cores(lambda p: _returns_jit(p, sim, task, x0s, horizon, noise), params, workers))
+    k = jax.random.fold_in(key, 0x5E1EC7)
+    x0s, noise = _start_draws(*jax.random.split(k), task, n_starts, start_std, horizon, noise_std)
+    theta = sim.draw_coefs(jax.random.fold_in(k, 2), n_starts)
+    return np.asarray(_on_cores(lambda p: _returns_jit(p, sim, task, x0s, horizon, noise, theta), params, workers))
 
 
 @partial(jax.jit, static_argnames=("sim", "horizon"))
-def _restart_rollouts(params, sim, task, x0s, horizon, noise=None):
+def _restart_rollouts(params, sim, task, x0s, horizon, noise=None, theta=None):
     posts = jax.lax.map(policy.as_posterior, params)     # unbatched LAPACK: see _restart_returns
-    one = lambda pi, x0, w: sim.closed_loop_posterior(pi, x0, horizon, task.u_max, w)[0]  # noqa: E731
-    over_draws = jax.vmap(one, in_axes=(None, 0, None if noise is None else 0))
-    return jax.vmap(lambda pi: over_draws(pi, x0s, noise))(posts)
+    one = lambda pi, x0, w, th: sim.closed_loop_posterior(pi, x0, horizon, task.u_max, w, th)[0]  # noqa: E731
+    over_draws = jax.vmap(one, in_axes=(None,) + _draw_axes(noise, theta))
+    return jax.vmap(lambda pi: over_draws(pi, x0s, noise, theta))(posts)
 
 
 def held_out_rollouts(params, sim, task, horizon, key, n_draws, start_std, noise_std=None,
@@ -276,7 +283,9 @@ def held_out_rollouts(params, sim, task, horizon, key, n_draws, start_std, noise
     are: states (R, n_draws, N+1, d), for a success rate per policy. The draws depend on
     ``key`` only, so every policy is judged on the same ones."""
     x0s, noise = _start_draws(*jax.random.split(key), task, n_draws, start_std, horizon, noise_std)
-    return np.asarray(_on_cores(lambda p: _restart_rollouts(p, sim, task, x0s, horizon, noise), params, workers))
+    theta = sim.draw_coefs(jax.random.fold_in(key, 2), n_draws)
+    return np.asarray(_on_cores(lambda p: _restart_rollouts(p, sim, task, x0s, horizon, noise, theta), params,
+                                workers))
 
 
 # --- Algorithm 1, line 6: the residual GP ----------------------------------------------

@@ -33,7 +33,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pirem import dataset, discovery, learn, plant as plants, plots as plotting, policy, runs, system
+from pirem import dataset, discovery, learn, plant as plants, plots as plotting, policy, runs, system, uncertain
 from pirem.config import Config
 from pirem.cost import saturating_cost
 from pirem.diagnose import Problem, corrected_model
@@ -493,8 +493,9 @@ def discover_after(setup: Setup, state: LoopState, traj: plants.Trajectory, n: i
     record["replan_model_success_rate"] = model_success
     setup.rundir.write_npz(f"policies/pia_{n:02d}.npz", **state.params._asdict())
     setup.rundir.write_json(f"discovery/after_{n:02d}.json", record)
+    spread = "" if setup.cfg.replan_param_spread <= 0 else ", the effects drawn from their intervals"
     rate = "" if model_success is None else \
-        f"; it succeeds in {100 * model_success:.0f} % of {setup.cfg.replan_success_draws} simulated rollouts"
+        f"; it succeeds in {100 * model_success:.0f} % of {setup.cfg.replan_success_draws} simulated rollouts{spread}"
     print(f"  pi^a re-planned on '{setup.plant.approx.name}' in {record['replan_s']:.1f} s{rate}", flush=True)
     return setup, state._replace(trajs=trajs, replan_time=state.replan_time + record["replan_s"]), True
 
@@ -508,7 +509,8 @@ def apply_finding(setup: Setup, state: LoopState, found: dict, n: int, replanned
     sim = system.for_plant(plant, setup.cfg.approx_max_substep_s)
     params, model_success = replanned, None
     if params is None and sim.differentiable:
-        found_pia = initial_policy(plant, setup.cfg, sim, setup.task,
+        found_pia = initial_policy(plant, setup.cfg, search_model(setup.plant, sim, found["accepted"], setup.cfg),
+                                   setup.task,
                                    jax.random.fold_in(jax.random.PRNGKey(setup.cfg.seed), 1000 + n),
                                    replan_search(setup.cfg))
         params, model_success = found_pia
@@ -521,6 +523,15 @@ def apply_finding(setup: Setup, state: LoopState, found: dict, n: int, replanned
     X, Y = all_data(setup, state.trajs[gp_from:])
     return setup, state._replace(params=params, prediction=None, X=X, Y=Y, effects=effects, gp_from=gp_from,
                                  learn_times={"gp_fit_s": 0.0, "policy_opt_s": 0.0}), model_success
+
+
+def search_model(before: plants.Plant, sim, accepted: list[dict], cfg: Config):
+    """The model the re-planning search runs on: ``sim`` (the plant ``before`` corrected by
+    ``accepted``) with the accepted force effects' coefficients drawn from their intervals
+    (``cfg.replan_param_spread``; :mod:`pirem.uncertain`), or ``sim`` itself."""
+    if cfg.replan_param_spread <= 0 or before.derived is not None:
+        return sim
+    return uncertain.uncertain(sim, before.approx, accepted, cfg.replan_param_spread)
 
 
 def corrected_plant(plant: plants.Plant, accepted: list[dict], n: int) -> plants.Plant:

@@ -64,13 +64,15 @@ class Analytic:
         what the policy sees is x_t + noise_t (measurement noise); None: the state itself."""
         return self.closed_loop_posterior(policy.as_posterior(params), x0, horizon, u_max, noise)
 
-    def closed_loop_posterior(self, pi, x0, horizon: int, u_max, noise=None):
+    def closed_loop_posterior(self, pi, x0, horizon: int, u_max, noise=None, theta=None):
         """:meth:`closed_loop` for a policy already in its posterior form
-        (``policy.as_posterior(params)``): no linear algebra inside, so it vmaps freely."""
+        (``policy.as_posterior(params)``): no linear algebra inside, so it vmaps freely.
+        ``theta``: one draw of :meth:`draw_coefs` for the whole rollout (None: the model's own
+        coefficients; only a model with uncertain coefficients takes one)."""
 
         def one(x, w):
             u = policy.action(pi, x if w is None else x + w, u_max)
-            x_next = self.step(x, u)
+            x_next = self.step(x, u) if theta is None else self.step(x, u, theta)
             return x_next, (x_next, u)
 
         _, (xs, us) = jax.lax.scan(one, x0, noise, length=horizon)
@@ -85,6 +87,11 @@ class Analytic:
 
     def open_loop(self, x0, us):
         return approx.open_loop(self.model, self.params, jnp.asarray(x0), jnp.asarray(us), self.ctrl_dt, self.n_sub)
+
+    def draw_coefs(self, key, n: int):
+        """n draws of uncertain coefficients for :meth:`closed_loop_posterior`: None, this model's
+        are known (:class:`pirem.uncertain.Uncertain` draws its effects' from their intervals)."""
+        return None
 
     def with_forces(self, name: str, forces: Callable) -> "Analytic":
         """``forces(x, u) -> Q`` (n_joints,), in JAX; ``name`` unique per force law."""

@@ -1,0 +1,125 @@
+r"""A corrected approximate model whose effects are known only to within the diagnosis's intervals.
+
+The diagnosis (:mod:`pirem.diagnose`) reports each accepted effect with a 95 % interval per
+parameter, and from one short noisy recording those intervals are not narrow: the
+cart-pole's 120 N/m tether comes out within about +-3 % (measured: fits of 116.8-122.0 N/m on
+ten seeds). A pi^a planned on the point estimate alone can be fragile to that error (one
+policy's simulated success: 0.77 at its fitted 119.1 N/m, 0.45 at 120, 0.27 at 120.5; see
+``docs/results.md``). The re-planning search therefore runs on :class:`Uncertain`: every
+simulated rollout of the search, and of the success rate that picks the restart kept, draws
+its own values of the effects' linear coefficients theta from N(theta_hat, Sigma), Sigma
+from the reported intervals (domain randomisation over the identified uncertainty, not over
+a guessed range). Its nominal, ``step`` and ``open_loop`` are the point estimate's.
+
+Sigma: each parameter with an interval [lo, hi] is drawn independently from
+N(p_hat, ((hi - lo) / (2 * 1.96) * spread)^2), mapped to the effect's coefficients
+(:func:`pirem.diagnose.effects.from_params`), and Sigma is the covariance of those samples
+about theta_hat. Nonlinear parameters (a one-sided spring's contact position, a dead zone's
+width, a delay) stay at their fitted values; a Coulomb friction's force varies as a scale on
+its coefficient.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pirem import approx
+from pirem.diagnose.effects import NOT_FORCES, effect_forces, from_params, params as effect_params
+from pirem.system import Analytic
+
+# parameters that set an effect's shape, not its size: held at their fitted values
+SHAPE_PARAMS = ("position", "side", "width", "delay_s", "name", "nominal")
+COVARIANCE_SAMPLES = 4000
+
+
+@dataclass(frozen=True)
+class Uncertain(Analytic):
+    """``model`` (the point-estimate corrected model) and, for the search, the same physics with
+    its force effects' coefficients drawn per rollout: ``base`` is the model without them,
+    ``effects`` their fitted forms, ``mean`` their coefficients concatenated (theta_hat) and
+    ``scale`` a square root of Sigma (theta = mean + scale @ z, z ~ N(0, I))."""
+
+    base: approx.ApproxModel | None = None
+    effects: tuple = ()
+    mean: tuple = ()
+    scale: tuple = ()
+
+    def draw_coefs(self, key, n: int):
+        """n draws of theta: (n, p)."""
+        z = jax.random.normal(key, (n, len(self.mean)), dtype=jnp.float64)
+        return jnp.asarray(self.mean)[None, :] + z @ jnp.asarray(self.scale).T
+
+    def step(self, x, u, theta=None):
+        if theta is None:
+            return super().step(x, u)
+        effs, i = [], 0
+        for e in self.effects:
+            k = len(e.coef)
+            effs.append(e._replace(coef=theta[i:i + k]))
+            i += k
+        m = self.base
+
+        def dynamics(p, x_, u_):
+            return m.forced(p, x_, u_, effect_forces(m, effs, x_, u_))
+
+        return approx.rk4_step(dynamics, self.params, x, u, self.ctrl_dt, self.n_sub)
+
+    def _key(self):
+        return super()._key() + (self.base.force_key if self.base else None, self.effects, self.mean, self.scale)
+
+    def __hash__(self):
+        return hash(self._key())
+
+    def __eq__(self, other):
+        return isinstance(other, Uncertain) and self._key() == other._key()
+
+
+def coefficient_spread(accepted: list[dict], spread: float, seed: int = 0):
+    """The force effects of report.json entries ``accepted`` (fitted, as :class:`Effect`), theta_hat
+    and a square root of Sigma (module docstring), or None when no coefficient is uncertain."""
+    rng = np.random.default_rng(seed)
+    effs, mean, samples = [], [], []
+    for entry in accepted:
+        kind = entry["effect"]
+        if kind in NOT_FORCES:
+            continue
+        e = from_params(kind, entry["joint"], entry["params"], entry.get("actuator"))
+        p_hat = effect_params(e)
+        draws = np.tile(np.asarray(e.coef, dtype=float), (COVARIANCE_SAMPLES, 1))
+        varying = {k: iv for k, iv in entry.get("interval_95", {}).items()
+                   if k not in SHAPE_PARAMS and k in p_hat and np.all(np.isfinite(iv))}
+        if varying and spread > 0:
+            for s in range(COVARIANCE_SAMPLES):
+                p = dict(entry["params"])
+                for k, (lo, hi) in varying.items():
+                    p[k] = float(p_hat[k] + spread * (hi - lo) / (2 * 1.96) * rng.standard_normal())
+                if kind == "coulomb_friction":      # its force is the feature's scale: a coefficient
+                    draws[s] = [p["force"] / p_hat["force"]] if p_hat["force"] else [1.0]
+                else:
+                    draws[s] = from_params(kind, entry["joint"], p, entry.get("actuator")).coef
+        effs.append(e)
+        mean.extend(float(c) for c in e.coef)
+        samples.append(draws)
+    if not effs:
+        return None
+    d = np.concatenate(samples, axis=1) - np.asarray(mean)[None, :]
+    cov = d.T @ d / len(d)
+    if not np.any(np.diag(cov) > 0):
+        return None
+    w, v = np.linalg.eigh(cov)
+    scale = v * np.sqrt(np.maximum(w, 0.0))[None, :]
+    return tuple(effs), tuple(mean), tuple(tuple(float(a) for a in row) for row in scale)
+
+
+def uncertain(sim: Analytic, base: approx.ApproxModel, accepted: list[dict], spread: float) -> Analytic:
+    """``sim`` (the model corrected by ``accepted``, on top of ``base``) as an :class:`Uncertain`
+    whose force effects are drawn within ``spread`` times their intervals' widths; ``sim``
+    itself where nothing is uncertain (no intervals, spread 0, only constants or delays)."""
+    found = coefficient_spread(accepted, spread)
+    if found is None or not isinstance(sim, Analytic) or base.forced is None:
+        return sim
+    effs, mean, scale = found
+    return Uncertain(sim.model, sim.params, sim.ctrl_dt, sim.n_sub, base, effs, mean, scale)

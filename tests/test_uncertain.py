@@ -1,0 +1,86 @@
+"""pirem.uncertain: the re-planning search's model with the accepted effects' coefficients drawn
+from the diagnosis's intervals. References: the point-estimate corrected model (at theta_hat,
+to 1e-12), a corrected model built from each draw's coefficients alone (the search's rollouts,
+to 1e-10), and the intervals themselves (the draws' spread, to 5 %)."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from pirem import learn, plant as plants, policy, system, uncertain
+from pirem.config import Config, with_overrides
+from pirem.diagnose.effects import from_params
+from pirem.errors import UserError
+from pirem.loop import corrected_plant, policy_spread, search_model, task_arrays, with_effects
+
+# a tether as the diagnosis reports it after one 120 N/m rollout (seed 1 of the grid)
+SPRING = {"effect": "spring", "joint": "slider", "coordinate": "p",
+          "params": {"stiffness": 119.14, "rest_position": -0.0013},
+          "interval_95": {"stiffness": [115.56, 124.27], "rest_position": [-0.0068, 0.0026]}}
+DAMPING = {"effect": "viscous_damping", "joint": "hinge", "coordinate": "theta",
+           "params": {"coefficient": 0.02}, "interval_95": {"coefficient": [0.015, 0.025]}}
+
+
+def _models(accepted, spread=1.0):
+    p = plants.load("cartpole_spring_120")
+    cfg = Config()
+    corrected = corrected_plant(p, accepted, 1)
+    sim = system.for_plant(corrected, cfg.approx_max_substep_s)
+    return p, corrected, sim, search_model(p, sim, accepted, with_overrides(cfg, [f"replan_param_spread={spread}"]))
+
+
+def test_at_the_fitted_coefficients_it_is_the_corrected_model():
+    p, _, sim, unc = _models([SPRING, DAMPING])
+    assert isinstance(unc, uncertain.Uncertain) and unc != sim and hash(unc) != hash(sim)
+    x, u = jnp.asarray(p.task.start) + 0.1, jnp.asarray(3.0)
+    np.testing.assert_allclose(np.asarray(unc.step(x, u, jnp.asarray(unc.mean))), np.asarray(sim.step(x, u)),
+                               rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(np.asarray(unc.step(x, u)), np.asarray(sim.step(x, u)))
+
+
+def test_draws_spread_as_the_intervals_say():
+    """stiffness std = interval width / 3.92; the rest position (coefficient k * q0) too; the
+    damping's; spread scales them; spread 0 or no interval gives the point model back."""
+    _, _, sim, unc = _models([SPRING, DAMPING])
+    th = np.asarray(unc.draw_coefs(jax.random.PRNGKey(0), 20000))
+    np.testing.assert_allclose(th.mean(0), unc.mean, rtol=0.02, atol=2e-3)
+    assert np.std(th[:, 0]) == pytest.approx((124.27 - 115.56) / 3.92, rel=0.05)
+    assert np.std(th[:, 1] / th[:, 0]) == pytest.approx((0.0026 + 0.0068) / 3.92, rel=0.05)
+    assert np.std(th[:, 2]) == pytest.approx(0.01 / 3.92, rel=0.05)
+    _, _, _, wide = _models([SPRING], spread=2.0)
+    assert np.std(np.asarray(wide.draw_coefs(jax.random.PRNGKey(0), 20000))[:, 0]) == \
+        pytest.approx(2 * (124.27 - 115.56) / 3.92, rel=0.05)
+    _, _, sim_0, unc_0 = _models([SPRING], spread=0.0)
+    assert unc_0 is sim_0
+    no_interval = {**SPRING, "interval_95": {}}
+    _, _, sim0, unc0 = _models([no_interval])
+    assert unc0 is sim0
+
+
+def test_search_rollouts_are_each_draws_corrected_model():
+    """learn.held_out_rollouts on the uncertain model: each draw's trajectory is the closed loop of
+    a corrected model built from that draw's coefficients (another code path: approx.with_forces
+    through pirem.loop.with_effects), to 1e-10."""
+    p, _, _, unc = _models([SPRING, DAMPING])
+    task = task_arrays(p)
+    H, n = 25, 3
+    params = jax.vmap(lambda k: policy.init_params(k, task.start, policy_spread(p, task), 6))(
+        jax.random.split(jax.random.PRNGKey(2), 2))
+    key = jax.random.PRNGKey(7)
+    noise_std = np.asarray(p.task.noise_std)
+    xs = learn.held_out_rollouts(params, unc, task, H, key, n, 0.05, noise_std, workers=1)
+    x0s, noise = learn._start_draws(*jax.random.split(key), task, n, 0.05, H, noise_std)
+    theta = np.asarray(unc.draw_coefs(jax.random.fold_in(key, 2), n))
+    assert np.ptp(theta[:, 0]) > 0.5       # the draws differ
+    for j in range(n):
+        effs = [from_params("spring", "slider", {"stiffness": theta[j, 0], "rest_position": theta[j, 1] / theta[j, 0]}),
+                from_params("viscous_damping", "hinge", {"coefficient": theta[j, 2]})]
+        alone_sim = system.for_plant(with_effects(p, effs, f"draw{j}", "test"), Config().approx_max_substep_s)
+        for r in range(2):
+            alone, _ = alone_sim.closed_loop(jax.tree.map(lambda a: a[r], params), x0s[j], H, task.u_max, noise[j])
+            np.testing.assert_allclose(xs[r, j], np.asarray(alone), rtol=1e-10, atol=1e-10)
+
+
+def test_bad_spread_is_one_line_error():
+    with pytest.raises(UserError, match="replan_param_spread"):
+        with_overrides(Config(), ["replan_param_spread=-1"])

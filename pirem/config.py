@@ -36,6 +36,7 @@ class Config:
     replan_restarts: tuple = (64, 16, 8)
     replan_iters: tuple = (250, 250, 500)
     replan_noise: bool = True       # the re-planning search sees the plant's measurement noise
+    replan_starts: int = 16         # its simulated rollouts averaged over (pia_starts: line 1's)
     # the restart kept: the highest success rate (the plant's rule) over this many simulated
     # rollouts on the corrected model with the real rollouts' start spread and noise
     replan_success_draws: int = 64
@@ -131,7 +132,7 @@ def with_overrides(cfg: Config, items: list[str]) -> Config:
         raise UserError(f"--set improve_from={cfg.improve_from}: expected latest or best")
     for key in ("max_rollouts", "n_basis", "pia_restarts", "pia_iters", "pia_starts", "gp_steps",
                 "policy_iters", "gp_min_capacity", "pia_attempts", "gp_max_points", "pia_sim_rollouts",
-                "replan_attempts"):
+                "replan_attempts", "replan_starts"):
         if getattr(cfg, key) < 1:
             raise UserError(f"--set {key}={getattr(cfg, key)}: must be at least 1")
     if not 0 <= cfg.replan_success_draws <= 4096:

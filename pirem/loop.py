@@ -153,7 +153,9 @@ class Search(NamedTuple):
 
     restarts, iters: per stage of the cost-width schedule (restarts that shrink between stages:
     successive halving); attempts: fresh batches while the result does not solve the task;
-    noise: the search sees the plant's measurement noise; success_draws: > 0, each final
+    noise: the search sees the plant's measurement noise; starts: the simulated rollouts its
+    return averages over (each its own start state, noise and, on a model with uncertain
+    coefficients, coefficients); success_draws: > 0, each final
     restart is judged by its success rate over that many simulated rollouts with the start
     spread and measurement noise of the real ones, and the task counts as solved at a rate of
     ``success_target`` (0: the lowest return is kept, solved when its nominal succeeds); probe:
@@ -164,6 +166,7 @@ class Search(NamedTuple):
     iters: tuple
     attempts: int
     noise: bool
+    starts: int = 8              # simulated rollouts (start, noise, uncertain coefficients) averaged over
     success_draws: int = 0
     success_target: float = 1.0
     probe: bool = False          # first a batch of a quarter the restarts (>= one group); the full ones if it falls short
@@ -186,7 +189,7 @@ def pia_search(cfg: Config) -> Search:
     """Line 1's search: ``pia_restarts`` random policies through every stage, ``pia_iters`` steps
     each, the lowest return kept, ``pia_attempts`` batches while its nominal fails the task."""
     n = len(cfg.width_schedule)
-    return Search((cfg.pia_restarts,) * n, (cfg.pia_iters,) * n, cfg.pia_attempts, False)
+    return Search((cfg.pia_restarts,) * n, (cfg.pia_iters,) * n, cfg.pia_attempts, False, cfg.pia_starts)
 
 
 def replan_search(cfg: Config) -> Search:
@@ -194,7 +197,7 @@ def replan_search(cfg: Config) -> Search:
     and ``replan_iters`` per stage, the plant's noise inside (``replan_noise``), the restart kept
     the one that succeeds most often in ``replan_success_draws`` simulated rollouts,
     ``replan_attempts`` batches while that rate is below ``replan_success_target``."""
-    return Search(cfg.replan_restarts, cfg.replan_iters, cfg.replan_attempts, cfg.replan_noise,
+    return Search(cfg.replan_restarts, cfg.replan_iters, cfg.replan_attempts, cfg.replan_noise, cfg.replan_starts,
                   cfg.replan_success_draws, cfg.replan_success_target, cfg.replan_probe)
 
 
@@ -236,7 +239,7 @@ def initial_policy(plant: plants.Plant, cfg: Config, sim: system.Analytic, task:
         k = jax.random.fold_in(key, PROBE_KEY if attempt is None else attempt) if attempt != 0 else key
         finals, values = learn.find_initial_policy(
             sim, task, plant.horizon, k, n_basis=cfg.n_basis, restarts=restarts,
-            iters=search.iters, lr=cfg.pia_lr, n_starts=cfg.pia_starts, start_std=cfg.pia_start_std,
+            iters=search.iters, lr=cfg.pia_lr, n_starts=search.starts, start_std=cfg.pia_start_std,
             spread=spread, width_schedule=cfg.width_schedule, progress=cfg.progress,
             noise_std=np.asarray(plant.task.noise_std) if search.noise else None)
         if search.success_draws > 0:

@@ -63,8 +63,9 @@ def main(argv=None) -> int:
         if args.as_run:
             params = runs.load_pia(d, 1)
         else:
-            params = initial_policy(corrected, cfg, search_model(plant, sim, found["accepted"], cfg), task, key,
-                                    replan_search(cfg)).params
+            searched = search_model(plant, sim, found["accepted"], cfg)
+            params = initial_policy(corrected, cfg, searched, task, key, replan_search(cfg),
+                                    fallback=sim if searched is not sim else None).params
         seconds = time.perf_counter() - t
         draws = max(cfg.replan_success_draws, 1)
         model = float(success_rates(corrected, cfg, sim, task, jax.tree.map(lambda a: a[None], params),

@@ -182,9 +182,6 @@ class Search(NamedTuple):
         return probe + [(a, self.restarts) for a in range(self.attempts)]
 
 
-PROBE_KEY = 0x9B0BE     # the probe batch's random policies: fold_in(key, PROBE_KEY)
-
-
 def pia_search(cfg: Config) -> Search:
     """Line 1's search: ``pia_restarts`` random policies through every stage, ``pia_iters`` steps
     each, the lowest return kept, ``pia_attempts`` batches while its nominal fails the task."""
@@ -220,41 +217,54 @@ class Found(NamedTuple):
     success_rate: float | None
 
 
+PROBE_KEY = 0x9B0BE     # the probe batch's random policies: fold_in(key, PROBE_KEY)
+FALLBACK_KEY = 0xFA11   # the point-estimate batch's (``fallback``)
+
+
 def initial_policy(plant: plants.Plant, cfg: Config, sim: system.Analytic, task: learn.TaskArrays, key,
-                   search: Search | None = None) -> Found:
+                   search: Search | None = None, fallback: system.Analytic | None = None) -> Found:
     """Algorithm 1, line 1, on a differentiable model: pi^a by gradient descent through it
     (:func:`learn.find_initial_policy`; ``search`` default :func:`pia_search`). pi^a is meant to
     solve the approximate task: when the kept policy of a batch of restarts does not, a fresh
     batch is tried (:meth:`Search.batches`: the probe, then up to ``search.attempts`` full
     ones); the best policy seen is returned either way (by success rate, then return, where
-    success_draws > 0; by return otherwise)."""
+    success_draws > 0; by return otherwise).
+
+    ``fallback`` (with success_draws > 0): a second model to search on, for one more full batch
+    when every batch's best succeeds in under half the target on ``sim``, e.g. the point
+    estimate of an :class:`pirem.uncertain.Uncertain` model whose draws the search cannot
+    solve; its policies are judged on ``sim`` like the others."""
     search = search or pia_search(cfg)
     spread = policy_spread(plant, task)
     if plant.task.pia_bounds:     # pirem.pia_bounds: the search only, not the task's own cost
         bound = [plant.task.pia_bounds.get(s, np.inf) for s in plant.state_names]
         task = task._replace(bound=jnp.asarray(bound, dtype=jnp.float64))
+    noise_std = np.asarray(plant.task.noise_std) if search.noise else None
+
+    def batch(model, k, restarts):
+        finals, values = learn.find_initial_policy(
+            model, task, plant.horizon, k, n_basis=cfg.n_basis, restarts=restarts,
+            iters=search.iters, lr=cfg.pia_lr, n_starts=search.starts, start_std=cfg.pia_start_std,
+            spread=spread, width_schedule=cfg.width_schedule, progress=cfg.progress, noise_std=noise_std)
+        if search.success_draws > 0:
+            rates = success_rates(plant, cfg, sim, task, finals, jax.random.fold_in(key, 0x5CCE55), search.success_draws)
+            i = int(np.lexsort((values, -rates))[0])         # the highest rate, then the lowest return
+            return learn.select_restarts(finals, i), (float(rates[i]), -float(values[i]))
+        return learn.select_restarts(finals, 0), (0.0, -float(values[0]))
+
+    def solved(params, score):
+        if search.success_draws > 0:
+            return score[0] >= search.success_target
+        return solves_approximate_task(plant, sim.nominal(params, task.start, plant.horizon, task.u_max))
+
     best, best_score = None, None
     batches = search.batches()
     for b, (attempt, restarts) in enumerate(batches):
         k = jax.random.fold_in(key, PROBE_KEY if attempt is None else attempt) if attempt != 0 else key
-        finals, values = learn.find_initial_policy(
-            sim, task, plant.horizon, k, n_basis=cfg.n_basis, restarts=restarts,
-            iters=search.iters, lr=cfg.pia_lr, n_starts=search.starts, start_std=cfg.pia_start_std,
-            spread=spread, width_schedule=cfg.width_schedule, progress=cfg.progress,
-            noise_std=np.asarray(plant.task.noise_std) if search.noise else None)
-        if search.success_draws > 0:
-            rates = success_rates(plant, cfg, sim, task, finals, jax.random.fold_in(key, 0x5CCE55), search.success_draws)
-            i = int(np.lexsort((values, -rates))[0])         # the highest rate, then the lowest return
-            score = (float(rates[i]), -float(values[i]))
-        else:
-            i, score = 0, (0.0, -float(values[0]))
+        params, score = batch(sim, k, restarts)
         if best_score is None or score > best_score:
-            best, best_score = learn.select_restarts(finals, i), score
-        if search.success_draws > 0:
-            solved = best_score[0] >= search.success_target
-        else:
-            solved = solves_approximate_task(plant, sim.nominal(best, task.start, plant.horizon, task.u_max))
-        if solved:
+            best, best_score = params, score
+        if solved(best, best_score):
             break
         if b + 1 < len(batches):
             what = (f"succeeds in {100 * best_score[0]:.0f} % of {search.success_draws} simulated rollouts "
@@ -262,6 +272,12 @@ def initial_policy(plant: plants.Plant, cfg: Config, sim: system.Analytic, task:
                     else "does not solve the approximate task")
             print(f"pi^a batch {b + 1}: the best policy {what}; trying {batches[b + 1][1][0]} more "
                   f"restarts", flush=True)
+    if fallback is not None and search.success_draws > 0 and best_score[0] < search.success_target / 2:
+        print(f"pi^a: the best policy succeeds in {100 * best_score[0]:.0f} % of the simulated rollouts; one "
+              f"batch of {search.restarts[0]} restarts searched on the point estimate", flush=True)
+        params, score = batch(fallback, jax.random.fold_in(key, FALLBACK_KEY), search.restarts)
+        if score > best_score:
+            best, best_score = params, score
     return Found(best, best_score[0] if search.success_draws > 0 else None)
 
 
@@ -512,10 +528,10 @@ def apply_finding(setup: Setup, state: LoopState, found: dict, n: int, replanned
     sim = system.for_plant(plant, setup.cfg.approx_max_substep_s)
     params, model_success = replanned, None
     if params is None and sim.differentiable:
-        found_pia = initial_policy(plant, setup.cfg, search_model(setup.plant, sim, found["accepted"], setup.cfg),
-                                   setup.task,
+        searched = search_model(setup.plant, sim, found["accepted"], setup.cfg)
+        found_pia = initial_policy(plant, setup.cfg, searched, setup.task,
                                    jax.random.fold_in(jax.random.PRNGKey(setup.cfg.seed), 1000 + n),
-                                   replan_search(setup.cfg))
+                                   replan_search(setup.cfg), fallback=sim if searched is not sim else None)
         params, model_success = found_pia
     elif params is None:
         params = pilco_in_simulation(plant, setup.cfg, setup.rundir.path, f"pia_search_after{n:02d}")

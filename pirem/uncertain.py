@@ -77,39 +77,55 @@ class Uncertain(Analytic):
         return isinstance(other, Uncertain) and self._key() == other._key()
 
 
+def _interval_covariance(entry: dict, e, p_hat: dict, spread: float, rng) -> np.ndarray:
+    """The covariance of the effect's coefficients implied by its reported intervals: each
+    parameter drawn independently from N(p_hat, (spread * width / 3.92)^2), shape parameters
+    held, mapped to coefficients by :func:`from_params` (module docstring)."""
+    kind = entry["effect"]
+    draws = np.tile(np.asarray(e.coef, dtype=float), (COVARIANCE_SAMPLES, 1))
+    varying = {k: iv for k, iv in entry.get("interval_95", {}).items()
+               if k not in SHAPE_PARAMS and k in p_hat and np.all(np.isfinite(iv))}
+    if varying and spread > 0:
+        for s in range(COVARIANCE_SAMPLES):
+            p = dict(entry["params"])
+            for k, (lo, hi) in varying.items():
+                p[k] = float(p_hat[k] + spread * (hi - lo) / (2 * 1.96) * rng.standard_normal())
+            if kind == "coulomb_friction":      # its force is the feature's scale: a coefficient
+                draws[s] = [p["force"] / p_hat["force"]] if p_hat["force"] else [1.0]
+            else:
+                draws[s] = from_params(kind, entry["joint"], p, entry.get("actuator")).coef
+    d = draws - np.asarray(e.coef, dtype=float)[None, :]
+    return d.T @ d / len(d)
+
+
 def coefficient_spread(accepted: list[dict], spread: float, seed: int = 0):
     """The force effects of report.json entries ``accepted`` (fitted, as :class:`Effect`), theta_hat
-    and a square root of Sigma (module docstring), or None when no coefficient is uncertain."""
+    and a square root of Sigma, or None when no coefficient is uncertain. Sigma is
+    block-diagonal over the effects, each block the covariance the effect's 95 % intervals
+    imply (:func:`_interval_covariance`). (The exact fit's own covariance would be narrower,
+    and is overconfident: on the 120 N/m cart-pole its stiffness std is 0.7-1.5 N/m against
+    errors of up to 3.2 N/m; the intervals, the union with a bootstrap, covered 120 N/m on all
+    ten seeds.)"""
     rng = np.random.default_rng(seed)
-    effs, mean, samples = [], [], []
+    effs, mean, blocks = [], [], []
     for entry in accepted:
         kind = entry["effect"]
         if kind in NOT_FORCES:
             continue
         e = from_params(kind, entry["joint"], entry["params"], entry.get("actuator"))
-        p_hat = effect_params(e)
-        draws = np.tile(np.asarray(e.coef, dtype=float), (COVARIANCE_SAMPLES, 1))
-        varying = {k: iv for k, iv in entry.get("interval_95", {}).items()
-                   if k not in SHAPE_PARAMS and k in p_hat and np.all(np.isfinite(iv))}
-        if varying and spread > 0:
-            for s in range(COVARIANCE_SAMPLES):
-                p = dict(entry["params"])
-                for k, (lo, hi) in varying.items():
-                    p[k] = float(p_hat[k] + spread * (hi - lo) / (2 * 1.96) * rng.standard_normal())
-                if kind == "coulomb_friction":      # its force is the feature's scale: a coefficient
-                    draws[s] = [p["force"] / p_hat["force"]] if p_hat["force"] else [1.0]
-                else:
-                    draws[s] = from_params(kind, entry["joint"], p, entry.get("actuator")).coef
+        blocks.append(_interval_covariance(entry, e, effect_params(e), spread, rng))
         effs.append(e)
         mean.extend(float(c) for c in e.coef)
-        samples.append(draws)
     if not effs:
         return None
-    d = np.concatenate(samples, axis=1) - np.asarray(mean)[None, :]
-    cov = d.T @ d / len(d)
+    n = len(mean)
+    cov, i = np.zeros((n, n)), 0
+    for b in blocks:
+        cov[i:i + len(b), i:i + len(b)] = b
+        i += len(b)
     if not np.any(np.diag(cov) > 0):
         return None
-    w, v = np.linalg.eigh(cov)
+    w, v = np.linalg.eigh(0.5 * (cov + cov.T))
     scale = v * np.sqrt(np.maximum(w, 0.0))[None, :]
     return tuple(effs), tuple(mean), tuple(tuple(float(a) for a in row) for row in scale)
 

@@ -174,3 +174,35 @@ def test_the_probe_batch_comes_first_and_leaves_the_full_batches_unchanged():
     off = replan_search(with_overrides(Config(), ["replan_probe=false"]))
     assert on.batches()[0] == (None, (16, 4, 4))   # at least a group of RESTARTS_PER_PROGRAM
     assert on.batches()[1:] == off.batches() == [(a, (64, 16, 8)) for a in range(Config().replan_attempts)]
+
+
+@pytest.mark.parametrize("rate_on_sim, expect_fallback", [(0.1, True), (0.5, False)])
+def test_fallback_batch_runs_only_when_the_search_is_hopeless(monkeypatch, rate_on_sim, expect_fallback):
+    """loop.initial_policy's ``fallback`` model gets one more batch only when the best policy
+    succeeds in under half the target; its policies are judged by the same success rate (on
+    ``sim``) and kept only if better."""
+    from pirem import loop
+    from pirem.config import Config
+
+    p = plants.load(MODEL)
+    sim, task = system.for_plant(p, 0.02), task_arrays(p)
+    point = system.for_plant(p, 0.01)         # another model, standing in for the point estimate
+    calls, last = [], {}
+
+    def fake_search(model, task_, horizon, key, **kw):
+        calls.append(model)
+        last["model"] = model
+        keys = jax.random.split(key, 2)
+        params = jax.vmap(lambda k: policy.init_params(k, task.start, policy_spread(p, task), 5))(keys)
+        return params, np.array([1.0, 2.0])
+
+    def fake_rates(plant, cfg, judge, task_, params, key, n):
+        assert judge is sim
+        return np.array([0.6, 0.0]) if last["model"] is point else np.array([rate_on_sim, 0.0])
+
+    monkeypatch.setattr(loop.learn, "find_initial_policy", fake_search)
+    monkeypatch.setattr(loop, "success_rates", fake_rates)
+    search = loop.Search((4, 4, 4), (1, 1, 1), 1, False, 2, 8, 0.8, False)
+    found = loop.initial_policy(p, Config(progress=False), sim, task, jax.random.PRNGKey(0), search, fallback=point)
+    assert calls == ([sim, point] if expect_fallback else [sim])
+    assert found.success_rate == (0.6 if expect_fallback else rate_on_sim)

@@ -28,8 +28,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from pirem import plant as plants, policy, runs, system  # noqa: E402
 from pirem.config import Config, with_overrides  # noqa: E402
-from pirem.loop import (corrected_plant, initial_policy, real_cost, replan_search, search_model, success_rates,  # noqa: E402
-                        task_arrays)
+from pirem.loop import corrected_plant, real_cost, replan, success_rates, task_arrays  # noqa: E402
 
 
 def _plant_of(run_dir: str) -> plants.Plant:
@@ -63,9 +62,7 @@ def main(argv=None) -> int:
         if args.as_run:
             params = runs.load_pia(d, 1)
         else:
-            searched = search_model(plant, sim, found["accepted"], cfg)
-            params = initial_policy(corrected, cfg, searched, task, key, replan_search(cfg),
-                                    fallback=sim if searched is not sim else None).params
+            params = replan(plant, corrected, sim, found["accepted"], cfg, task, key).params
         seconds = time.perf_counter() - t
         draws = max(cfg.replan_success_draws, 1)
         model = float(success_rates(corrected, cfg, sim, task, jax.tree.map(lambda a: a[None], params),

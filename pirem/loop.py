@@ -528,11 +528,8 @@ def apply_finding(setup: Setup, state: LoopState, found: dict, n: int, replanned
     sim = system.for_plant(plant, setup.cfg.approx_max_substep_s)
     params, model_success = replanned, None
     if params is None and sim.differentiable:
-        searched = search_model(setup.plant, sim, found["accepted"], setup.cfg)
-        found_pia = initial_policy(plant, setup.cfg, searched, setup.task,
-                                   jax.random.fold_in(jax.random.PRNGKey(setup.cfg.seed), 1000 + n),
-                                   replan_search(setup.cfg), fallback=sim if searched is not sim else None)
-        params, model_success = found_pia
+        params, model_success = replan(setup.plant, plant, sim, found["accepted"], setup.cfg, setup.task,
+                                       jax.random.fold_in(jax.random.PRNGKey(setup.cfg.seed), 1000 + n))
     elif params is None:
         params = pilco_in_simulation(plant, setup.cfg, setup.rundir.path, f"pia_search_after{n:02d}")
     nominal = sim.nominal(params, setup.task.start, plant.horizon, setup.task.u_max)
@@ -542,6 +539,16 @@ def apply_finding(setup: Setup, state: LoopState, found: dict, n: int, replanned
     X, Y = all_data(setup, state.trajs[gp_from:])
     return setup, state._replace(params=params, prediction=None, X=X, Y=Y, effects=effects, gp_from=gp_from,
                                  learn_times={"gp_fit_s": 0.0, "policy_opt_s": 0.0}), model_success
+
+
+def replan(before: plants.Plant, corrected: plants.Plant, sim, accepted: list[dict], cfg: Config,
+           task: learn.TaskArrays, key) -> Found:
+    """pi^a re-planned on ``sim``, the differentiable model of ``corrected`` (the plant ``before``
+    plus the effects ``accepted``): :func:`initial_policy` with :func:`replan_search` on
+    :func:`search_model`, and the point estimate ``sim`` as its fallback where the two differ."""
+    searched = search_model(before, sim, accepted, cfg)
+    return initial_policy(corrected, cfg, searched, task, key, replan_search(cfg),
+                          fallback=sim if searched is not sim else None)
 
 
 def search_model(before: plants.Plant, sim, accepted: list[dict], cfg: Config):

@@ -35,7 +35,7 @@ SHAPE_PARAMS = ("position", "side", "width", "delay_s", "name", "nominal")
 COVARIANCE_SAMPLES = 4000
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)      # Analytic's __eq__ and __hash__, over this class's _key
 class Uncertain(Analytic):
     """``model`` (the point-estimate corrected model) and, for the search, the same physics with
     its force effects' coefficients drawn per rollout: ``base`` is the model without them,
@@ -69,12 +69,6 @@ class Uncertain(Analytic):
 
     def _key(self):
         return super()._key() + (self.base.force_key if self.base else None, self.effects, self.mean, self.scale)
-
-    def __hash__(self):
-        return hash(self._key())
-
-    def __eq__(self, other):
-        return isinstance(other, Uncertain) and self._key() == other._key()
 
 
 def _interval_covariance(entry: dict, e, p_hat: dict, spread: float, rng) -> np.ndarray:

@@ -45,6 +45,13 @@ class Config:
     # first a probe batch of a quarter the restarts (its own random policies); the full
     # batches only if it falls short of the target
     replan_probe: bool = True
+    # the kept policy, unless it already succeeds in every judged rollout, polished: this many
+    # Adam steps at the task's width averaged over replan_polish_starts simulated rollouts (fresh
+    # draws), then the polished and the unpolished one judged on other fresh draws and the one
+    # that succeeds more often kept; 0: no polish (the sixth session's search)
+    replan_polish_iters: int = 300
+    replan_polish_starts: int = 64
+    replan_polish_lr: float = 0.01
     # the search's and the success rate's simulated rollouts each draw the accepted effects'
     # coefficients from their 95 % intervals, the std this times (interval width / 3.92);
     # 0: the point estimate only (pirem.uncertain)
@@ -132,7 +139,7 @@ def with_overrides(cfg: Config, items: list[str]) -> Config:
         raise UserError(f"--set improve_from={cfg.improve_from}: expected latest or best")
     for key in ("max_rollouts", "n_basis", "pia_restarts", "pia_iters", "pia_starts", "gp_steps",
                 "policy_iters", "gp_min_capacity", "pia_attempts", "gp_max_points", "pia_sim_rollouts",
-                "replan_attempts", "replan_starts"):
+                "replan_attempts", "replan_starts", "replan_polish_starts"):
         if getattr(cfg, key) < 1:
             raise UserError(f"--set {key}={getattr(cfg, key)}: must be at least 1")
     if not 0 <= cfg.replan_success_draws <= 4096:
@@ -143,6 +150,10 @@ def with_overrides(cfg: Config, items: list[str]) -> Config:
     if not 0.0 <= cfg.replan_param_spread <= 10.0:
         raise UserError(f"--set replan_param_spread={cfg.replan_param_spread}: must be between 0 (the point "
                         f"estimate only) and 10 (times the intervals' std)")
+    if cfg.replan_polish_iters < 0:
+        raise UserError(f"--set replan_polish_iters={cfg.replan_polish_iters}: must be 0 (no polish) or more")
+    if not cfg.replan_polish_lr > 0:
+        raise UserError(f"--set replan_polish_lr={cfg.replan_polish_lr}: must be a positive step size, e.g. 0.01")
     n = len(cfg.width_schedule)
     for key in ("replan_restarts", "replan_iters"):
         v = getattr(cfg, key)

@@ -255,6 +255,29 @@ def find_initial_policy(sim: Analytic, task: TaskArrays, horizon: int, key, *, n
     return select_restarts(params, order), values[order]
 
 
+def polish_policy(params: PolicyParams, sim: Analytic, task: TaskArrays, horizon: int, key, *, iters: int,
+                  lr: float, n_starts: int, start_std, noise_std=None, chunk: int = 50,
+                  progress: bool = True) -> tuple[PolicyParams, float, float]:
+    """One policy's return on the approximate model, optimised further from where a search left
+    it: ``iters`` Adam steps (rounded up to whole chunks) averaged over ``n_starts`` simulated
+    rollouts drawn afresh from ``key`` (start states N(start, diag(start_std^2)), measurement
+    noise N(0, diag(noise_std^2)) per step with ``noise_std``, and the model's uncertain
+    coefficients, ``sim.draw_coefs``), at ``task``'s width and bound as given.
+
+    A search's restarts each average over a few rollouts (``n_starts`` of
+    :func:`find_initial_policy`) and can fit those few; more of them make the return the
+    expectation it stands for. Returns the best parameters seen, and the return on these draws
+    before and after."""
+    one = jax.tree.map(lambda a: a[None], params)
+    x0s, noise = _start_draws(*jax.random.split(key), task, n_starts, start_std, horizon, noise_std)
+    theta = sim.draw_coefs(jax.random.fold_in(key, 2), n_starts)
+    state = OptState(one, jax.vmap(_adam(lr).init)(one), one, jnp.full(1, jnp.inf, dtype=jnp.float64))
+    state, values = _run(lambda s: _pia_chunk(s, sim, task, x0s, horizon, chunk, lr, noise, theta), state,
+                         iters, chunk, f"pi^a polish ({n_starts} simulated rollouts)", progress)
+    return (jax.tree.map(lambda a: a[0], state.best_params), float(values[0, 0]),
+            float(np.asarray(state.best_value)[0]))
+
+
 _returns_jit = jax.jit(_restart_returns, static_argnames=("sim", "horizon"))
 
 

@@ -160,7 +160,8 @@ class Search(NamedTuple):
     spread and measurement noise of the real ones, and the task counts as solved at a rate of
     ``success_target`` (0: the lowest return is kept, solved when its nominal succeeds); probe:
     the first batch has a quarter of the restarts in every stage, and the ``attempts`` full
-    batches run only while the task is not solved (an easy corrected task costs a quarter)."""
+    batches run only while the task is not solved (an easy corrected task costs a quarter);
+    polish_iters, polish_starts, polish_lr: :func:`polish`."""
 
     restarts: tuple
     iters: tuple
@@ -170,6 +171,9 @@ class Search(NamedTuple):
     success_draws: int = 0
     success_target: float = 1.0
     probe: bool = False          # first a batch of a quarter the restarts (>= one group); the full ones if it falls short
+    polish_iters: int = 0        # > 0 (with success_draws): the kept policy polished (:func:`polish`)
+    polish_starts: int = 64
+    polish_lr: float = 0.01
 
     def batches(self) -> list[tuple[int | None, tuple]]:
         """(attempt, restarts per stage) of each batch in the order tried: the probe first
@@ -193,9 +197,11 @@ def replan_search(cfg: Config) -> Search:
     """The re-planning search on a corrected model (and ``pia_robust``'s): ``replan_restarts``
     and ``replan_iters`` per stage, the plant's noise inside (``replan_noise``), the restart kept
     the one that succeeds most often in ``replan_success_draws`` simulated rollouts,
-    ``replan_attempts`` batches while that rate is below ``replan_success_target``."""
+    ``replan_attempts`` batches while that rate is below ``replan_success_target``, the kept one
+    polished (``replan_polish_*``, :func:`polish`)."""
     return Search(cfg.replan_restarts, cfg.replan_iters, cfg.replan_attempts, cfg.replan_noise, cfg.replan_starts,
-                  cfg.replan_success_draws, cfg.replan_success_target, cfg.replan_probe)
+                  cfg.replan_success_draws, cfg.replan_success_target, cfg.replan_probe, cfg.replan_polish_iters,
+                  cfg.replan_polish_starts, cfg.replan_polish_lr)
 
 
 def success_rates(plant: plants.Plant, cfg: Config, sim, task: learn.TaskArrays, params, key, n_draws: int):
@@ -219,6 +225,7 @@ class Found(NamedTuple):
 
 PROBE_KEY = 0x9B0BE     # the probe batch's random policies: fold_in(key, PROBE_KEY)
 FALLBACK_KEY = 0xFA11   # the point-estimate batch's (``fallback``)
+POLISH_KEY = 0x9011     # the polish's simulated rollouts; POLISH_KEY + 1: the draws that judge it
 
 
 def initial_policy(plant: plants.Plant, cfg: Config, sim: system.Analytic, task: learn.TaskArrays, key,
@@ -278,7 +285,33 @@ def initial_policy(plant: plants.Plant, cfg: Config, sim: system.Analytic, task:
         params, score = batch(fallback, jax.random.fold_in(key, FALLBACK_KEY), search.restarts)
         if score > best_score:
             best, best_score = params, score
+    if search.polish_iters > 0 and search.success_draws > 0 and best_score[0] < 1.0:
+        return polish(plant, cfg, sim, task, key, search, best, noise_std)
     return Found(best, best_score[0] if search.success_draws > 0 else None)
+
+
+def polish(plant: plants.Plant, cfg: Config, sim: system.Analytic, task: learn.TaskArrays, key, search: Search,
+           params: PolicyParams, noise_std) -> Found:
+    """The kept policy of a search, polished: ``search.polish_iters`` Adam steps at the task's
+    own width over ``search.polish_starts`` simulated rollouts (:func:`learn.polish_policy`).
+    A restart's return averages over ``search.starts`` rollouts only, and the restart kept is
+    the best of many by its success rate on the same ``success_draws``, so that rate flatters
+    it; the polished and the unpolished policy are therefore judged on ``success_draws`` other
+    draws, and the one that succeeds more often there is kept (the polished one on a tie), with
+    that rate. Measured on the 120 N/m cart-pole's re-planned policies (docs/results.md,
+    seventh measurement): real success 0.75-0.82 before, 0.88-0.97 after."""
+    width = task._replace(width=task.width * cfg.width_schedule[-1])
+    polished, before, after = learn.polish_policy(
+        params, sim, width, plant.horizon, jax.random.fold_in(key, POLISH_KEY), iters=search.polish_iters,
+        lr=search.polish_lr, n_starts=search.polish_starts, start_std=cfg.pia_start_std, noise_std=noise_std,
+        progress=cfg.progress)
+    both = jax.tree.map(lambda a, b: jnp.stack([a, b]), params, polished)
+    rates = success_rates(plant, cfg, sim, task, both, jax.random.fold_in(key, POLISH_KEY + 1), search.success_draws)
+    keep = int(rates[1] >= rates[0])
+    print(f"pi^a polished over {search.polish_starts} simulated rollouts (return {before:.2f} -> {after:.2f}): "
+          f"it succeeds in {100 * rates[1]:.0f} % of {search.success_draws} fresh ones, against "
+          f"{100 * rates[0]:.0f} % before; {'the polished one' if keep else 'the unpolished one'} kept", flush=True)
+    return Found(polished if keep else params, float(rates[keep]))
 
 
 def simulated_plant(plant: plants.Plant) -> plants.Plant:

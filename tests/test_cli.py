@@ -6,7 +6,7 @@ import sys
 
 import pytest
 
-FAST = ["--set", "replan_restarts=4,2,2", "--set", "replan_iters=50,50,50", "--set", "pia_iters=40", "--set", "pia_restarts=2", "--set", "pia_starts=2", "--set", "replan_starts=2",
+FAST = ["--set", "replan_restarts=4,2,2", "--set", "replan_iters=50,50,50", "--set", "pia_iters=40", "--set", "pia_restarts=2", "--set", "pia_starts=2", "--set", "replan_starts=2", "--set", "replan_polish_starts=4", "--set", "replan_polish_iters=50",
         "--set", "policy_iters=20", "--set", "gp_steps=10", "--set", "eval_rollouts=2", "--quiet"]
 
 

@@ -98,7 +98,7 @@ def test_block_bootstrap_from_one_recording_covers_the_true_stiffness():
     assert min(widths) > 0
 
 
-FAST = ["--set", "pia_iters=60", "--set", "pia_restarts=4", "--set", "pia_starts=2", "--set", "replan_starts=2", "--set", "replan_restarts=4,4,4",
+FAST = ["--set", "pia_iters=60", "--set", "pia_restarts=4", "--set", "pia_starts=2", "--set", "replan_starts=2", "--set", "replan_polish_starts=4", "--set", "replan_polish_iters=50", "--set", "replan_restarts=4,4,4",
         "--set", "replan_iters=60,60,60",
         "--set", "policy_iters=20", "--set", "gp_steps=10", "--set", "eval_rollouts=2", "--quiet", "--no-plots"]
 

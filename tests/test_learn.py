@@ -155,6 +155,9 @@ def test_successive_halving_keeps_the_restarts_with_the_lowest_held_out_returns(
     ("replan_restarts=8,16,4", "may only shrink"),
     ("replan_iters=250,0.5,500", "expected 3 whole numbers"),
     ("replan_success_target=1.5", "must be a rate in [0, 1]"),
+    ("replan_polish_iters=-1", "must be 0 (no polish) or more"),
+    ("replan_polish_starts=0", "must be at least 1"),
+    ("replan_polish_lr=0", "must be a positive step size"),
 ])
 def test_bad_re_planning_search_settings_are_one_line_errors(setting, message):
     from pirem.config import Config, with_overrides
@@ -206,3 +209,64 @@ def test_fallback_batch_runs_only_when_the_search_is_hopeless(monkeypatch, rate_
     found = loop.initial_policy(p, Config(progress=False), sim, task, jax.random.PRNGKey(0), search, fallback=point)
     assert calls == ([sim, point] if expect_fallback else [sim])
     assert found.success_rate == (0.6 if expect_fallback else rate_on_sim)
+
+
+def test_polish_lowers_the_return_on_its_own_draws_and_reports_it():
+    """learn.polish_policy: the returned policy's return on the polish's draws (recomputed here
+    with learn._approx_return on the same draws, to 1e-10) is the 'after' it reports, below
+    the 'before', which is the starting policy's return on those draws."""
+    sim, task, params, _, _, horizon = _search_problem(1)
+    start = jax.tree.map(lambda a: a[0], params)
+    key, noise_std = jax.random.PRNGKey(11), np.full(2, 0.01)
+    polished, before, after = learn.polish_policy(start, sim, task, horizon, key, iters=50, lr=0.03, n_starts=4,
+                                                  start_std=0.05, noise_std=noise_std, progress=False)
+    x0s, noise = learn._start_draws(*jax.random.split(key), task, 4, 0.05, horizon, noise_std)
+    ret = lambda p: float(learn._approx_return(p, sim, task, x0s, horizon, noise))  # noqa: E731
+    np.testing.assert_allclose(before, ret(start), rtol=1e-10)
+    np.testing.assert_allclose(after, ret(polished), rtol=1e-10)
+    assert after < before - 1e-3
+
+
+@pytest.mark.parametrize("rates, rate_kept, expect_polished", [((0.7, 0.9), 0.9, True), ((0.9, 0.7), 0.9, False),
+                                                                ((0.8, 0.8), 0.8, True)])
+def test_the_polished_policy_is_kept_only_if_it_succeeds_as_often_on_fresh_draws(monkeypatch, rates, rate_kept,
+                                                                                 expect_polished):
+    """loop.initial_policy polishes the kept policy (Search.polish_iters > 0) and keeps the
+    polished one only where it succeeds at least as often on draws that neither the search nor
+    the polish saw, and reports that rate; a policy that already succeeds in every judged
+    rollout, or polish_iters = 0, is returned as searched."""
+    from pirem import loop
+    from pirem.config import Config
+
+    p = plants.load(MODEL)
+    sim, task = system.for_plant(p, 0.02), task_arrays(p)
+    keys = jax.random.split(jax.random.PRNGKey(0), 2)
+    searched = jax.vmap(lambda k: policy.init_params(k, task.start, policy_spread(p, task), 5))(keys)
+    marker = jax.tree.map(lambda a: a[0] + 1.0, searched)
+    polishes, judged = [], []
+
+    def fake_search(model, task_, horizon, key, **kw):
+        return searched, np.array([1.0, 2.0])
+
+    def fake_polish(params, model, task_, horizon, key, **kw):
+        polishes.append(kw["n_starts"])
+        return marker, 2.0, 1.0
+
+    def fake_rates(plant, cfg, judge, task_, params, key, n):
+        judged.append(key)      # the search's batch judged first, then the polish
+        return np.array([selection_rate, 0.0]) if len(judged) == 1 else np.array(rates)
+
+    monkeypatch.setattr(loop.learn, "find_initial_policy", fake_search)
+    monkeypatch.setattr(loop.learn, "polish_policy", fake_polish)
+    monkeypatch.setattr(loop, "success_rates", fake_rates)
+    search = loop.Search((4, 4, 4), (1, 1, 1), 1, False, 2, 8, 0.5, False, polish_iters=50, polish_starts=16)
+    selection_rate = 0.75
+    found = loop.initial_policy(p, Config(progress=False), sim, task, jax.random.PRNGKey(0), search)
+    assert polishes == [16] and len(judged) == 2 and not np.array_equal(judged[0], judged[1])
+    kept = jax.tree.leaves(found.params)[0]
+    assert np.array_equal(kept, jax.tree.leaves(marker)[0]) == expect_polished
+    assert found.success_rate == rate_kept
+    for selection_rate, s in ((1.0, search), (0.75, search._replace(polish_iters=0))):
+        polishes.clear(), judged.clear()
+        found = loop.initial_policy(p, Config(progress=False), sim, task, jax.random.PRNGKey(0), s)
+        assert polishes == [] and found.success_rate == selection_rate

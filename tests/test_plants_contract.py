@@ -31,7 +31,7 @@ def test_the_documented_example_trains_through_the_cli(tmp_path):
     path.write_text(example_xml())
     out = tmp_path / "run"
     r = subprocess.run([sys.executable, "-m", "pirem.train", str(path), "--max-rollouts", "2", "--out", str(out),
-                        "--set", "pia_iters=40", "--set", "pia_restarts=2", "--set", "pia_starts=2", "--set", "replan_starts=2",
+                        "--set", "pia_iters=40", "--set", "pia_restarts=2", "--set", "pia_starts=2", "--set", "replan_starts=2", "--set", "replan_polish_starts=4", "--set", "replan_polish_iters=50",
                         "--set", "replan_restarts=4,2,2", "--set", "replan_iters=50,50,50",
                         "--set", "policy_iters=20", "--set", "gp_steps=10", "--set", "eval_rollouts=1",
                         "--quiet", "--no-plots"], capture_output=True, text=True, cwd=ROOT, timeout=300)

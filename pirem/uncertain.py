@@ -82,7 +82,8 @@ def _interval_covariance(entry: dict, e, p_hat: dict, spread: float, rng) -> np.
     if varying and spread > 0:
         for s in range(COVARIANCE_SAMPLES):
             p = dict(entry["params"])
-            for k, (lo, hi) in varying.items():
+            for k in sorted(varying):          # one order, whatever the report's
+                lo, hi = varying[k]
                 p[k] = float(p_hat[k] + spread * (hi - lo) / (2 * 1.96) * rng.standard_normal())
             if kind == "coulomb_friction":      # its force is the feature's scale: a coefficient
                 draws[s] = [p["force"] / p_hat["force"]] if p_hat["force"] else [1.0]

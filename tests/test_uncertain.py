@@ -84,3 +84,21 @@ def test_search_rollouts_are_each_draws_corrected_model():
 def test_bad_spread_is_one_line_error():
     with pytest.raises(UserError, match="replan_param_spread"):
         with_overrides(Config(), ["replan_param_spread=-1"])
+
+
+def test_the_draws_do_not_depend_on_the_order_of_the_reported_intervals():
+    """The covariance is sampled per parameter in one fixed order, so a report whose interval
+    keys come in another order (as a set's iteration order changes with PYTHONHASHSEED from one
+    process to the next) gives the same model, bit for bit; and the diagnosis's union of
+    intervals keeps its inputs' key order rather than a set's."""
+    from pirem.diagnose.refine import union_intervals
+    swapped = {**SPRING, "interval_95": dict(reversed(list(SPRING["interval_95"].items())))}
+    assert list(swapped["interval_95"]) != list(SPRING["interval_95"])
+    a = uncertain.coefficient_spread([SPRING, DAMPING], 1.0)
+    b = uncertain.coefficient_spread([swapped, DAMPING], 1.0)
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    u = union_intervals({"stiffness": [1.0, 2.0], "rest_position": [0.0, 0.1]},
+                        {"rest_position": [-0.1, 0.05], "width": [3.0, 4.0]}, {"stiffness": 0.5})
+    assert list(u) == ["stiffness", "rest_position", "width"]
+    assert u == {"stiffness": [1.5, 2.5], "rest_position": [-0.1, 0.1], "width": [3.0, 4.0]}

@@ -222,7 +222,8 @@ def profile_intervals(design: Design, specs: list[Spec], k: int, kappa: float, c
 
 def union_intervals(a: dict, b: dict, shift: dict) -> dict:
     out = {}
-    for key in set(a) | set(b):
+    for key in list(a) + [k for k in b if k not in a]:     # a's order, then b's: never a set's, whose
+        # order changes with the process's string hash seed (and with it every draw made per key)
         lo, hi = [], []
         if key in a:
             lo.append(a[key][0] + shift.get(key, 0.0))

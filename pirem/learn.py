@@ -191,6 +191,20 @@ def _start_draws(k_x0, k_w, task: TaskArrays, n_starts: int, start_std, horizon:
     return x0s, jnp.asarray(noise_std)[None, None, :] * jax.random.normal(k_w, (n_starts, horizon, d))
 
 
+def _simulated_draws(sim: Analytic, key, task: TaskArrays, n: int, start_std, horizon: int, noise_std=None):
+    """n simulated rollouts' draws from one key: start states and measurement noise
+    (:func:`_start_draws`) and the model's uncertain coefficients (``sim.draw_coefs``, None for
+    a model without)."""
+    x0s, noise = _start_draws(*jax.random.split(key), task, n, start_std, horizon, noise_std)
+    return x0s, noise, sim.draw_coefs(jax.random.fold_in(key, 2), n)
+
+
+def _fresh_states(params, lr) -> OptState:
+    """Adam's start for R stacked policies (leading axis R), no best value yet."""
+    n = jax.tree.leaves(params)[0].shape[0]
+    return OptState(params, jax.vmap(_adam(lr).init)(params), params, jnp.full(n, jnp.inf, dtype=jnp.float64))
+
+
 def _per_stage(value, n_stages: int, what: str) -> tuple:
     """An int (every stage) or one value per stage of the width schedule, as a tuple."""
     out = tuple(int(v) for v in value) if isinstance(value, (tuple, list)) else (int(value),) * n_stages
@@ -244,7 +258,7 @@ def find_initial_policy(sim: Analytic, task: TaskArrays, horizon: int, key, *, n
         last = i == n_stages - 1
         staged = task._replace(width=task.width * factor, bound=task.bound if last else None)
         n = jax.tree.leaves(params)[0].shape[0]
-        states = OptState(params, jax.vmap(_adam(lr).init)(params), params, jnp.full(n, jnp.inf, dtype=jnp.float64))
+        states = _fresh_states(params, lr)
         fn = lambda s: _on_cores(lambda g: _pia_chunk(g, sim, staged, x0s, horizon, chunk, lr, noise, theta),  # noqa: E731
                                  s, workers)
         desc = f"pi^a stage {i + 1}/{n_stages} (width x{factor:g}, {n} restarts)"
@@ -269,9 +283,8 @@ def polish_policy(params: PolicyParams, sim: Analytic, task: TaskArrays, horizon
     expectation it stands for. Returns the best parameters seen, and the return on these draws
     before and after."""
     one = jax.tree.map(lambda a: a[None], params)
-    x0s, noise = _start_draws(*jax.random.split(key), task, n_starts, start_std, horizon, noise_std)
-    theta = sim.draw_coefs(jax.random.fold_in(key, 2), n_starts)
-    state = OptState(one, jax.vmap(_adam(lr).init)(one), one, jnp.full(1, jnp.inf, dtype=jnp.float64))
+    x0s, noise, theta = _simulated_draws(sim, key, task, n_starts, start_std, horizon, noise_std)
+    state = _fresh_states(one, lr)
     state, values = _run(lambda s: _pia_chunk(s, sim, task, x0s, horizon, chunk, lr, noise, theta), state,
                          iters, chunk, f"pi^a polish ({n_starts} simulated rollouts)", progress)
     return (jax.tree.map(lambda a: a[0], state.best_params), float(values[0, 0]),
@@ -285,8 +298,7 @@ def _held_out_returns(params, sim, task, horizon, key, n_starts, start_std, nois
     """Each restart's :func:`_approx_return` on ``n_starts`` start states and measurement-noise
     draws that the search did not see (forward only, no gradient): (R,)."""
     k = jax.random.fold_in(key, 0x5E1EC7)
-    x0s, noise = _start_draws(*jax.random.split(k), task, n_starts, start_std, horizon, noise_std)
-    theta = sim.draw_coefs(jax.random.fold_in(k, 2), n_starts)
+    x0s, noise, theta = _simulated_draws(sim, k, task, n_starts, start_std, horizon, noise_std)
     return np.asarray(_on_cores(lambda p: _returns_jit(p, sim, task, x0s, horizon, noise, theta), params, workers))
 
 
@@ -305,8 +317,7 @@ def held_out_rollouts(params, sim, task, horizon, key, n_draws, start_std, noise
     draw N(0, diag(noise_std^2)) per step (none without ``noise_std``), as the real rollouts
     are: states (R, n_draws, N+1, d), for a success rate per policy. The draws depend on
     ``key`` only, so every policy is judged on the same ones."""
-    x0s, noise = _start_draws(*jax.random.split(key), task, n_draws, start_std, horizon, noise_std)
-    theta = sim.draw_coefs(jax.random.fold_in(key, 2), n_draws)
+    x0s, noise, theta = _simulated_draws(sim, key, task, n_draws, start_std, horizon, noise_std)
     return np.asarray(_on_cores(lambda p: _restart_rollouts(p, sim, task, x0s, horizon, noise, theta), params,
                                 workers))
 

@@ -314,30 +314,42 @@ def polish(plant: plants.Plant, cfg: Config, sim: system.Analytic, task: learn.T
     return Found(polished if keep else params, float(rates[keep]))
 
 
-def simulated_plant(plant: plants.Plant) -> plants.Plant:
+def simulated_plant(plant: plants.Plant, own_model: bool = False) -> plants.Plant:
     """A derived approximate model as a plant of its own (same task), so that any method can be
-    run on it in simulation."""
-    return dataclasses.replace(plant, model=plant.derived, derived=None, name=f"{plant.name}-derived")
+    run on it in simulation. ``own_model``: the simulated plant is its own approximate model too
+    (for a method that starts from a given pi^a: its nominal is then the simulated one)."""
+    return dataclasses.replace(plant, model=plant.derived, derived=plant.derived if own_model else None,
+                               name=f"{plant.name}-derived")
 
 
-def pilco_in_simulation(plant: plants.Plant, cfg: Config, run_path: str, sub: str = "pia_search"):
+def pilco_in_simulation(plant: plants.Plant, cfg: Config, run_path: str, sub: str = "pia_search",
+                        start: PolicyParams | None = None):
     """Algorithm 1, line 1, on a model that is not differentiable (MuJoCo): PILCO on the
     simulated model (the seed's own route), at most ``cfg.pia_sim_rollouts`` simulated
     rollouts, in ``RUN_DIR/SUB`` (a run directory of its own; a re-plan has its own). A search
     a kill interrupted is resumed; one that finished is reused. Returns its final policy, which
-    solves the derived task unless the search ran out of rollouts (then said)."""
+    solves the derived task unless the search ran out of rollouts (then said).
+
+    ``start``: a re-plan's policy so far. The search is then PILCO+pi^a from it (its first
+    simulated rollout runs ``start``, and the policy search starts there), not PILCO from random
+    controls: on a model corrected by a friction, random controls can leave the joint at rest in
+    every simulated rollout, so the dynamics GP sees no motion and the search never leaves the
+    start (arm_friction seed 3: 15 simulated rollouts at the cost's ceiling; docs/results.md,
+    eighth measurement). Discovery is off inside the search: it runs on the model it diagnoses."""
     out = os.path.join(run_path, sub)
-    inner = dataclasses.replace(cfg, max_rollouts=cfg.pia_sim_rollouts, eval_rollouts=0)
+    inner = dataclasses.replace(cfg, max_rollouts=cfg.pia_sim_rollouts, eval_rollouts=0, discover="off")
+    method = "pilco" if start is None else "pilco+pia"
     summary_file = os.path.join(out, "summary.json")
     if os.path.isfile(summary_file):
         with open(summary_file) as f:
             s = json.load(f)
     else:
-        print(f"pi^a: PILCO on the derived model (the plant without {plant.derived_marks}), "
+        how = "PILCO" if start is None else "PILCO+pi^a from the policy so far"
+        print(f"pi^a: {how} on the derived model (the plant without {plant.derived_marks}), "
               f"at most {inner.max_rollouts} simulated rollouts, in {out}", flush=True)
         resume = out if os.path.isfile(os.path.join(out, "config.json")) else None
-        s = run(simulated_plant(plant), inner, None if resume else out, plots=False, method="pilco",
-                resume=resume, label="  pi^a search: simulated rollout")
+        s = run(simulated_plant(plant, own_model=start is not None), inner, None if resume else out, plots=False,
+                method=method, resume=resume, label="  pi^a search: simulated rollout", pia=start)
     if not s["solved"]:
         print(f"pi^a: PILCO did not solve the derived model in {s['rollouts']} simulated rollouts; "
               f"using its last policy", flush=True)
@@ -359,18 +371,20 @@ def random_policy(rng: np.random.Generator, u_max: float):
     return lambda x: float(rng.uniform(-u_max, u_max))
 
 
-def prepare(plant, cfg, method: Method, rundir: runs.RunDir, done, label: str) -> tuple[Setup, PolicyParams]:
-    """Lines 1-2 (for the methods that use pi^a): pi^a, its nominal trajectory, the first
-    controller. Returns the run's :class:`Setup` and the policy the search starts from."""
+def prepare(plant, cfg, method: Method, rundir: runs.RunDir, done, label: str,
+            pia: PolicyParams | None = None) -> tuple[Setup, PolicyParams]:
+    """Lines 1-2 (for the methods that use pi^a): pi^a (``pia`` when given, else found), its
+    nominal trajectory, the first controller. Returns the run's :class:`Setup` and the policy
+    the search starts from."""
     sim, task = system.for_plant(plant, cfg.approx_max_substep_s), task_arrays(plant)
     noise_cov = jnp.diag(jnp.asarray(plant.task.noise_std) ** 2 + 1e-8)
     d = len(plant.state_names)
     if method.uses_pia:
         t = time.perf_counter()
-        params = find_pia(plant, cfg, sim, task, rundir.path)
+        params = find_pia(plant, cfg, sim, task, rundir.path) if pia is None else pia
         nominal = sim.nominal(params, task.start, plant.horizon, task.u_max)
         simulation_time = done[0].get("simulation_time_s", 0.0) if done else time.perf_counter() - t
-        if not done:
+        if not done and pia is None:
             print(f"pi^a found on the approximate model '{plant.approx.name}' in {simulation_time:.1f} s")
         first = policy.controller(params, plant.task.u_max)
     else:
@@ -564,7 +578,8 @@ def apply_finding(setup: Setup, state: LoopState, found: dict, n: int, replanned
         params, model_success = replan(setup.plant, plant, sim, found["accepted"], setup.cfg, setup.task,
                                        jax.random.fold_in(jax.random.PRNGKey(setup.cfg.seed), 1000 + n))
     elif params is None:
-        params = pilco_in_simulation(plant, setup.cfg, setup.rundir.path, f"pia_search_after{n:02d}")
+        params = pilco_in_simulation(plant, setup.cfg, setup.rundir.path, f"pia_search_after{n:02d}",
+                                     start=state.params)
     nominal = sim.nominal(params, setup.task.start, plant.horizon, setup.task.u_max)
     setup = setup._replace(plant=plant, sim=sim, nominal=nominal)
     effects = state.effects + tuple({**e, "after_rollout": n} for e in found["accepted"])
@@ -708,7 +723,8 @@ def finish(setup: Setup, state: LoopState, rng, wall0: float, plots: bool, resum
 # --- Algorithm 1 ------------------------------------------------------------------------------
 
 def run(plant: plants.Plant, cfg: Config, out: str | None, plots: bool = True, method: str = "pirem",
-        resume: str | None = None, label: str = "rollout", extended: dict | None = None) -> dict:
+        resume: str | None = None, label: str = "rollout", extended: dict | None = None,
+        pia: PolicyParams | None = None) -> dict:
     """Algorithm 1 with ``method`` ('pirem', 'pilco' or 'pilco+pia'), into the run directory
     ``out`` (or continuing the killed run ``resume``). Returns summary.json's contents.
 
@@ -716,12 +732,13 @@ def run(plant: plants.Plant, cfg: Config, out: str | None, plots: bool = True, m
     the generator state after it and its metrics row) atomically after it; ``summary.json`` is
     written last, so a killed run is never mistaken for a finished one. ``extended``: the
     summary of a finished run that stopped unsolved at a smaller max_rollouts and is continued
-    to ``cfg.max_rollouts`` (its wall time is carried over)."""
+    to ``cfg.max_rollouts`` (its wall time is carried over). ``pia``: pi^a given, not searched
+    for (a method that uses pi^a)."""
     m = get_method(method)
     wall0 = time.perf_counter()
     rundir, done = open_rundir(plant, cfg, m, out, resume)
     rng = np.random.default_rng(cfg.seed)
-    setup, params = prepare(plant, cfg, m, rundir, done, label)                       # lines 1-2
+    setup, params = prepare(plant, cfg, m, rundir, done, label, pia)                  # lines 1-2
     no_time = {"gp_fit_s": 0.0, "policy_opt_s": 0.0}
     state, redo = LoopState(params, None, None, None, no_time, 0.0, (), False), None
     if done:

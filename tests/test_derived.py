@@ -10,6 +10,7 @@ import re
 import subprocess
 import sys
 
+import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
@@ -196,3 +197,27 @@ def test_a_new_plant_trains_by_route_b_through_the_cli(tmp_path):
     rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
     assert len(rows) == 2 and not rows[0]["success"]      # pi^a fails the real plant (seed 0)
     assert rows[1]["gp"] == "fitc" and rows[1]["n_gp_points"] == 8
+
+
+def test_a_derived_replan_is_pilco_from_the_policy_so_far(tmp_path):
+    """A re-plan on a corrected derived model (``loop.pilco_in_simulation`` with ``start``) is
+    PILCO+pi^a from the policy so far: its first simulated rollout runs that policy, and with one
+    simulated rollout it returns that policy unchanged. Discovery, even when the run's setting
+    asks for it, is off inside the search (it ran, and before this change raised for PILCO)."""
+    from pirem import loop, policy
+    from pirem.config import Config
+    path = tmp_path / "tiny_arm.xml"
+    path.write_text(SMALL_ARM)
+    p = plants.load(str(path))
+    start = policy.init_params(jax.random.PRNGKey(3), jnp.asarray(p.task.start), jnp.ones(2), 5)
+    start = start._replace(targets=start.targets * 50.0)          # a policy that moves the arm
+    cfg = Config(seed=0, pia_sim_rollouts=1, discover="on", eval_rollouts=0)
+    got = loop.pilco_in_simulation(p, cfg, str(tmp_path), "pia_search_after01", start=start)
+    inner = json.loads((tmp_path / "pia_search_after01" / "summary.json").read_text())
+    assert inner["method"] == "pilco+pia" and inner["rollouts"] == 1 and "discovered_effects" not in inner
+    for a, b in zip(got, start):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    r1 = np.load(tmp_path / "pia_search_after01" / "rollouts" / "rollout_01.npz")
+    act = policy.controller(start, p.task.u_max)
+    np.testing.assert_allclose(r1["u"], [act(x) for x in r1["x_meas"][:-1]], atol=1e-9)
+    assert np.ptp(r1["x_true"][:, 0]) > 0.05                     # ... and it moved

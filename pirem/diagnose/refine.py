@@ -3,6 +3,7 @@ and profile-likelihood intervals (step 4 of :mod:`pirem.diagnose`)."""
 from __future__ import annotations
 
 import io
+import logging
 
 import jax
 import jax.numpy as jnp
@@ -148,8 +149,17 @@ def _refine_sysid(prob: Problem, tr: Transitions, effs, vec0, lb, x1, keep, w, s
     # At most 10 Levenberg-Marquardt iterations from the linear estimates (a dry friction's level
     # and scale trade off along a flat valley where MuJoCo's optimizer would creep on for 20 more
     # at a change of the objective below 1e-6 of itself), steps below 1e-4 of the scale stop it.
-    best, _ = sysid.optimize(params, residual, optimizer="mujoco", verbose=False, max_iters=10,
-                             x_scale=scale, eps=1e-6, xtol=1e-4, output=io.StringIO())
+    # sysid warns (through absl, into the run's log) of a nominal "at (or essentially at)" a box
+    # bound, relative to the box's width: a box 10^4 times the estimate wide puts any estimate
+    # near a bound at 0 (the friction 0.44 N m of a [0, 4445] box, arm_friction seed 3). The
+    # steps are scaled by ``x_scale``, not by the box, so that is not the stall it warns of.
+    absl_log = logging.getLogger("absl")
+    level, _ = absl_log.level, absl_log.setLevel(logging.ERROR)
+    try:
+        best, _ = sysid.optimize(params, residual, optimizer="mujoco", verbose=False, max_iters=10,
+                                 x_scale=scale, eps=1e-6, xtol=1e-4, output=io.StringIO())
+    finally:
+        absl_log.setLevel(level)
     vec = best.as_vector()
     r = one(vec)
     kappa = long_run_factor(r.reshape(-1, len(vel)), tr.traj)

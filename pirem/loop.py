@@ -107,6 +107,7 @@ class Setup(NamedTuple):
     simulation_time: float       # s spent finding pi^a (line 1)
     label: str
     discover: bool = False       # diagnose failed rollouts and correct the approximate model
+    wall0: float = 0.0           # time.perf_counter() at the run's start, less the wall time carried over
 
 
 class LoopState(NamedTuple):
@@ -444,7 +445,7 @@ def metrics_row(setup: Setup, state: LoopState, n: int, traj, x_pred) -> dict:
             "n_data": 0 if X is None else int(X.shape[0]),
             "n_gp_points": 0 if X is None else min(int(X.shape[0]), cfg.gp_max_points),
             "gp": None if X is None else ("fitc" if dataset.uses_sparse_gp(cfg, X.shape[0]) else "full"),
-            **state.learn_times,
+            **state.learn_times, "wall_s": time.perf_counter() - setup.wall0,
             **({"model_effects": [discovery.describe(e) for e in state.effects]} if setup.discover else {})}
 
 
@@ -695,15 +696,14 @@ def evaluate(plant: plants.Plant, params, cfg: Config, rng) -> list[bool]:
     return out
 
 
-def finish(setup: Setup, state: LoopState, rng, wall0: float, plots: bool, resumed: bool,
-           extended: dict | None) -> dict:
+def finish(setup: Setup, state: LoopState, rng, plots: bool, resumed: bool, extended: dict | None) -> dict:
     """After the last rollout: the evaluation, the final policy, the plots, summary.json (last)."""
     plant, cfg, rows = setup.plant, setup.cfg, state.rows
     evals = evaluate(plant, state.params, cfg, rng) if state.solved else []
     summary = {
         "solved": state.solved, "rollouts": len(rows), "real_experience_s": len(rows) * plant.task.horizon_s,
         "simulation_time_s": setup.simulation_time + state.replan_time, "learning_time_s": state.learning_time,
-        "wall_time_s": time.perf_counter() - wall0, "method": setup.method.name, "plant": plant.path,
+        "wall_time_s": time.perf_counter() - setup.wall0, "method": setup.method.name, "plant": plant.path,
         "seed": cfg.seed, "eval_success_rate": float(np.mean(evals)) if evals else None,
         "final_real_cost": rows[-1]["real_cost"], "max_rollouts": cfg.max_rollouts, "resumed": resumed,
     }
@@ -715,7 +715,7 @@ def finish(setup: Setup, state: LoopState, rng, wall0: float, plots: bool, resum
     setup.rundir.write_npz("policies/final.npz", **state.params._asdict())
     if plots:
         plotting.run_plots(setup.rundir.path)
-    summary["wall_time_s"] = time.perf_counter() - wall0 + (extended or {}).get("wall_time_s", 0.0)
+    summary["wall_time_s"] = time.perf_counter() - setup.wall0
     setup.rundir.write_json("summary.json", summary)
     return summary | {"run_dir": setup.rundir.path}
 
@@ -739,6 +739,10 @@ def run(plant: plants.Plant, cfg: Config, out: str | None, plots: bool = True, m
     rundir, done = open_rundir(plant, cfg, m, out, resume)
     rng = np.random.default_rng(cfg.seed)
     setup, params = prepare(plant, cfg, m, rundir, done, label, pia)                  # lines 1-2
+    # a resumed run's wall time goes on from its last completed rollout's (an extended run's, from
+    # its summary's): the work a kill lost is not counted, the work redone is
+    carried = extended["wall_time_s"] if extended else done[-1]["row"].get("wall_s", 0.0) if done else 0.0
+    setup = setup._replace(wall0=wall0 - carried)
     no_time = {"gp_fit_s": 0.0, "policy_opt_s": 0.0}
     state, redo = LoopState(params, None, None, None, no_time, 0.0, (), False), None
     if done:
@@ -753,4 +757,4 @@ def run(plant: plants.Plant, cfg: Config, out: str | None, plots: bool = True, m
         if state.solved or n == cfg.max_rollouts:
             break
         setup, state = after_rollout(setup, state, traj, n)                          # lines 5-10
-    return finish(setup, state, rng, wall0, plots, resume is not None, extended)
+    return finish(setup, state, rng, plots, resume is not None, extended)

@@ -92,6 +92,10 @@ def test_killed_runs_resume_to_the_uninterrupted_result(reference, tmp_path):
             assert np.array_equal(x[k], y[k]), k
     rows = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
     assert [r["rollout"] for r in rows] == list(range(1, len(ref) + 1))
+    # the wall time goes on across the kills: each row's is at least its predecessor's (rows 1 and
+    # 2 were written by different processes), the summary's at least the last row's
+    walls = [r["wall_s"] for r in rows]
+    assert walls == sorted(walls) and b["wall_time_s"] >= walls[-1] > 0
     assert not list(run.rglob("*.tmp*"))
 
 

@@ -741,7 +741,7 @@ def run(plant: plants.Plant, cfg: Config, out: str | None, plots: bool = True, m
     setup, params = prepare(plant, cfg, m, rundir, done, label, pia)                  # lines 1-2
     # a resumed run's wall time goes on from its last completed rollout's (an extended run's, from
     # its summary's): the work a kill lost is not counted, the work redone is
-    carried = extended["wall_time_s"] if extended else done[-1]["row"].get("wall_s", 0.0) if done else 0.0
+    carried = extended["wall_time_s"] if extended else (done[-1]["row"].get("wall_s", 0.0) if done else 0.0)
     setup = setup._replace(wall0=wall0 - carried)
     no_time = {"gp_fit_s": 0.0, "policy_opt_s": 0.0}
     state, redo = LoopState(params, None, None, None, no_time, 0.0, (), False), None

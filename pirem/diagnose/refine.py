@@ -154,7 +154,8 @@ def _refine_sysid(prob: Problem, tr: Transitions, effs, vec0, lb, x1, keep, w, s
     # near a bound at 0 (the friction 0.44 N m of a [0, 4445] box, arm_friction seed 3). The
     # steps are scaled by ``x_scale``, not by the box, so that is not the stall it warns of.
     absl_log = logging.getLogger("absl")
-    level, _ = absl_log.level, absl_log.setLevel(logging.ERROR)
+    level = absl_log.level
+    absl_log.setLevel(logging.ERROR)
     try:
         best, _ = sysid.optimize(params, residual, optimizer="mujoco", verbose=False, max_iters=10,
                                  x_scale=scale, eps=1e-6, xtol=1e-4, output=io.StringIO())

@@ -72,6 +72,11 @@ class Config:
     # where each improvement starts: "latest", the policy of the rollout just run (the paper), or
     # "best", the policy of the real rollout with the lowest cost so far (a worse one is discarded)
     improve_from: str = "latest"
+    # starting points of each improvement: the policy above and improve_restarts - 1 perturbations
+    # of it (centers moved by improve_restart_spread policy lengthscales, pseudo-targets by as
+    # much), optimised as one vmapped program, the lowest expected return kept; 1: the paper's
+    improve_restarts: int = 1
+    improve_restart_spread: float = 0.1
     # evaluation after success
     eval_rollouts: int = 10
     eval_start_std: float = 0.05
@@ -139,7 +144,7 @@ def with_overrides(cfg: Config, items: list[str]) -> Config:
         raise UserError(f"--set improve_from={cfg.improve_from}: expected latest or best")
     for key in ("max_rollouts", "n_basis", "pia_restarts", "pia_iters", "pia_starts", "gp_steps",
                 "policy_iters", "gp_min_capacity", "pia_attempts", "gp_max_points", "pia_sim_rollouts",
-                "replan_attempts", "replan_starts", "replan_polish_starts"):
+                "replan_attempts", "replan_starts", "replan_polish_starts", "improve_restarts"):
         if getattr(cfg, key) < 1:
             raise UserError(f"--set {key}={getattr(cfg, key)}: must be at least 1")
     if not 0 <= cfg.replan_success_draws <= 4096:
@@ -150,6 +155,9 @@ def with_overrides(cfg: Config, items: list[str]) -> Config:
     if not 0.0 <= cfg.replan_param_spread <= 10.0:
         raise UserError(f"--set replan_param_spread={cfg.replan_param_spread}: must be between 0 (the point "
                         f"estimate only) and 10 (times the intervals' std)")
+    if not 0.0 < cfg.improve_restart_spread <= 10.0:
+        raise UserError(f"--set improve_restart_spread={cfg.improve_restart_spread}: must be in (0, 10] (policy "
+                        f"lengthscales), e.g. 0.1")
     if cfg.replan_polish_iters < 0:
         raise UserError(f"--set replan_polish_iters={cfg.replan_polish_iters}: must be 0 (no polish) or more")
     if not cfg.replan_polish_lr > 0:

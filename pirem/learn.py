@@ -19,7 +19,8 @@ from tqdm.auto import tqdm
 from pirem import gp, policy, threads
 from pirem.config import Config
 from pirem.cost import saturating_cost
-from pirem.predict import Nominal, expected_return, expected_return_state
+from pirem.predict import Nominal, expected_return, expected_return_state, propagate_posterior, \
+    propagate_state_posterior
 from pirem.system import Analytic
 from pirem.types import Gaussian, GPData, GPParams, GPPosterior, PolicyParams
 
@@ -372,9 +373,17 @@ def _improve(chunk_fn, params, task: TaskArrays, n_terms: int, iters: int, lr: f
 
 def improve_policy(params: PolicyParams, post: GPPosterior, nominal: Nominal, dx0: Gaussian,
                    task: TaskArrays, *, iters: int, lr: float, chunk: int = 50, progress: bool = True,
-                   saturated_schedule=WIDTH_SCHEDULE):
+                   saturated_schedule=WIDTH_SCHEDULE, restarts: int = 1, key=None, restart_spread: float = 0.1):
     """Gradient-based minimisation of the PI-REM expected return (eqs. 11-12).
-    Returns the best parameters and the J history."""
+    Returns the best parameters and the J history. ``restarts`` > 1: from
+    :func:`restart_starts` (``params`` itself and ``restarts`` - 1 perturbations of it, drawn
+    from ``key``), optimised as one vmapped program (:func:`_improve_restarts`); the J history
+    is then the kept restart's."""
+    if restarts > 1:
+        fn = lambda s, t: _pirem_restarts_chunk(s, post, nominal, dx0, t, chunk, lr)  # noqa: E731
+        return _improve_restarts(fn, restart_starts(params, key, restarts, restart_spread), task,
+                                 nominal.xa.shape[0], iters, lr, chunk, "policy (PI-REM)", progress,
+                                 saturated_schedule)
     fn = lambda s, t: _pirem_chunk(s, post, nominal, dx0, t, chunk, lr)  # noqa: E731
     return _improve(fn, params, task, nominal.xa.shape[0], iters, lr, chunk, "policy (PI-REM)", progress,
                     saturated_schedule)
@@ -388,9 +397,83 @@ def _pilco_chunk(state, post, x0, task, horizon, n_steps, lr):
 
 def improve_policy_pilco(params: PolicyParams, post: GPPosterior, x0: Gaussian, task: TaskArrays,
                          horizon: int, *, iters: int, lr: float, chunk: int = 50,
-                         progress: bool = True, saturated_schedule=WIDTH_SCHEDULE):
-    """The PILCO baseline's policy improvement: the same optimizer, chunks, best-keeping
-    and saturation rule as :func:`improve_policy`, on the full-dynamics GP's expected return."""
+                         progress: bool = True, saturated_schedule=WIDTH_SCHEDULE, restarts: int = 1,
+                         key=None, restart_spread: float = 0.1):
+    """The PILCO baseline's policy improvement: the same optimizer, chunks, best-keeping,
+    saturation rule and restarts as :func:`improve_policy`, on the full-dynamics GP's
+    expected return."""
+    if restarts > 1:
+        fn = lambda s, t: _pilco_restarts_chunk(s, post, x0, t, horizon, chunk, lr)  # noqa: E731
+        return _improve_restarts(fn, restart_starts(params, key, restarts, restart_spread), task, horizon + 1,
+                                 iters, lr, chunk, "policy (PILCO)", progress, saturated_schedule)
     fn = lambda s, t: _pilco_chunk(s, post, x0, t, horizon, chunk, lr)  # noqa: E731
     return _improve(fn, params, task, horizon + 1, iters, lr, chunk, "policy (PILCO)", progress,
                     saturated_schedule)
+
+
+# --- lines 7-10 from several starting points at once --------------------------------------
+
+def restart_starts(params: PolicyParams, key, k: int, spread: float) -> PolicyParams:
+    """k starting points of a policy improvement, stacked on axis 0: ``params`` itself first,
+    then k - 1 perturbations of it, each RBF center moved by ``spread`` times the policy's
+    lengthscale and each pseudo-target by ``spread`` (in the pre-squash units of eq. 9, where
+    the squashing spans its range over about pi/2), independent N(0, 1) draws from ``key``;
+    the lengthscales are kept."""
+    if key is None:
+        raise ValueError("restart_starts: restarts > 1 need a PRNG key")
+    kc, kt = jax.random.split(key)
+    ls = jnp.exp(params.log_lengthscale)
+    moved = PolicyParams(
+        params.centers[None] + spread * ls[None, None, :] * jax.random.normal(kc, (k - 1,) + params.centers.shape),
+        jnp.broadcast_to(params.log_lengthscale, (k - 1,) + params.log_lengthscale.shape),
+        params.targets[None] + spread * jax.random.normal(kt, (k - 1,) + params.targets.shape))
+    return jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), params, moved)
+
+
+def _restart_values(params: PolicyParams, J_of_posterior):
+    """``J_of_posterior`` of each of R stacked policies, (R,): the policies' posterior forms one
+    at a time (``lax.map``: unbatched 30-point Cholesky factors, see :func:`_restart_returns`),
+    the predictions of all R at once (``vmap``)."""
+    return jax.vmap(J_of_posterior)(jax.lax.map(policy.as_posterior, params))
+
+
+@partial(jax.jit, static_argnames=("n_steps", "lr"))
+def _pirem_restarts_chunk(states, post, nominal, dx0, task, n_steps, lr):
+    J = lambda pi: jnp.sum(propagate_posterior(pi, post, nominal, dx0, task.goal, task.width,  # noqa: E731
+                                               task.u_max).cost)
+    return _chunk_restarts(lambda p: _restart_values(p, J), lr, n_steps, states)
+
+
+@partial(jax.jit, static_argnames=("horizon", "n_steps", "lr"))
+def _pilco_restarts_chunk(states, post, x0, task, horizon, n_steps, lr):
+    J = lambda pi: jnp.sum(propagate_state_posterior(pi, post, x0, task.goal, task.width,  # noqa: E731
+                                                     task.u_max, horizon).cost)
+    return _chunk_restarts(lambda p: _restart_values(p, J), lr, n_steps, states)
+
+
+def _improve_restarts(chunk_fn, starts: PolicyParams, task: TaskArrays, n_terms: int, iters: int, lr: float,
+                      chunk: int, desc: str, progress: bool, saturated_schedule=WIDTH_SCHEDULE):
+    """:func:`_improve` of R stacked starting points at once (``chunk_fn`` a restarts chunk:
+    :func:`_chunk_restarts`), each restart its own Adam state and best parameters; the restart
+    with the lowest best expected return is kept. The saturation rule sees all of them: only
+    when the first chunk finds every restart's expected return saturated do all R go through
+    the width schedule (one that is not saturated makes the search live at the task's width).
+    Returns the kept parameters and its J history."""
+    fn = lambda s, t=task: chunk_fn(s, t)  # noqa: E731
+    state, values = _run(fn, _fresh_states(starts, lr), chunk, chunk, desc, progress)
+    if np.any(values[:, 0] < 0.995 * n_terms):
+        if iters > chunk:
+            state, more = _run(fn, state, iters - chunk, chunk, desc, progress)
+            values = np.concatenate([values, more], axis=1)
+        best, p = int(np.argmin(np.asarray(state.best_value))), state.best_params
+    else:
+        p, history = starts, [values]
+        for factor in saturated_schedule:
+            staged = task._replace(width=task.width * factor)
+            state, v = _run(lambda s, t=staged: chunk_fn(s, t), _fresh_states(p, lr), iters, chunk,
+                            f"{desc} (saturated: width x{factor:g})", progress)
+            p = state.best_params
+            history.append(v)
+        values = np.concatenate(history, axis=1)
+        best = int(np.argmin(np.asarray(state.best_value)))
+    return select_restarts(p, best), values[best]

@@ -52,7 +52,7 @@ class Method(NamedTuple):
     name: as on the command line; uses_pia: the first rollout is pi^a's (else random
     controls, and the policy search starts from a random RBF policy); residual: the GP
     learns the residual of eq. (7) (else the full dynamics); data(traj, nominal) -> (X, Y):
-    Algorithm 1's line 5; improve(setup, params, post) -> (params, prediction): lines 7-10."""
+    Algorithm 1's line 5; improve(setup, params, post, key) -> (params, prediction): lines 7-10."""
 
     name: str
     uses_pia: bool
@@ -61,19 +61,23 @@ class Method(NamedTuple):
     improve: Callable
 
 
-def _improve_pirem(setup, params, post):
+def _improve_pirem(setup, params, post, key):
     """Lines 7-10 of PI-REM: eqs. (11)-(12) on the residual GP around the nominal trajectory."""
     cfg, nom, x0, task = setup.cfg, setup.nominal, setup.start, setup.task
     params, _ = learn.improve_policy(params, post, nom, x0, task, iters=cfg.policy_iters, lr=cfg.policy_lr,
-                                     progress=cfg.progress, saturated_schedule=cfg.width_schedule)
+                                     progress=cfg.progress, saturated_schedule=cfg.width_schedule,
+                                     restarts=cfg.improve_restarts, key=key,
+                                     restart_spread=cfg.improve_restart_spread)
     return params, propagate(params, post, nom, x0, task.goal, task.width, task.u_max)
 
 
-def _improve_pilco(setup, params, post):
+def _improve_pilco(setup, params, post, key):
     """PILCO's policy improvement: the same optimizer on the full-dynamics GP's prediction."""
     cfg, x0, task, H = setup.cfg, setup.start, setup.task, setup.plant.horizon
     params, _ = learn.improve_policy_pilco(params, post, x0, task, H, iters=cfg.policy_iters, lr=cfg.policy_lr,
-                                           progress=cfg.progress, saturated_schedule=cfg.width_schedule)
+                                           progress=cfg.progress, saturated_schedule=cfg.width_schedule,
+                                           restarts=cfg.improve_restarts, key=key,
+                                           restart_spread=cfg.improve_restart_spread)
     return params, propagate_state(params, post, x0, task.goal, task.width, task.u_max, H)
 
 
@@ -227,6 +231,7 @@ class Found(NamedTuple):
 PROBE_KEY = 0x9B0BE     # the probe batch's random policies: fold_in(key, PROBE_KEY)
 FALLBACK_KEY = 0xFA11   # the point-estimate batch's (``fallback``)
 POLISH_KEY = 0x9011     # the polish's simulated rollouts; POLISH_KEY + 1: the draws that judge it
+IMPROVE_KEY = 0x1A9B0  # the policy improvement's restarts (improve_key)
 
 
 def initial_policy(plant: plants.Plant, cfg: Config, sim: system.Analytic, task: learn.TaskArrays, key,
@@ -499,11 +504,18 @@ def learn_from(setup: Setup, state: LoopState, traj: plants.Trajectory) -> LoopS
     jax.block_until_ready(post)
     times = {"gp_fit_s": time.perf_counter() - t}
     t = time.perf_counter()
-    params, prediction = setup.method.improve(setup, improve_start(setup, state), post)  # lines 7-10
+    params, prediction = setup.method.improve(setup, improve_start(setup, state), post,      # lines 7-10
+                                              improve_key(setup.cfg, len(trajs)))
     jax.block_until_ready(prediction)
     times["policy_opt_s"] = time.perf_counter() - t
     return state._replace(params=params, prediction=prediction, X=X, Y=Y, learn_times=times, trajs=trajs,
                           learning_time=state.learning_time + times["gp_fit_s"] + times["policy_opt_s"])
+
+
+def improve_key(cfg: Config, n: int):
+    """The PRNG key of the improvement after real rollout n (its restarts' perturbations): a
+    function of the seed and n only, so that a resumed run draws the same."""
+    return jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(cfg.seed), IMPROVE_KEY), n)
 
 
 def improve_start(setup: Setup, state: LoopState) -> PolicyParams:

@@ -80,8 +80,14 @@ def _prediction(start: Gaussian, c0, scanned) -> Prediction:
 def propagate(params: PolicyParams, post: GPPosterior, nominal: Nominal, dx0: Gaussian,
               goal, width, u_max) -> Prediction:
     """Moment-matched long-term prediction of Delta x over the nominal horizon."""
+    return propagate_posterior(policy.as_posterior(params), post, nominal, dx0, goal, width, u_max)
+
+
+def propagate_posterior(pi: GPPosterior, post: GPPosterior, nominal: Nominal, dx0: Gaussian,
+                        goal, width, u_max) -> Prediction:
+    """:func:`propagate` of a policy in its posterior form (``policy.as_posterior``), so that
+    many policies' Cholesky factors can be formed one at a time (``learn._restart_values``)."""
     d = dx0.mean.shape[0]
-    pi = policy.as_posterior(params)
     weights = second_moment_weights(post)      # fixed over the horizon: once, outside the scan
 
     def step(carry, inp):
@@ -123,8 +129,13 @@ def propagate_state(params: PolicyParams, post: GPPosterior, x0: Gaussian, goal,
     Same moment matching, policy moments and expected cost as :func:`propagate`;
     only the model differs (no approximate model, no nominal trajectory). ``mean``
     and ``cov`` are those of the state x_t, t = 0..N."""
+    return propagate_state_posterior(policy.as_posterior(params), post, x0, goal, width, u_max, horizon)
+
+
+def propagate_state_posterior(pi: GPPosterior, post: GPPosterior, x0: Gaussian, goal, width, u_max,
+                              horizon: int) -> Prediction:
+    """:func:`propagate_state` of a policy in its posterior form (``policy.as_posterior``)."""
     d = x0.mean.shape[0]
-    pi = policy.as_posterior(params)
     weights = second_moment_weights(post)
 
     def step(carry, _):

@@ -1,29 +1,16 @@
 """Nothing recompiles as data grows: the GP data set has a fixed capacity with a mask (doubled
 when full), so three successive rollouts' worth of data within one capacity reuse the compiled
 GP fit, posterior and policy-optimisation chunk; the next doubling compiles once more."""
-import jax
-import jax.numpy as jnp
-import numpy as np
 
-from pirem import gp, learn, policy
-from pirem.predict import Nominal
-from pirem.types import Gaussian
+import jax
+
+from pirem import gp, learn
+
+from support.problems import small_pirem_problem as _problem
 
 
 def _sizes():
     return (gp.fit._cache_size(), gp.posterior._cache_size(), learn._pirem_chunk._cache_size())
-
-
-def _problem(seed: int, n: int, d: int = 2, H: int = 20):
-    """Random residual-GP data (n points, D = 2 (d + 1) inputs) and a small PI-REM problem."""
-    rng = np.random.default_rng(seed)
-    X = rng.normal(size=(n, 2 * (d + 1)))
-    Y = np.sin(X[:, :d])
-    nominal = Nominal(jnp.zeros((H + 1, d)), jnp.zeros(H))
-    task = learn.TaskArrays(jnp.zeros(d), jnp.array([np.pi, 0.0]), jnp.asarray(0.5), jnp.asarray(5.0))
-    params = policy.init_params(jax.random.PRNGKey(0), jnp.zeros(d), jnp.ones(d), 10)
-    start = Gaussian(jnp.zeros(d), 1e-4 * jnp.eye(d))
-    return X, Y, nominal, task, params, start
 
 
 def test_three_rollouts_of_data_compile_each_phase_once():
@@ -67,3 +54,22 @@ def test_past_the_cap_the_sparse_gp_keeps_the_policy_search_compiled():
     one_rollout(300)                 # capacity 512: the posterior compiles once more, the chunk never
     assert learn._pirem_chunk._cache_size() == chunk0
     assert gp.sparse_posterior._cache_size() == sparse0 + 1
+
+
+def test_the_restarts_program_compiles_once_for_every_rollout_within_a_capacity():
+    """The same for the policy improvement from several starts (Config.improve_restarts): new data of
+    the same capacity reuses it; the next doubling compiles it once more."""
+    X, Y, nominal, task, params, start = _problem(seed=0, n=200)
+
+    def one_rollout(n):
+        post, _, _ = learn.fit_model(gp.make_data(X[:n], Y[:n], gp.capacity_for(n, 64)), 5)
+        learn.improve_policy(params, post, nominal, start, task, iters=2, lr=0.01, chunk=2, progress=False,
+                             restarts=3, key=jax.random.PRNGKey(n))
+
+    one_rollout(21)
+    size = learn._pirem_restarts_chunk._cache_size()
+    one_rollout(42)
+    one_rollout(63)
+    assert learn._pirem_restarts_chunk._cache_size() == size
+    one_rollout(84)
+    assert learn._pirem_restarts_chunk._cache_size() == size + 1

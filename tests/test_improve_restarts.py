@@ -1,0 +1,122 @@
+"""The policy improvement from k starting points at once (``Config.improve_restarts``): the
+vmapped program equals each start optimised alone by the single-start program, and the kept
+restart is the one with the lowest expected return (issue 21, item 4)."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from pirem import config, gp, learn
+from pirem.errors import UserError
+from pirem.predict import expected_return, expected_return_state
+from pirem.types import Gaussian
+
+from support.problems import small_pirem_problem as _problem
+
+R, LR = 3, 0.01
+
+
+def _pirem_problem(live: bool):
+    """A small PI-REM problem; ``live``: the goal at the nominal trajectory, so the expected
+    return is not saturated and the search runs at the task's width (else the width schedule)."""
+    X, Y, nominal, task, params, start = _problem(seed=0, n=60)
+    if live:
+        task = task._replace(goal=jnp.zeros(2), width=jnp.asarray(1.0))
+    post, _, _ = learn.fit_model(gp.make_data(X, Y, 64), 5)
+    return post, nominal, task, params, start
+
+
+def _close(a, b, tol):
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=tol, atol=tol)
+
+
+def test_restart_starts_are_the_policy_and_seeded_perturbations_of_it():
+    *_, params, _ = _pirem_problem(live=True)
+    s = learn.restart_starts(params, jax.random.PRNGKey(7), 4, 0.1)
+    assert s.centers.shape == (4,) + params.centers.shape
+    _close(learn.select_restarts(s, 0), params, 0.0)
+    np.testing.assert_array_equal(np.asarray(s.log_lengthscale), np.broadcast_to(params.log_lengthscale, (4, 2)))
+    moved = np.asarray(s.targets[1:] - params.targets[None])
+    assert np.all(np.abs(moved) > 0) and 0.05 < moved.std() < 0.2
+    _close(s, learn.restart_starts(params, jax.random.PRNGKey(7), 4, 0.1), 0.0)
+    with pytest.raises(ValueError, match="PRNG key"):
+        learn.restart_starts(params, None, 4, 0.1)
+
+
+def test_the_restarts_chunk_equals_each_start_alone(steps=10):
+    """One compiled chunk of Adam steps: every restart's values, parameters and Adam state equal
+    the single-start chunk's on that start, to 1e-10 (10 steps: the chunk the tests below
+    compile, so they reuse it)."""
+    post, nominal, task, params, start = _pirem_problem(live=True)
+    starts = learn.restart_starts(params, jax.random.PRNGKey(1), R, 0.1)
+    together, values = learn._pirem_restarts_chunk(learn._fresh_states(starts, LR), post, nominal, start, task,
+                                                   steps, LR)
+    assert values.shape == (R, steps)
+    for r in range(R):
+        p_r = learn.select_restarts(starts, r)
+        alone, v_r = learn._pirem_chunk(learn.OptState(p_r, learn._adam(LR).init(p_r), p_r, jnp.asarray(jnp.inf)),
+                                        post, nominal, start, task, steps, LR)
+        np.testing.assert_allclose(values[r], v_r, rtol=1e-10, atol=1e-10)
+        _close(alone, jax.tree.map(lambda a, r=r: a[r], together), 1e-10)
+
+
+@pytest.mark.parametrize("live", [True, False], ids=["at-the-task-width", "saturated-width-schedule"])
+def test_improve_policy_with_restarts_keeps_the_best_start_optimised_alone(live):
+    """The whole improvement (chunks, best-keeping, the saturation rule) from R starts: the kept
+    policy is, to 1e-10, what the single-start improvement gives on the start whose result has
+    the lowest expected return at the task's width (each start run alone)."""
+    post, nominal, task, params, start = _pirem_problem(live)
+    key = jax.random.PRNGKey(1)
+    kw = dict(iters=20, lr=LR, chunk=10, progress=False, saturated_schedule=(2.0, 1.0))
+    kept, hist = learn.improve_policy(params, post, nominal, start, task, restarts=R, key=key, **kw)
+    starts = learn.restart_starts(params, key, R, 0.1)
+    J = lambda p: float(expected_return(p, post, nominal, start, task.goal, task.width, task.u_max))  # noqa: E731
+    alone = [learn.improve_policy(learn.select_restarts(starts, r), post, nominal, start, task, **kw)
+             for r in range(R)]
+    returns = [J(p) for p, _ in alone]
+    best = int(np.argmin(returns))
+    _close(kept, alone[best][0], 1e-10)
+    np.testing.assert_allclose(hist, alone[best][1], rtol=1e-10, atol=1e-10)
+    assert len(hist) == (20 if live else 10 + 2 * 20)     # saturated: the first chunk, then 2 stages
+    assert J(kept) <= min(returns) + 1e-10
+    assert len(set(np.round(returns, 12))) == R      # the starts did differ
+
+
+def test_pilco_improvement_with_restarts_keeps_the_best_start_optimised_alone():
+    X, Y, _, task, params, start = _problem(seed=2, n=60, H=10)
+    d = 2
+    X = X[:, :d + 1]                                   # PILCO's input (x, u), target x_{t+1} - x_t
+    post, _, _ = learn.fit_model(gp.make_data(X, Y, 64), 5)
+    task = task._replace(goal=jnp.zeros(d), width=jnp.asarray(1.0))
+    x0 = Gaussian(jnp.zeros(d), 0.01 * jnp.eye(d))
+    key = jax.random.PRNGKey(3)
+    kw = dict(iters=20, lr=LR, chunk=10, progress=False)
+    kept, _ = learn.improve_policy_pilco(params, post, x0, task, 10, restarts=R, key=key, **kw)
+    starts = learn.restart_starts(params, key, R, 0.1)
+    alone = [learn.improve_policy_pilco(learn.select_restarts(starts, r), post, x0, task, 10, **kw)[0]
+             for r in range(R)]
+    returns = [float(expected_return_state(p, post, x0, task.goal, task.width, task.u_max, 10)) for p in alone]
+    _close(kept, alone[int(np.argmin(returns))], 1e-10)
+
+
+def test_the_restarts_program_holds_no_batched_policy_cholesky():
+    """The policies' 30-point (here 10-point) Cholesky factors are formed one restart at a time
+    (lax.map), never as one LAPACK call batched over the restarts."""
+    post, nominal, task, params, start = _pirem_problem(live=True)
+    k = 5
+    states = learn._fresh_states(learn.restart_starts(params, jax.random.PRNGKey(1), k, 0.1), LR)
+    text = learn._pirem_restarts_chunk.lower(states, post, nominal, start, task, 2, LR).as_text()
+    calls = [ln for ln in text.splitlines() if "lapack_" in ln and "custom_call" in ln]
+    assert calls
+    M = params.centers.shape[0]
+    assert not [ln for ln in calls if f"tensor<{k}x{M}x{M}x" in ln]
+
+
+@pytest.mark.parametrize("item, message", [
+    ("improve_restarts=0", "improve_restarts=0: must be at least 1"),
+    ("improve_restart_spread=0", "improve_restart_spread=0.0: must be in (0, 10]"),
+])
+def test_bad_restart_settings_are_one_line_errors(item, message):
+    with pytest.raises(UserError, match=message.replace("(", r"\(").replace("]", r"\]")):
+        config.with_overrides(config.Config(), [item])

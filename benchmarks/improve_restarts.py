@@ -52,7 +52,9 @@ params = policy.init_params(jax.random.fold_in(key, 1), jnp.zeros(d), jnp.ones(d
 if k == 0:      # the single-start program train.py runs at improve_restarts = 1
     fn, s0 = one, learn.OptState(params, learn._adam(lr).init(params), params, jnp.asarray(jnp.inf))
 else:
-    fn, s0 = many, learn._fresh_states(learn.restart_starts(params, key, k, 0.1), lr)
+    fn, s0 = many, learn._fresh_states(learn.restart_starts(params, key, abs(k), 0.1), lr)
+if k < 0:       # -k restarts in groups of learn.RESTARTS_PER_PROGRAM, one thread per core
+    fn = lambda s, f=fn: learn._on_cores(f, s, None)
 t = time.perf_counter(); jax.block_until_ready(fn(s0)); compile_s = time.perf_counter() - t
 times = []
 for _ in range(repeats):
@@ -65,7 +67,8 @@ PROBLEMS = ("models/pendulum_wall.xml", "models/cartpole_spring.xml", "pilco")
 
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="python benchmarks/improve_restarts.py", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--k", type=int, nargs="+", default=[1, 2, 4, 8])
+    ap.add_argument("--k", type=int, nargs="+", default=[1, 2, 4, 8, -8],
+                    help="restarts per run; negative: that many in groups of 4 on the cores' threads")
     ap.add_argument("--steps", type=int, default=50)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--timeout", type=float, default=300.0)
@@ -87,7 +90,8 @@ def main(argv=None):
                 row = {"failed": str(e)}
             row.update(problem=problem, k=k)
             rows.append(row)
-            what = "one start, the single-start program" if k == 0 else f"k = {k} restarts, one vmapped program"
+            what = ("one start, the single-start program" if k == 0 else f"k = {k} restarts, one vmapped program"
+                    if k > 0 else f"k = {-k} restarts, groups of {4} on the cores")
             if "per_step_s" not in row:
                 print(f"{problem:28s} {what:40s} {'WEDGED' if row.get('wedged') else row['failed']}", flush=True)
                 continue

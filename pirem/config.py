@@ -74,7 +74,8 @@ class Config:
     improve_from: str = "latest"
     # starting points of each improvement: the policy above and improve_restarts - 1 perturbations
     # of it (centers moved by improve_restart_spread policy lengthscales, pseudo-targets by as
-    # much), optimised as one vmapped program, the lowest expected return kept; 1: the paper's
+    # much), optimised together (vmapped, 4 per program, a thread per core), the lowest expected
+    # return kept; 1: the paper's single start
     improve_restarts: int = 1
     improve_restart_spread: float = 0.1
     # evaluation after success

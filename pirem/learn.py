@@ -377,8 +377,8 @@ def improve_policy(params: PolicyParams, post: GPPosterior, nominal: Nominal, dx
     """Gradient-based minimisation of the PI-REM expected return (eqs. 11-12).
     Returns the best parameters and the J history. ``restarts`` > 1: from
     :func:`restart_starts` (``params`` itself and ``restarts`` - 1 perturbations of it, drawn
-    from ``key``), optimised as one vmapped program (:func:`_improve_restarts`); the J history
-    is then the kept restart's."""
+    from ``key``), optimised together (vmapped, in groups on the cores: :func:`_improve_restarts`);
+    the J history is then the kept restart's."""
     if restarts > 1:
         fn = lambda s, t: _pirem_restarts_chunk(s, post, nominal, dx0, t, chunk, lr)  # noqa: E731
         return _improve_restarts(fn, restart_starts(params, key, restarts, restart_spread), task,
@@ -452,14 +452,19 @@ def _pilco_restarts_chunk(states, post, x0, task, horizon, n_steps, lr):
 
 
 def _improve_restarts(chunk_fn, starts: PolicyParams, task: TaskArrays, n_terms: int, iters: int, lr: float,
-                      chunk: int, desc: str, progress: bool, saturated_schedule=WIDTH_SCHEDULE):
+                      chunk: int, desc: str, progress: bool, saturated_schedule=WIDTH_SCHEDULE,
+                      workers: int | None = None):
     """:func:`_improve` of R stacked starting points at once (``chunk_fn`` a restarts chunk:
     :func:`_chunk_restarts`), each restart its own Adam state and best parameters; the restart
     with the lowest best expected return is kept. The saturation rule sees all of them: only
     when the first chunk finds every restart's expected return saturated do all R go through
     the width schedule (one that is not saturated makes the search live at the task's width).
+    The restarts run in groups of :data:`RESTARTS_PER_PROGRAM`, one thread per core
+    (:func:`_on_cores`; measured, ``benchmarks/improve_restarts.py``: 8 restarts cost 2.9-3.8
+    times one start this way, 4.8-7.0 times as one program).
     Returns the kept parameters and its J history."""
-    fn = lambda s, t=task: chunk_fn(s, t)  # noqa: E731
+    grouped = lambda s, t: _on_cores(lambda st: chunk_fn(st, t), s, workers)  # noqa: E731
+    fn = lambda s, t=task: grouped(s, t)  # noqa: E731
     state, values = _run(fn, _fresh_states(starts, lr), chunk, chunk, desc, progress)
     if np.any(values[:, 0] < 0.995 * n_terms):
         if iters > chunk:
@@ -470,7 +475,7 @@ def _improve_restarts(chunk_fn, starts: PolicyParams, task: TaskArrays, n_terms:
         p, history = starts, [values]
         for factor in saturated_schedule:
             staged = task._replace(width=task.width * factor)
-            state, v = _run(lambda s, t=staged: chunk_fn(s, t), _fresh_states(p, lr), iters, chunk,
+            state, v = _run(lambda s, t=staged: grouped(s, t), _fresh_states(p, lr), iters, chunk,
                             f"{desc} (saturated: width x{factor:g})", progress)
             p = state.best_params
             history.append(v)

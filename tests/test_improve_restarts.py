@@ -13,7 +13,7 @@ from pirem.types import Gaussian
 
 from support.problems import small_pirem_problem as _problem
 
-R, LR = 3, 0.01
+R, LR = 5, 0.01    # 5 restarts: a group of learn.RESTARTS_PER_PROGRAM = 4 and one of 1
 
 
 def _pirem_problem(live: bool):
@@ -32,7 +32,7 @@ def _close(a, b, tol):
 
 
 def test_restart_starts_are_the_policy_and_seeded_perturbations_of_it():
-    *_, params, _ = _pirem_problem(live=True)
+    *_, params, _ = _problem(seed=0, n=60)
     s = learn.restart_starts(params, jax.random.PRNGKey(7), 4, 0.1)
     assert s.centers.shape == (4,) + params.centers.shape
     _close(learn.select_restarts(s, 0), params, 0.0)
@@ -45,13 +45,14 @@ def test_restart_starts_are_the_policy_and_seeded_perturbations_of_it():
 
 
 def test_the_restarts_chunk_equals_each_start_alone(steps=10):
-    """One compiled chunk of Adam steps: every restart's values, parameters and Adam state equal
-    the single-start chunk's on that start, to 1e-10 (10 steps: the chunk the tests below
-    compile, so they reuse it)."""
+    """One compiled chunk of Adam steps, the restarts in groups on the cores' threads as
+    improve_policy runs them: every restart's values, parameters and Adam state equal the
+    single-start chunk's on that start, to 1e-10 (10 steps: the chunk the tests below compile,
+    so they reuse it)."""
     post, nominal, task, params, start = _pirem_problem(live=True)
     starts = learn.restart_starts(params, jax.random.PRNGKey(1), R, 0.1)
-    together, values = learn._pirem_restarts_chunk(learn._fresh_states(starts, LR), post, nominal, start, task,
-                                                   steps, LR)
+    chunk = lambda s: learn._pirem_restarts_chunk(s, post, nominal, start, task, steps, LR)  # noqa: E731
+    together, values = learn._on_cores(chunk, learn._fresh_states(starts, LR), workers=2)
     assert values.shape == (R, steps)
     for r in range(R):
         p_r = learn.select_restarts(starts, r)
@@ -71,7 +72,8 @@ def test_improve_policy_with_restarts_keeps_the_best_start_optimised_alone(live)
     kw = dict(iters=20, lr=LR, chunk=10, progress=False, saturated_schedule=(2.0, 1.0))
     kept, hist = learn.improve_policy(params, post, nominal, start, task, restarts=R, key=key, **kw)
     starts = learn.restart_starts(params, key, R, 0.1)
-    J = lambda p: float(expected_return(p, post, nominal, start, task.goal, task.width, task.u_max))  # noqa: E731
+    J_jit = jax.jit(lambda p: expected_return(p, post, nominal, start, task.goal, task.width, task.u_max))
+    J = lambda p: float(J_jit(p))  # noqa: E731
     alone = [learn.improve_policy(learn.select_restarts(starts, r), post, nominal, start, task, **kw)
              for r in range(R)]
     returns = [J(p) for p, _ in alone]
@@ -92,11 +94,13 @@ def test_pilco_improvement_with_restarts_keeps_the_best_start_optimised_alone():
     x0 = Gaussian(jnp.zeros(d), 0.01 * jnp.eye(d))
     key = jax.random.PRNGKey(3)
     kw = dict(iters=20, lr=LR, chunk=10, progress=False)
-    kept, _ = learn.improve_policy_pilco(params, post, x0, task, 10, restarts=R, key=key, **kw)
-    starts = learn.restart_starts(params, key, R, 0.1)
+    k = 2                                              # one program (the grouping is tested above)
+    kept, _ = learn.improve_policy_pilco(params, post, x0, task, 10, restarts=k, key=key, **kw)
+    starts = learn.restart_starts(params, key, k, 0.1)
     alone = [learn.improve_policy_pilco(learn.select_restarts(starts, r), post, x0, task, 10, **kw)[0]
-             for r in range(R)]
-    returns = [float(expected_return_state(p, post, x0, task.goal, task.width, task.u_max, 10)) for p in alone]
+             for r in range(k)]
+    J = jax.jit(lambda p: expected_return_state(p, post, x0, task.goal, task.width, task.u_max, 10))
+    returns = [float(J(p)) for p in alone]
     _close(kept, alone[int(np.argmin(returns))], 1e-10)
 
 

@@ -84,8 +84,14 @@ def _restart_returns(params, sim, task, x0s, horizon, noise=None, theta=None):
     waits for; inside a compiled loop that wait can deadlock, every pool thread parked
     (deterministically at R = 64 on the pendulum; 4 times in ~70 discovery runs at R = 16).
     See also :func:`pirem.gp.fit`."""
-    posts = jax.lax.map(policy.as_posterior, params)
-    return jax.vmap(lambda pi: _approx_return_posterior(pi, sim, task, x0s, horizon, noise, theta))(posts)
+    return _restart_values(params, lambda pi: _approx_return_posterior(pi, sim, task, x0s, horizon, noise, theta))
+
+
+def _restart_values(params: PolicyParams, J_of_posterior):
+    """``J_of_posterior`` of each of R stacked policies, (R,): the policies' posterior forms one
+    at a time (``lax.map``: unbatched 30-point Cholesky factors, see :func:`_restart_returns`),
+    the predictions of all R at once (``vmap``)."""
+    return jax.vmap(J_of_posterior)(jax.lax.map(policy.as_posterior, params))
 
 
 class OptState(NamedTuple):
@@ -341,7 +347,7 @@ def _pirem_chunk(state, post, nominal, dx0, task, n_steps, lr):
 
 
 def _improve(chunk_fn, params, task: TaskArrays, n_terms: int, iters: int, lr: float, chunk: int,
-             desc: str, progress: bool, saturated_schedule=WIDTH_SCHEDULE):
+             desc: str, progress: bool, saturated_schedule=WIDTH_SCHEDULE, stacked: bool = False):
     """Adam on a model's expected return, keeping the best parameters.
 
     When the first chunk finds the expected return saturated (every one of the
@@ -349,26 +355,44 @@ def _improve(chunk_fn, params, task: TaskArrays, n_terms: int, iters: int, lr: f
     for a random policy far from the goal), the optimisation restarts with the
     cost width annealed through ``saturated_schedule`` times sigma_c, ``iters``
     steps per stage, as in the search for pi^a. The rule is the same for every
-    method; a policy that already nears the goal (pi^a) never triggers it."""
-    def fresh(p):
-        return OptState(p, _adam(lr).init(p), p, jnp.array(jnp.inf, dtype=jnp.float64))
+    method; a policy that already nears the goal (pi^a) never triggers it.
 
-    fn = lambda s, t=task: chunk_fn(s, t)  # noqa: E731
+    ``stacked``: ``params`` holds R starting points on axis 0 and ``chunk_fn`` is a restarts
+    chunk (:func:`_chunk_restarts`), run in groups of :data:`RESTARTS_PER_PROGRAM` on one
+    thread per core (:func:`_on_cores`; ``benchmarks/improve_restarts.py``: 8 restarts cost
+    2.9-3.8 times one start this way, 4.8-7.0 times as one program). Each restart has its own
+    Adam state and best parameters; the width schedule runs only when every restart starts
+    saturated (one that is not makes the search live at the task's width); the restart with the
+    lowest best expected return is kept, with its J history."""
+    if stacked:
+        fresh = lambda p: _fresh_states(p, lr)  # noqa: E731
+        step = lambda s, t: _on_cores(lambda st: chunk_fn(st, t), s, None)  # noqa: E731
+    else:
+        fresh = lambda p: OptState(p, _adam(lr).init(p), p, jnp.array(jnp.inf, dtype=jnp.float64))  # noqa: E731
+        step = chunk_fn
+
+    def kept(state, p, values):
+        if not stacked:
+            return p, values
+        best = int(np.argmin(np.asarray(state.best_value)))
+        return select_restarts(p, best), values[best]
+
+    fn = lambda s, t=task: step(s, t)  # noqa: E731
     state, values = _run(fn, fresh(params), chunk, chunk, desc, progress)
-    if values[0] < 0.995 * n_terms:
+    if np.any(values[..., 0] < 0.995 * n_terms):
         if iters > chunk:
             state, more = _run(fn, state, iters - chunk, chunk, desc, progress)
-            values = np.concatenate([values, more])
-        return state.best_params, values
+            values = np.concatenate([values, more], axis=-1)
+        return kept(state, state.best_params, values)
     p = params
     history = [values]
     for factor in saturated_schedule:
         staged = task._replace(width=task.width * factor)
-        state, v = _run(lambda s, t=staged: chunk_fn(s, t), fresh(p), iters, chunk,
+        state, v = _run(lambda s, t=staged: step(s, t), fresh(p), iters, chunk,
                         f"{desc} (saturated: width x{factor:g})", progress)
         p = state.best_params
         history.append(v)
-    return p, np.concatenate(history)
+    return kept(state, p, np.concatenate(history, axis=-1))
 
 
 def improve_policy(params: PolicyParams, post: GPPosterior, nominal: Nominal, dx0: Gaussian,
@@ -377,16 +401,15 @@ def improve_policy(params: PolicyParams, post: GPPosterior, nominal: Nominal, dx
     """Gradient-based minimisation of the PI-REM expected return (eqs. 11-12).
     Returns the best parameters and the J history. ``restarts`` > 1: from
     :func:`restart_starts` (``params`` itself and ``restarts`` - 1 perturbations of it, drawn
-    from ``key``), optimised together (vmapped, in groups on the cores: :func:`_improve_restarts`);
+    from ``key``), optimised together (vmapped, in groups on the cores: :func:`_improve`, ``stacked``);
     the J history is then the kept restart's."""
     if restarts > 1:
+        params = restart_starts(params, key, restarts, restart_spread)
         fn = lambda s, t: _pirem_restarts_chunk(s, post, nominal, dx0, t, chunk, lr)  # noqa: E731
-        return _improve_restarts(fn, restart_starts(params, key, restarts, restart_spread), task,
-                                 nominal.xa.shape[0], iters, lr, chunk, "policy (PI-REM)", progress,
-                                 saturated_schedule)
-    fn = lambda s, t: _pirem_chunk(s, post, nominal, dx0, t, chunk, lr)  # noqa: E731
+    else:
+        fn = lambda s, t: _pirem_chunk(s, post, nominal, dx0, t, chunk, lr)  # noqa: E731
     return _improve(fn, params, task, nominal.xa.shape[0], iters, lr, chunk, "policy (PI-REM)", progress,
-                    saturated_schedule)
+                    saturated_schedule, stacked=restarts > 1)
 
 
 @partial(jax.jit, static_argnames=("horizon", "n_steps", "lr"))
@@ -403,12 +426,12 @@ def improve_policy_pilco(params: PolicyParams, post: GPPosterior, x0: Gaussian, 
     saturation rule and restarts as :func:`improve_policy`, on the full-dynamics GP's
     expected return."""
     if restarts > 1:
+        params = restart_starts(params, key, restarts, restart_spread)
         fn = lambda s, t: _pilco_restarts_chunk(s, post, x0, t, horizon, chunk, lr)  # noqa: E731
-        return _improve_restarts(fn, restart_starts(params, key, restarts, restart_spread), task, horizon + 1,
-                                 iters, lr, chunk, "policy (PILCO)", progress, saturated_schedule)
-    fn = lambda s, t: _pilco_chunk(s, post, x0, t, horizon, chunk, lr)  # noqa: E731
+    else:
+        fn = lambda s, t: _pilco_chunk(s, post, x0, t, horizon, chunk, lr)  # noqa: E731
     return _improve(fn, params, task, horizon + 1, iters, lr, chunk, "policy (PILCO)", progress,
-                    saturated_schedule)
+                    saturated_schedule, stacked=restarts > 1)
 
 
 # --- lines 7-10 from several starting points at once --------------------------------------
@@ -430,13 +453,6 @@ def restart_starts(params: PolicyParams, key, k: int, spread: float) -> PolicyPa
     return jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), params, moved)
 
 
-def _restart_values(params: PolicyParams, J_of_posterior):
-    """``J_of_posterior`` of each of R stacked policies, (R,): the policies' posterior forms one
-    at a time (``lax.map``: unbatched 30-point Cholesky factors, see :func:`_restart_returns`),
-    the predictions of all R at once (``vmap``)."""
-    return jax.vmap(J_of_posterior)(jax.lax.map(policy.as_posterior, params))
-
-
 @partial(jax.jit, static_argnames=("n_steps", "lr"))
 def _pirem_restarts_chunk(states, post, nominal, dx0, task, n_steps, lr):
     J = lambda pi: jnp.sum(propagate_posterior(pi, post, nominal, dx0, task.goal, task.width,  # noqa: E731
@@ -449,36 +465,3 @@ def _pilco_restarts_chunk(states, post, x0, task, horizon, n_steps, lr):
     J = lambda pi: jnp.sum(propagate_state_posterior(pi, post, x0, task.goal, task.width,  # noqa: E731
                                                      task.u_max, horizon).cost)
     return _chunk_restarts(lambda p: _restart_values(p, J), lr, n_steps, states)
-
-
-def _improve_restarts(chunk_fn, starts: PolicyParams, task: TaskArrays, n_terms: int, iters: int, lr: float,
-                      chunk: int, desc: str, progress: bool, saturated_schedule=WIDTH_SCHEDULE,
-                      workers: int | None = None):
-    """:func:`_improve` of R stacked starting points at once (``chunk_fn`` a restarts chunk:
-    :func:`_chunk_restarts`), each restart its own Adam state and best parameters; the restart
-    with the lowest best expected return is kept. The saturation rule sees all of them: only
-    when the first chunk finds every restart's expected return saturated do all R go through
-    the width schedule (one that is not saturated makes the search live at the task's width).
-    The restarts run in groups of :data:`RESTARTS_PER_PROGRAM`, one thread per core
-    (:func:`_on_cores`; measured, ``benchmarks/improve_restarts.py``: 8 restarts cost 2.9-3.8
-    times one start this way, 4.8-7.0 times as one program).
-    Returns the kept parameters and its J history."""
-    grouped = lambda s, t: _on_cores(lambda st: chunk_fn(st, t), s, workers)  # noqa: E731
-    fn = lambda s, t=task: grouped(s, t)  # noqa: E731
-    state, values = _run(fn, _fresh_states(starts, lr), chunk, chunk, desc, progress)
-    if np.any(values[:, 0] < 0.995 * n_terms):
-        if iters > chunk:
-            state, more = _run(fn, state, iters - chunk, chunk, desc, progress)
-            values = np.concatenate([values, more], axis=1)
-        best, p = int(np.argmin(np.asarray(state.best_value))), state.best_params
-    else:
-        p, history = starts, [values]
-        for factor in saturated_schedule:
-            staged = task._replace(width=task.width * factor)
-            state, v = _run(lambda s, t=staged: grouped(s, t), _fresh_states(p, lr), iters, chunk,
-                            f"{desc} (saturated: width x{factor:g})", progress)
-            p = state.best_params
-            history.append(v)
-        values = np.concatenate(history, axis=1)
-        best = int(np.argmin(np.asarray(state.best_value)))
-    return select_restarts(p, best), values[best]

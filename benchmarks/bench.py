@@ -36,6 +36,7 @@ from pirem import gp, learn, plant as plants, policy
 from pirem.predict import Nominal, expected_return, expected_return_state
 from pirem.types import Gaussian, GPPosterior
 
+
 def random_posterior(key, n: int, D: int, E: int) -> GPPosterior:
     """A well-conditioned GP posterior on random data: what J + grad costs does not depend on
     the values, only on the sizes."""

@@ -23,10 +23,9 @@ import tempfile
 import time
 from concurrent.futures import ThreadPoolExecutor
 
-import numpy as np
-
 import hidden  # benchmarks/hidden.py, beside this script
 import hidden_more  # benchmarks/hidden_more.py: MJCF models, several joints, constants, one recording, out of vocabulary
+import numpy as np
 
 
 def plan(n: int, rng: np.random.Generator):

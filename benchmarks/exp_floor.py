@@ -36,11 +36,11 @@ TARGET_MS = {160: 16.0, 320: 50.0}
 def child(cores: str, repeats: int) -> dict:
     if cores == "1":
         os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+    import bench  # benchmarks/bench.py, beside this script
     import jax
     import jax.numpy as jnp
 
     import pirem  # noqa: F401  (float64)
-    import bench  # benchmarks/bench.py, beside this script
 
     out = {"cores": len(os.sched_getaffinity(0)), "exp_ns": {}, "exp_rowsum_ns": {}, "exp32_ns": {},
            "exp32_rowsum_ns": {}, "jgrad_ms": {}}

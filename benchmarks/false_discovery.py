@@ -12,7 +12,7 @@ import dataclasses
 import jax
 import numpy as np
 
-from pirem import discovery, loop, plant as plants, policy, system
+from pirem import discovery, plant as plants, policy, search, system
 from pirem.config import Config
 from pirem.diagnose import Problem
 
@@ -31,7 +31,7 @@ def main():
     for seed in seeds:
         cfg = Config(seed=seed, progress=False)
         sim = system.for_plant(plant, cfg.approx_max_substep_s)
-        pia = loop.initial_policy(plant, cfg, sim, loop.task_arrays(plant), jax.random.PRNGKey(seed)).params
+        pia = search.initial_policy(plant, cfg, sim, search.task_arrays(plant), jax.random.PRNGKey(seed)).params
         traj = plants.rollout(exact, policy.controller(pia, plant.task.u_max), np.random.default_rng(seed))
         found = discovery.discover(prob, [traj], seed)
         false += bool(found.accepted)

@@ -28,10 +28,10 @@ from __future__ import annotations
 import os
 from typing import Callable, NamedTuple
 
+import hidden  # benchmarks/hidden.py
 import mujoco
 import numpy as np
 
-import hidden  # benchmarks/hidden.py
 from pirem import plant as plants, record, recordings
 from pirem.diagnose.effects import set_param
 

@@ -8,7 +8,7 @@ H = 40) — and each k, one subprocess compiles the improvement's chunk of ``--s
 ``_pilco_restarts_chunk`` for k), then times it (median of ``--repeats`` after compilation). A
 subprocess that gives no result within ``--timeout`` s is reported as wedged: the restarts
 program batches the moment matching's small LAPACK calls over the restarts (see
-``learn._restart_returns`` for why that is watched). Prints ms per Adam step, the ratio to one
+``pia_opt.restart_returns`` for why that is watched). Prints ms per Adam step, the ratio to one
 start, and writes ``runs/bench/improve_restarts.json``.
 """
 from __future__ import annotations
@@ -24,7 +24,7 @@ import json, statistics, sys, time
 sys.path.insert(0, "benchmarks")
 import jax, jax.numpy as jnp
 import pirem
-from pirem import learn, plant as plants, policy
+from pirem import learn, optim, pia_opt, plant as plants, policy
 from pirem.predict import Nominal
 from pirem.types import Gaussian
 from bench import random_posterior
@@ -50,11 +50,11 @@ else:
     many = lambda s: learn._pirem_restarts_chunk(s, post, nominal, x0, task, steps, lr)
 params = policy.init_params(jax.random.fold_in(key, 1), jnp.zeros(d), jnp.ones(d), 30)
 if k == 0:      # the single-start program train.py runs at improve_restarts = 1
-    fn, s0 = one, learn.OptState(params, learn._adam(lr).init(params), params, jnp.asarray(jnp.inf))
+    fn, s0 = one, optim.OptState(params, optim.adam(lr).init(params), params, jnp.asarray(jnp.inf))
 else:
-    fn, s0 = many, learn._fresh_states(learn.restart_starts(params, key, abs(k), 0.1), lr)
-if k < 0:       # -k restarts in groups of learn.RESTARTS_PER_PROGRAM, one thread per core
-    fn = lambda s, f=fn: learn._on_cores(f, s, None)
+    fn, s0 = many, optim.fresh_states(learn.restart_starts(params, key, abs(k), 0.1), lr)
+if k < 0:       # -k restarts in groups of optim.RESTARTS_PER_PROGRAM, one thread per core
+    fn = lambda s, f=fn: optim.on_cores(f, s, None)
 t = time.perf_counter(); jax.block_until_ready(fn(s0)); compile_s = time.perf_counter() - t
 times = []
 for _ in range(repeats):

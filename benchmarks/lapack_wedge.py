@@ -4,7 +4,7 @@ the pi^a search, reproduced and shown gone (issue 21, reliability).
 Runs 5 chunks of 50 Adam steps of the pendulum's pi^a search over R restarts twice, each in a
 subprocess with a time limit: as the search was written before (the whole step vmapped over
 restarts, so each policy's 30-point Cholesky and its solves are one batched LAPACK call) and as
-it is now (``learn._pia_chunk``: the Cholesky one restart at a time under ``lax.map``). With
+it is now (``pia_opt.pia_chunk``: the Cholesky one restart at a time under ``lax.map``). With
 jaxlib 0.10.2 on this 2-core machine the first wedges at R = 64 every time (the LAPACK kernel
 waits in ``jax::ParallelBatchMap`` for work its own thread pool never runs; process idle at 0 %
 CPU); the second finishes."""
@@ -19,8 +19,8 @@ CHILD = r"""
 import sys, time
 import jax, jax.numpy as jnp
 import pirem
-from pirem import learn, policy, system, plant as plants
-from pirem.loop import policy_spread, task_arrays
+from pirem import learn, optim, pia_opt, policy, system, plant as plants
+from pirem.search import policy_spread, task_arrays
 form, R = sys.argv[1], int(sys.argv[2])
 p = plants.load("models/pendulum_wall.xml")
 sim, task = system.for_plant(p, 0.02), task_arrays(p)
@@ -28,12 +28,12 @@ params = jax.vmap(lambda k: policy.init_params(k, task.start, policy_spread(p, t
     jax.random.split(jax.random.PRNGKey(0), R))
 x0s = task.start[None] + 0.05 * jax.random.normal(jax.random.PRNGKey(1), (8, 2))
 noise = 0.01 * jax.random.normal(jax.random.PRNGKey(2), (8, p.horizon, 2))
-s = learn.OptState(params, jax.vmap(learn._adam(0.03).init)(params), params, jnp.full(R, jnp.inf))
-loss = lambda q: learn._approx_return(q, sim, task, x0s, p.horizon, noise)
-batched = jax.jit(jax.vmap(lambda st: learn._chunk(loss, 0.03, 50, st)))
+s = optim.OptState(params, jax.vmap(optim.adam(0.03).init)(params), params, jnp.full(R, jnp.inf))
+loss = lambda q: pia_opt.approx_return(q, sim, task, x0s, p.horizon, noise)
+batched = jax.jit(jax.vmap(lambda st: optim.adam_chunk(loss, 0.03, 50, st)))
 t = time.perf_counter()
 for _ in range(5):
-    s = (batched(s) if form == "batched" else learn._pia_chunk(s, sim, task, x0s, p.horizon, 50, 0.03, noise))[0]
+    s = (batched(s) if form == "batched" else pia_opt.pia_chunk(s, sim, task, x0s, p.horizon, 50, 0.03, noise))[0]
     jax.block_until_ready(s)
 print(f"{time.perf_counter() - t:.1f}")
 """

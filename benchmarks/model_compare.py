@@ -43,12 +43,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pirem import gp, runs, system
-from pirem import plant as plants
+from pirem import gp, plant as plants, runs, system
 from pirem.config import from_dict as config_from_dict
 from pirem.dataset import dynamics_data, fit_gp, residual_data
-from pirem.loop import task_arrays
 from pirem.predict import Nominal, dynamics_gp_input, propagate, propagate_state
+from pirem.search import task_arrays
 from pirem.types import Gaussian
 
 

@@ -28,7 +28,10 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from pirem import plant as plants, policy, runs, system  # noqa: E402
 from pirem.config import Config, with_overrides  # noqa: E402
-from pirem.loop import corrected_plant, real_cost, replan, success_rates, task_arrays  # noqa: E402
+from pirem.discovery import corrected_plant  # noqa: E402
+from pirem.loop import real_cost  # noqa: E402
+from pirem.replan import replan  # noqa: E402
+from pirem.search import success_rates, task_arrays  # noqa: E402
 
 
 def _plant_of(run_dir: str) -> plants.Plant:
@@ -64,13 +67,13 @@ def main(argv=None) -> int:
         else:
             params = replan(plant, corrected, sim, found["accepted"], cfg, task, key).params
         seconds = time.perf_counter() - t
-        draws = max(cfg.replan_success_draws, 1)
+        draws = max(cfg.replan.success_draws, 1)
         model = float(success_rates(corrected, cfg, sim, task, jax.tree.map(lambda a: a[None], params),
                                     jax.random.PRNGKey(12345), draws)[0])
         act, rng = policy.controller(params, plant.task.u_max), np.random.default_rng(12345)
         real = []
         for _ in range(args.real):
-            x0 = plant.task.start + cfg.eval_start_std * rng.standard_normal(len(plant.task.start))
+            x0 = plant.task.start + cfg.eval.start_std * rng.standard_normal(len(plant.task.start))
             tr = plants.rollout(plant, act, rng, x0=x0, noise=cfg.noise)
             real.append((plants.succeeded(plant, tr), real_cost(plant, tr)))
         real_rate = float(np.mean([r[0] for r in real])) if real else float("nan")

@@ -11,13 +11,12 @@ import re
 
 import jax
 import jax.numpy as jnp
+from bench import random_posterior  # benchmarks/bench.py, beside this script
 
 import pirem  # noqa: F401  (float64)
 from pirem import policy
 from pirem.predict import expected_return_state
 from pirem.types import Gaussian
-
-from bench import random_posterior  # benchmarks/bench.py, beside this script
 
 PLUMBING = ("parameter", "get-tuple-element", "tuple", "constant", "bitcast")
 

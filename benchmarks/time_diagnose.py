@@ -21,9 +21,8 @@ import sys
 import tempfile
 import time
 
-import numpy as np
-
 import hidden  # benchmarks/hidden.py, beside this script
+import numpy as np
 
 
 def main(argv=None):

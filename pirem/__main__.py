@@ -1,4 +1,5 @@
-from pirem.train import main
 import sys
+
+from pirem.train import main
 
 sys.exit(main())

@@ -1,16 +1,15 @@
 """Algorithm 1, lines 5-6: the GP's training data from real rollouts, and the GP fitted to it.
 
 PI-REM's data is the residual of eq. (7) against the nominal trajectory; PILCO's is the full
-dynamics. Either way the GP sees at most ``gp_max_points`` points for evidence maximisation,
-and past them (with ``gp_sparse``) a FITC posterior over all the data, so that the
+dynamics. Either way the GP sees at most ``gp.max_points`` points for evidence maximisation,
+and past them (with ``gp.sparse``) a FITC posterior over all the data, so that the
 prediction keeps one size and nothing recompiles as data grows.
 """
 from __future__ import annotations
 
 import numpy as np
 
-from pirem import gp, learn, plant as plants
-from pirem.config import Config
+from pirem import config, gp, learn, plant as plants
 from pirem.predict import Nominal, dynamics_gp_input, residual_gp_input
 
 
@@ -38,7 +37,7 @@ def gp_subset(X, Y, max_points: int):
 
     The moment-matched prediction costs O(E^2 n^2 D) per step (exp-bound: ~5 ns per
     element of each n x n matrix on this CPU), so past ~128 points it dominates a run.
-    These points are the sparse GP's inducing inputs (``gp_sparse``, the default) or,
+    These points are the sparse GP's inducing inputs (``gp.sparse``, the default) or,
     without it, the only data the GP sees. The same rule applies to every method."""
     n = len(X)
     if n <= max_points:
@@ -47,21 +46,21 @@ def gp_subset(X, Y, max_points: int):
     return X[idx], Y[idx]
 
 
-def uses_sparse_gp(cfg: Config, n_points: int) -> bool:
-    """Past gp_max_points (and with gp_sparse), the GP is FITC over all the data."""
-    return cfg.gp_sparse and n_points > cfg.gp_max_points
+def uses_sparse_gp(cfg: config.GP, n_points: int) -> bool:
+    """Past ``cfg.max_points`` (and with ``cfg.sparse``), the GP is FITC over all the data."""
+    return cfg.sparse and n_points > cfg.max_points
 
 
-def fit_gp(X, Y, cfg: Config):
+def fit_gp(X, Y, cfg: config.GP):
     """Algorithm 1, line 6: the GP on every rollout's data so far, (posterior, hyperparameters).
-    Evidence maximisation on at most ``gp_max_points`` (:func:`gp_subset`); past them (with
-    ``gp_sparse``) FITC over all the data, the subset as inducing inputs and its hyperparameters,
+    Evidence maximisation on at most ``cfg.max_points`` (:func:`gp_subset`); past them (with
+    ``cfg.sparse``) FITC over all the data, the subset as inducing inputs and its hyperparameters,
     so the prediction keeps the subset's size (no recompilation)."""
-    X_fit, Y_fit = gp_subset(X, Y, cfg.gp_max_points)
-    data = gp.make_data(X_fit, Y_fit, gp.capacity_for(len(X_fit), cfg.gp_min_capacity))
-    post, hyper, _ = learn.fit_model(data, cfg.gp_steps)
+    X_fit, Y_fit = gp_subset(X, Y, cfg.max_points)
+    data = gp.make_data(X_fit, Y_fit, gp.capacity_for(len(X_fit), cfg.min_capacity))
+    post, hyper, _ = learn.fit_model(data, cfg.steps)
     if uses_sparse_gp(cfg, len(X)):
-        every = gp.make_data(X, Y, gp.capacity_for(len(X), cfg.gp_min_capacity))
+        every = gp.make_data(X, Y, gp.capacity_for(len(X), cfg.min_capacity))
         post = gp.sparse_posterior(every, data, hyper)
     return post, hyper
 

@@ -18,20 +18,23 @@ smallest drop-one gain is left out and the rest refitted and judged again, until
    segments) better than the current model without it.
 
 A diagnosis that fails numerically (too few samples, a singular fit) accepts nothing and says
-why; it never ends the run.
+why; it never ends the run. The accepted effects correct the plant's approximate model
+(:func:`corrected_plant`); :mod:`pirem.replan` re-plans pi^a on it.
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 from typing import NamedTuple
 
 import numpy as np
 
-from pirem import plant as plants, recordings
-from pirem.diagnose import Problem, diagnose
+from pirem import plant as plants, recordings, runs
+from pirem.diagnose import Problem, corrected_model, diagnose
 from pirem.diagnose.core import entry_key as _key
-from pirem.diagnose.effects import IN_MJMODEL, from_params
+from pirem.diagnose.effects import IN_MJMODEL, corrected_mjmodel, from_params
 from pirem.diagnose.heldout import corrected_error
+from pirem.diagnose.problem import with_constants
 from pirem.errors import UserError
 
 # the parameter whose interval must exclude "no effect", and that value, per kind
@@ -162,3 +165,34 @@ def describe(e: dict) -> str:
         unit = e.get("units", {}).get(key, "")
         vals.append(f"{key} {v:.4g} {unit}".rstrip() + (f" [{iv[0]:.4g}, {iv[1]:.4g}]" if iv else ""))
     return f"{e['effect']} on {e['coordinate']}: " + ", ".join(vals)
+
+
+# --- the approximate model corrected by what discovery accepted ----------------------------
+
+def corrected_plant(plant: plants.Plant, accepted: list[dict], n: int) -> plants.Plant:
+    """The plant with its approximate model plus the effects (report.json entries) accepted after
+    rollout n (:func:`with_effects`)."""
+    effs = [from_params(e["effect"], e["joint"], e["params"], e.get("actuator")) for e in accepted]
+    return with_effects(plant, effs, f"after{n:02d}", f"corrected after rollout {n}")
+
+
+def with_effects(plant: plants.Plant, effs, tag: str, why: str) -> plants.Plant:
+    """The plant with the effects in its approximate model: forces in the analytic model's
+    equations and its constants changed, or everything in the derived MjModel's arrays."""
+    if plant.derived is not None:
+        return dataclasses.replace(plant, derived=corrected_mjmodel(plant.derived, effs),
+                                   derived_marks=f"{plant.derived_marks} ({why})")
+    forces = [e for e in effs if e.kind != "parameter"]
+    return dataclasses.replace(plant, approx=corrected_model(plant.approx, forces, tag),
+                               approx_params=with_constants(plant.approx_params, effs))
+
+
+def planned_model(plant: plants.Plant, run_dir: str, k: int) -> plants.Plant:
+    """The plant with the approximate model rollout k's policy was planned on: f^a plus the effects
+    discovery accepted after rollouts 1 .. k-1 of the run in ``run_dir`` (for videos' ghosts)."""
+    for n in range(1, k):
+        found = runs.load_discovery(run_dir, n)
+        if found and found["accepted"]:
+            plant = corrected_plant(plant, found["accepted"], n)
+    return plant
+

@@ -41,7 +41,7 @@ from pirem.loop import METHODS as LOOP_METHODS
 # the residual model, and the re-planning search without the diagnosis.
 COLUMNS = {m: (m, "off", ()) for m in LOOP_METHODS} | {
     "pirem+discovery": ("pirem", "on", ()), "pilco+pia+discovery": ("pilco+pia", "on", ()),
-    "pirem+replan-search": ("pirem", "off", ("pia_robust=true",))}
+    "pirem+replan-search": ("pirem", "off", ("pia.robust=true",))}
 METHODS = tuple(LOOP_METHODS)   # the paper's three, as pirem.loop defines them
 METHOD_LABEL = {"pirem": "PI-REM", "pilco": "PILCO", "pilco+pia": "PILCO+π^a",
                 "pirem+discovery": "PI-REM + discovery", "pilco+pia+discovery": "PILCO+π^a + discovery",
@@ -95,8 +95,8 @@ GRIDS = {
                       (0, 1, 2, 3, 4)),
     # A minute-scale slice for CI: every method once on the 100 N/m pendulum, cut short.
     "smoke": Grid(("pendulum_100",), METHODS, (0,),
-                  ("max_rollouts=2", "pia_iters=40", "pia_restarts=2", "pia_attempts=1",
-                   "policy_iters=50", "gp_steps=20", "eval_rollouts=1")),
+                  ("max_rollouts=2", "pia.iters=40", "pia.restarts=2", "pia.attempts=1",
+                   "improve.iters=50", "gp.steps=20", "eval.rollouts=1")),
 }
 
 

@@ -28,7 +28,6 @@ import numpy as np
 from pirem import jax_cache, plant as plants, policy, recordings, runs
 from pirem.errors import ArgumentParser, UserError, exits_cleanly
 
-
 AMPLITUDE = 0.4   # random excitation: fraction of u_max (at u_max the pendulum spins over the top for good)
 
 
@@ -90,7 +89,8 @@ def simulate(plant: plants.Plant, x0, controls: np.ndarray | Callable, n: int, d
 
 
 def record_model(path: str, out: str, n: int = 8, seconds: float = 10.0, dt: float = 0.02, noise=None,
-                 seed: int = 0, amplitude=AMPLITUDE, mj: mujoco.MjModel | None = None, prefix: str = "traj") -> list[str]:
+                 seed: int = 0, amplitude=AMPLITUDE, mj: mujoco.MjModel | None = None,
+                 prefix: str = "traj") -> list[str]:
     """Recordings of any MuJoCo model (no pirem task fields): its hinge and slide joints' state
     (``JOINT``, ``JOINT_dot`` in file order) and one control column per actuator (``u``, or
     ``u_ACTUATOR`` for several), each actuator excited independently with piecewise-constant
@@ -242,7 +242,8 @@ def main(argv=None):
         raise UserError(f"--out {args.out}: exists and is not an empty directory; pass a new one")
     if not plants.has_task(path):
         if args.policy != "random":
-            raise UserError(f"--policy {args.policy}: {path} has no pirem task, so no trained policy; use --policy random")
+            raise UserError(f"--policy {args.policy}: {path} has no pirem task, so no trained policy; "
+                            f"use --policy random")
         files = record_model(path, args.out, args.n, args.seconds, args.dt, args.noise, args.seed, args.amplitude)
         print(f"wrote {len(files)} recordings of {args.seconds:g} s to {args.out}")
         return 0

@@ -18,7 +18,6 @@ import numpy as np
 
 from pirem.errors import UserError
 
-
 MAX_ABS = 1e6   # the largest |state| or |control| a recording may hold (a 1e308 row broke the SVD)
 
 

@@ -116,7 +116,7 @@ def load_run(path: str) -> Run:
     if not os.path.isfile(os.path.join(path, "summary.json")):
         raise UserError(f"{path}: the run is unfinished (no summary.json); render it once pirem.train "
                         f"has ended, or render a finished run")
-    from pirem import runs   # lazily: MuJoCo binds its GL backend at import
+    from pirem import runs  # lazily: MuJoCo binds its GL backend at import
 
     config = runs.read_run_config(cfg_file)
     summary = runs.read_json(os.path.join(path, "summary.json"))
@@ -180,14 +180,14 @@ def ghost_states(run: Run, plant, k: int, r, kind: str):
     if kind == "prediction":
         pred = r["pred_x_mean"] if "pred_x_mean" in r else np.zeros((0,))
         return np.asarray(pred) if pred.size else None
-    from pirem import loop, runs, system   # lazily: MuJoCo binds its GL backend at import
+    from pirem import discovery, runs, system  # lazily: MuJoCo binds its GL backend at import
     from pirem.config import from_dict
 
     x0 = np.asarray(r["x_true"][0])
     method = str(r["method"]) if "method" in r else run.config.get("method", "pirem")
     pol_file = os.path.join(run.path, "policies", f"policy_{k:02d}.npz")
     # the model rollout k's policy was planned on (with the effects discovery had added by then)
-    planned = loop.planned_model(plant, run.path, k)
+    planned = discovery.planned_model(plant, run.path, k)
     sim = system.for_plant(planned, from_dict(run.config.get("config", {})).approx_max_substep_s)
     if method == "pilco" and k == 1 or not os.path.isfile(pol_file):
         # Random controls (PILCO's first rollout): the approximate model under the same controls.
@@ -197,10 +197,10 @@ def ghost_states(run: Run, plant, k: int, r, kind: str):
 
 
 def make_clip(run: Run, plant, k: int, fps: float, ghost: str) -> Clip:
-    from pirem.cost import saturating_cost
     import jax
 
     from pirem import runs
+    from pirem.cost import saturating_cost
 
     r = runs.load_rollout(run.rollouts[k - 1])
     t_ctrl = np.asarray(r["t"])

@@ -1,12 +1,31 @@
 """Run directories: resolved config, code version, per-rollout metrics, trajectories,
 policies, plots and summary.json. Files are written to a temporary name and
-renamed, so a reader never sees a half-written file."""
+renamed, so a reader never sees a half-written file.
+
+Every file name of a run directory is here:
+
+=================================  ==========================================================
+config.json                        plant, method, resolved config, task, code version, argv
+metrics.jsonl                      one row per real rollout (its commit point: after the npz)
+rollouts/rollout_NN.npz            rollout NN: t, x_true, x_meas, u, qpos, nominal, prediction,
+                                   the metrics row and generator state after it (``meta``)
+policies/policy_NN.npz             the policy rollout NN ran (written before it)
+policies/pia_NN.npz                pi^a re-planned after rollout NN (discovery)
+policies/final.npz                 the policy at the end
+discovery/after_NN.json            what discovery found after rollout NN
+pia_search/, pia_search_afterNN/   a derived model's PILCO in simulation (run directories)
+plots/*.png                        pirem.plots
+summary.json                       written last: a run without it is unfinished
+=================================  ==========================================================
+
+This module reads and writes them; :mod:`pirem.loop` builds its state from what it reads.
+"""
 from __future__ import annotations
 
 import json
 import os
-import sys
 import subprocess
+import sys
 import time
 
 import numpy as np
@@ -82,7 +101,6 @@ class RunDir:
         np.savez(tmp, **{k: np.asarray(v) for k, v in arrays.items()})
         os.replace(tmp, self.file(name))
 
-
     def rewrite_metrics(self, rows: list[dict]) -> None:
         """metrics.jsonl from the rows stored in the completed rollouts (atomically)."""
         tmp = self.file("metrics.jsonl.tmp")
@@ -90,6 +108,49 @@ class RunDir:
             for row in rows:
                 f.write(json.dumps(jsonable(row)) + "\n")
         os.replace(tmp, self.file("metrics.jsonl"))
+
+
+CONFIG, SUMMARY, METRICS, FINAL_POLICY = "config.json", "summary.json", "metrics.jsonl", "policies/final.npz"
+
+
+def policy_name(n: int) -> str:
+    return f"policies/policy_{n:02d}.npz"
+
+
+def pia_name(n: int) -> str:
+    return f"policies/pia_{n:02d}.npz"
+
+
+def rollout_name(n: int) -> str:
+    return f"rollouts/rollout_{n:02d}.npz"
+
+
+def discovery_name(n: int) -> str:
+    return f"discovery/after_{n:02d}.json"
+
+
+def pia_search_name(after: int | None = None) -> str:
+    """A derived model's PILCO-in-simulation run directory: line 1's, or a re-plan's after rollout n."""
+    return "pia_search" if after is None else f"pia_search_after{after:02d}"
+
+
+def open_run(out: str | None, resume: str | None, plant_name: str, method: str, config_json: dict):
+    """A new run directory with its config.json (``config_json``, the code version added), or
+    the one to resume and its completed rollouts (metrics.jsonl rewritten from them)."""
+    if resume is not None:
+        rundir, done = RunDir(resume), completed_rollouts(resume)
+        rundir.rewrite_metrics([d["row"] for d in done])
+        return rundir, done
+    rundir = RunDir.create(out, plant_name, method, config_json["config"]["seed"])
+    rundir.write_json(CONFIG, {**config_json, "code_version": code_version(), "argv": sys.argv})
+    return rundir, []
+
+
+def write_rollout(rundir: "RunDir", n: int, row: dict, meta: dict, **arrays) -> None:
+    """Rollout n's arrays and ``meta`` (its metrics row among them), atomically: the commit point
+    of rollout n; then its metrics.jsonl row."""
+    rundir.write_npz(rollout_name(n), **arrays, meta=json.dumps(jsonable(meta)))
+    rundir.append_metrics(row)
 
 
 def plant_file(config: dict, run_dir: str) -> str:
@@ -178,12 +239,12 @@ def load_policy_file(file: str):
 
 def load_policy(path: str, n: int):
     """The policy parameters of rollout n (policies/policy_NN.npz)."""
-    return load_policy_file(os.path.join(path, "policies", f"policy_{n:02d}.npz"))
+    return load_policy_file(os.path.join(path, policy_name(n)))
 
 
 def load_discovery(path: str, n: int) -> dict | None:
     """What discovery found after rollout n (discovery/after_NN.json), or None if it did not run."""
-    f = os.path.join(path, "discovery", f"after_{n:02d}.json")
+    f = os.path.join(path, discovery_name(n))
     if not os.path.isfile(f):
         return None
     with open(f) as fh:
@@ -192,7 +253,7 @@ def load_discovery(path: str, n: int) -> dict | None:
 
 def load_pia(path: str, n: int):
     """pi^a re-planned after rollout n (policies/pia_NN.npz)."""
-    return load_policy_file(os.path.join(path, "policies", f"pia_{n:02d}.npz"))
+    return load_policy_file(os.path.join(path, pia_name(n)))
 
 
 def completed_rollouts(path: str) -> list[dict]:
@@ -209,8 +270,8 @@ def completed_rollouts(path: str) -> list[dict]:
     out = []
     n = 1
     while True:
-        f = os.path.join(path, "rollouts", f"rollout_{n:02d}.npz")
-        if not os.path.isfile(f) or not os.path.isfile(os.path.join(path, "policies", f"policy_{n:02d}.npz")):
+        f = os.path.join(path, rollout_name(n))
+        if not os.path.isfile(f) or not os.path.isfile(os.path.join(path, policy_name(n))):
             break
         z = load_rollout(f)
         if "meta" not in z:
@@ -227,7 +288,7 @@ def completed_rollouts(path: str) -> list[dict]:
 
 
 def load_metrics(path: str) -> list[dict]:
-    with open(os.path.join(path, "metrics.jsonl")) as f:
+    with open(os.path.join(path, METRICS)) as f:
         return [json.loads(line) for line in f if line.strip()]
 
 

@@ -2,13 +2,13 @@
 MJCF plant, or the baselines PILCO and PILCO+pi^a (``--method``). PLANT is an MJCF file or the
 name of a shipped plant (``pendulum_wall``, ``cartpole_spring``, ...).
 
-    1: learn pi^a on the approximate model            -> loop.find_pia
+    1: learn pi^a on the approximate model            -> loop.prepare (search.find_pia)
     2: targets Delta x_g,t = x_g - x^a_t; pi^1 = pi^a  -> loop.prepare
     3: while the task is not learned:                 -> loop.run
     4:     apply pi^n to the real robot                -> loop.real_rollout
     5:     X^d = X^r - X^a                             -> loop.Method.data
     6:     learn the residual GP (eq. 7)               -> dataset.fit_gp
-    7-10:  improve pi by gradients on eqs. (11)-(12)   -> loop.Method.improve
+    7-10:  improve pi by gradients on eqs. (11)-(12)   -> loop.improve
 """
 from __future__ import annotations
 
@@ -18,11 +18,13 @@ import hashlib
 import os
 import sys
 
-from pirem import jax_cache, plant as plants, runs
+from pirem import config, jax_cache, plant as plants, runs
 from pirem.config import Config, from_dict as config_from_dict, with_overrides
 from pirem.diagnose.effects import IN_MJMODEL, load_effects
+from pirem.discovery import with_effects
 from pirem.errors import ArgumentParser, UserError, exits_cleanly
-from pirem.loop import METHODS, get_method, run, with_effects
+from pirem.loop import METHODS, get_method, run
+
 
 def parse_args(argv):
     p = ArgumentParser(prog="python -m pirem.train", description=__doc__,
@@ -45,7 +47,8 @@ def parse_args(argv):
     p.add_argument("--max-rollouts", type=int, default=None, help="real rollouts at most (pi^a's included)")
     p.add_argument("--out", default=None, help="run directory (default runs/<plant>-pirem-seed<N>-<time>)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a setting of pirem.config.Config, e.g. --set policy_iters=500")
+                   help="override a setting of pirem.config.Config (GROUP.KEY for a group's), e.g. "
+                        "--set improve.iters=500 (docs/config.md)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.add_argument("--approx-effects", metavar="REPORT_JSON",
@@ -82,7 +85,7 @@ def resume_main(args) -> int:
     if args.max_rollouts is not None and args.max_rollouts != cfg.max_rollouts:
         cfg = dataclasses.replace(cfg, max_rollouts=args.max_rollouts)
         # the new cap goes into config.json first, so a kill from here on resumes to it
-        conf = conf | {"config": dataclasses.asdict(cfg),
+        conf = conf | {"config": config.as_dict(cfg),
                        "extensions": conf.get("extensions", []) + [
                            {"max_rollouts": args.max_rollouts, "code_version": runs.code_version(),
                             "previous_summary": extended}]}
@@ -147,17 +150,12 @@ def main(argv=None):
     plant = plants.load(args.plant)
     if args.approx_effects:
         plant = with_approx_effects(plant, args.approx_effects)
-    overrides = list(args.set) + [f"seed={args.seed}"]
-    if args.max_rollouts is not None:
-        overrides.append(f"max_rollouts={args.max_rollouts}")
-    if args.quiet:
-        overrides.append("progress=false")
-    if args.discover is not None:
-        overrides.append(f"discover={args.discover}")
-    cfg = with_overrides(Config(), overrides)
+    flags = {"seed": args.seed, "max_rollouts": args.max_rollouts, "discover": args.discover,
+             "progress": False if args.quiet else None}
+    cfg = config.replace(with_overrides(Config(), args.set), {k: v for k, v in flags.items() if v is not None})
     backend = None
     if args.video:
-        from pirem import render   # no MuJoCo GL context here: the video is made in a subprocess
+        from pirem import render  # no MuJoCo GL context here: the video is made in a subprocess
 
         backend = render.find_gl_backend()
     s = run(plant, cfg, args.out, plots=not args.no_plots, method=args.method)

@@ -61,3 +61,13 @@ class PolicyParams(NamedTuple):
     centers: jnp.ndarray
     log_lengthscale: jnp.ndarray
     targets: jnp.ndarray
+
+
+class TaskArrays(NamedTuple):
+    """What the optimisers need of the task, as arrays (a pytree, traced)."""
+
+    start: jnp.ndarray
+    goal: jnp.ndarray
+    width: jnp.ndarray
+    u_max: jnp.ndarray
+    bound: jnp.ndarray | None = None   # (d,) |x| bounds for the pi^a search (inf: none)

@@ -4,8 +4,9 @@ import os
 # GL backend when it is first imported, so it is chosen before anything imports it.
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+# isort: off
 import pirem  # noqa: F401  (float64; OPENBLAS_NUM_THREADS=1 before NumPy loads OpenBLAS)
 import jax
-
+# isort: on
 
 jax.config.update("jax_numpy_rank_promotion", "raise")

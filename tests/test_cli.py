@@ -32,7 +32,7 @@ def test_smoke_run_writes_a_complete_run_directory(tmp_path):
     rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
     assert [row["rollout"] for row in rows] == list(range(1, summary["rollouts"] + 1))
     config = json.loads((out / "config.json").read_text())
-    assert config["config"]["policy_iters"] == 20 and "code_version" in config
+    assert config["config"]["improve"]["iters"] == 20 and "code_version" in config
     assert (out / "rollouts" / "rollout_01.npz").exists()
     assert (out / "policies" / "final.npz").exists()
     assert (out / "plots" / "residual_prediction_last.png").stat().st_size > 1000

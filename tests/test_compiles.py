@@ -3,10 +3,9 @@ when full), so three successive rollouts' worth of data within one capacity reus
 GP fit, posterior and policy-optimisation chunk; the next doubling compiles once more."""
 
 import jax
+from support.problems import small_pirem_problem as _problem
 
 from pirem import gp, learn
-
-from support.problems import small_pirem_problem as _problem
 
 
 def _sizes():

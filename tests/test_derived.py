@@ -200,19 +200,19 @@ def test_a_new_plant_trains_by_route_b_through_the_cli(tmp_path):
 
 
 def test_a_derived_replan_is_pilco_from_the_policy_so_far(tmp_path):
-    """A re-plan on a corrected derived model (``loop.pilco_in_simulation`` with ``start``) is
+    """A re-plan on a corrected derived model (``search.pilco_in_simulation`` with ``start``) is
     PILCO+pi^a from the policy so far: its first simulated rollout runs that policy, and with one
     simulated rollout it returns that policy unchanged. Discovery, even when the run's setting
     asks for it, is off inside the search (it ran, and before this change raised for PILCO)."""
-    from pirem import loop, policy
-    from pirem.config import Config
+    from pirem import loop, policy, search
+    from pirem.config import Config, with_overrides
     path = tmp_path / "tiny_arm.xml"
     path.write_text(SMALL_ARM)
     p = plants.load(str(path))
     start = policy.init_params(jax.random.PRNGKey(3), jnp.asarray(p.task.start), jnp.ones(2), 5)
     start = start._replace(targets=start.targets * 50.0)          # a policy that moves the arm
-    cfg = Config(seed=0, pia_sim_rollouts=1, discover="on", eval_rollouts=0)
-    got = loop.pilco_in_simulation(p, cfg, str(tmp_path), "pia_search_after01", start=start)
+    cfg = with_overrides(Config(), ["seed=0", "pia.sim_rollouts=1", "discover=on", "eval.rollouts=0"])
+    got = search.pilco_in_simulation(p, cfg, str(tmp_path), loop.run, "pia_search_after01", start=start)
     inner = json.loads((tmp_path / "pia_search_after01" / "summary.json").read_text())
     assert inner["method"] == "pilco+pia" and inner["rollouts"] == 1 and "discovered_effects" not in inner
     for a, b in zip(got, start):

@@ -10,9 +10,9 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
+from support import hidden
 
 from pirem import approx, diagnose, plant as plants, record, recordings
-from support import hidden
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 

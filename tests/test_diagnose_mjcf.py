@@ -200,7 +200,7 @@ def test_a_wrong_mass_is_found_as_a_parameter(tmp_path):
     dg = diagnose.diagnose(prob, load("train"), load("test"), seed=0, log=lambda *a: None, with_gp=False)
     rep = dg.report
     assert [(e["effect"], e["params"]["name"]) for e in rep["effects"]] == [("parameter", "fore.mass")]
-    from pirem.diagnose.plots import plots   # every plot, a constant's effect one included
+    from pirem.diagnose.plots import plots  # every plot, a constant's effect one included
     assert len(plots(dg, prob, load("train"), load("test"), str(tmp_path))) == 3
     e = rep["effects"][0]
     lo, hi = e["interval_95"]["value"]

@@ -1,4 +1,4 @@
-"""Discovery inside Algorithm 1 (pirem.discovery, pirem.loop.discover_after): the acceptance rule,
+"""Discovery inside Algorithm 1 (pirem.discovery, pirem.replan.discover_after): the acceptance rule,
 no false discovery on an exact model, the block bootstrap's coverage from one recording, the
 re-expression of earlier rollouts' data against a new nominal, and a short CLI run whose second
 rollout is pi^a re-planned on the corrected model."""
@@ -132,7 +132,7 @@ def test_rollout_2_is_pi_a_replanned_on_the_corrected_model(discovered_run):
 
 def test_earlier_data_is_re_expressed_against_the_new_nominal(discovered_run):
     """The loop's data after the model change is every rollout's residual against the new nominal."""
-    from pirem import loop
+    from pirem import loop, state
     from pirem.dataset import residual_data
     from pirem.predict import Nominal
     from pirem.runs import completed_rollouts
@@ -141,8 +141,8 @@ def test_earlier_data_is_re_expressed_against_the_new_nominal(discovered_run):
     done = completed_rollouts(str(out))
     r2 = np.load(out / "rollouts" / "rollout_02.npz")
     new = Nominal(jnp.asarray(r2["xa"]), jnp.asarray(r2["ua"]))
-    setup = loop.Setup(None, None, loop.METHODS["pirem"], None, None, None, new, None, None, 0.0, "rollout")
-    X, Y = loop.all_data(setup, [d["traj"] for d in done])
+    setup = state.Setup(None, None, loop.METHODS["pirem"], None, None, None, new, None, None, 0.0, "rollout")
+    X, Y = state.all_data(setup, [d["traj"] for d in done])
     X1, Y1 = residual_data(done[0]["traj"], new)
     np.testing.assert_array_equal(X[: len(X1)], X1)
     np.testing.assert_array_equal(Y[: len(Y1)], Y1)
@@ -192,7 +192,7 @@ def test_the_improvement_starts_from_the_latest_or_the_best_rollouts_policy(tmp_
     import jax.numpy as jnp
 
     from pirem import runs
-    from pirem.config import Config
+    from pirem.config import Config, Improve
     from pirem.loop import METHODS, improve_start
     from pirem.types import PolicyParams
 
@@ -205,7 +205,7 @@ def test_the_improvement_starts_from_the_latest_or_the_best_rollouts_policy(tmp_
     rows = tuple({"rollout": n, "real_cost": c} for n, c in ((1, 30.0), (2, 20.0), (3, 35.0)))
 
     def start(improve_from, method="pirem", rows=rows):
-        setup = SimpleNamespace(cfg=Config(improve_from=improve_from), method=METHODS[method], rundir=rd)
+        setup = SimpleNamespace(cfg=Config(improve=Improve(start=improve_from)), method=METHODS[method], rundir=rd)
         return float(improve_start(setup, SimpleNamespace(params=params(3), rows=rows)).targets[0])
 
     assert start("latest") == 3.0

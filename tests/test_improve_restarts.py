@@ -5,15 +5,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from support.problems import small_pirem_problem as _problem
 
-from pirem import config, gp, learn
+from pirem import config, gp, learn, optim
 from pirem.errors import UserError
 from pirem.predict import expected_return, expected_return_state
 from pirem.types import Gaussian
 
-from support.problems import small_pirem_problem as _problem
-
-R, LR = 5, 0.01    # 5 restarts: a group of learn.RESTARTS_PER_PROGRAM = 4 and one of 1
+R, LR = 5, 0.01    # 5 restarts: a group of optim.RESTARTS_PER_PROGRAM = 4 and one of 1
 
 
 def _pirem_problem(live: bool):
@@ -35,7 +34,7 @@ def test_restart_starts_are_the_policy_and_seeded_perturbations_of_it():
     *_, params, _ = _problem(seed=0, n=60)
     s = learn.restart_starts(params, jax.random.PRNGKey(7), 4, 0.1)
     assert s.centers.shape == (4,) + params.centers.shape
-    _close(learn.select_restarts(s, 0), params, 0.0)
+    _close(optim.select_restarts(s, 0), params, 0.0)
     np.testing.assert_array_equal(np.asarray(s.log_lengthscale), np.broadcast_to(params.log_lengthscale, (4, 2)))
     moved = np.asarray(s.targets[1:] - params.targets[None])
     assert np.all(np.abs(moved) > 0) and 0.05 < moved.std() < 0.2
@@ -52,11 +51,11 @@ def test_the_restarts_chunk_equals_each_start_alone(steps=10):
     post, nominal, task, params, start = _pirem_problem(live=True)
     starts = learn.restart_starts(params, jax.random.PRNGKey(1), R, 0.1)
     chunk = lambda s: learn._pirem_restarts_chunk(s, post, nominal, start, task, steps, LR)  # noqa: E731
-    together, values = learn._on_cores(chunk, learn._fresh_states(starts, LR), workers=2)
+    together, values = optim.on_cores(chunk, optim.fresh_states(starts, LR), workers=2)
     assert values.shape == (R, steps)
     for r in range(R):
-        p_r = learn.select_restarts(starts, r)
-        alone, v_r = learn._pirem_chunk(learn.OptState(p_r, learn._adam(LR).init(p_r), p_r, jnp.asarray(jnp.inf)),
+        p_r = optim.select_restarts(starts, r)
+        alone, v_r = learn._pirem_chunk(optim.OptState(p_r, optim.adam(LR).init(p_r), p_r, jnp.asarray(jnp.inf)),
                                         post, nominal, start, task, steps, LR)
         np.testing.assert_allclose(values[r], v_r, rtol=1e-10, atol=1e-10)
         _close(alone, jax.tree.map(lambda a, r=r: a[r], together), 1e-10)
@@ -74,7 +73,7 @@ def test_improve_policy_with_restarts_keeps_the_best_start_optimised_alone(live)
     starts = learn.restart_starts(params, key, R, 0.1)
     J_jit = jax.jit(lambda p: expected_return(p, post, nominal, start, task.goal, task.width, task.u_max))
     J = lambda p: float(J_jit(p))  # noqa: E731
-    alone = [learn.improve_policy(learn.select_restarts(starts, r), post, nominal, start, task, **kw)
+    alone = [learn.improve_policy(optim.select_restarts(starts, r), post, nominal, start, task, **kw)
              for r in range(R)]
     returns = [J(p) for p, _ in alone]
     best = int(np.argmin(returns))
@@ -97,7 +96,7 @@ def test_pilco_improvement_with_restarts_keeps_the_best_start_optimised_alone():
     k = 2                                              # one program (the grouping is tested above)
     kept, _ = learn.improve_policy_pilco(params, post, x0, task, 10, restarts=k, key=key, **kw)
     starts = learn.restart_starts(params, key, k, 0.1)
-    alone = [learn.improve_policy_pilco(learn.select_restarts(starts, r), post, x0, task, 10, **kw)[0]
+    alone = [learn.improve_policy_pilco(optim.select_restarts(starts, r), post, x0, task, 10, **kw)[0]
              for r in range(k)]
     J = jax.jit(lambda p: expected_return_state(p, post, x0, task.goal, task.width, task.u_max, 10))
     returns = [float(J(p)) for p in alone]
@@ -109,7 +108,7 @@ def test_the_restarts_program_holds_no_batched_policy_cholesky():
     (lax.map), never as one LAPACK call batched over the restarts."""
     post, nominal, task, params, start = _pirem_problem(live=True)
     k = 5
-    states = learn._fresh_states(learn.restart_starts(params, jax.random.PRNGKey(1), k, 0.1), LR)
+    states = optim.fresh_states(learn.restart_starts(params, jax.random.PRNGKey(1), k, 0.1), LR)
     text = learn._pirem_restarts_chunk.lower(states, post, nominal, start, task, 2, LR).as_text()
     calls = [ln for ln in text.splitlines() if "lapack_" in ln and "custom_call" in ln]
     assert calls

@@ -1,7 +1,7 @@
-"""The pi^a search optimises R restarts as one program (learn._chunk_restarts): each restart's
-result must be the one it gets alone (learn._chunk on learn._approx_return), to 1e-10, and
+"""The pi^a search optimises R restarts as one program (optim.adam_chunk_restarts): each restart's
+result must be the one it gets alone (optim.adam_chunk on pia_opt.approx_return), to 1e-10, and
 the program must not hold a batched LAPACK call (jaxlib 0.10 can deadlock on one inside a
-compiled loop: see learn._restart_returns)."""
+compiled loop: see pia_opt.restart_returns)."""
 import re
 
 import jax
@@ -9,9 +9,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from pirem import learn, policy, system
-from pirem import plant as plants
-from pirem.loop import policy_spread, task_arrays
+from pirem import optim, pia_opt, plant as plants, policy, system
+from pirem.search import policy_spread, task_arrays
 
 MODEL = "models/pendulum_wall.xml"
 
@@ -29,13 +28,13 @@ def _search_problem(restarts: int, horizon: int = 20, n_starts: int = 3):
 
 
 def _fresh(params, lr, restarts):
-    return learn.OptState(params, jax.vmap(learn._adam(lr).init)(params), params,
+    return optim.OptState(params, jax.vmap(optim.adam(lr).init)(params), params,
                           jnp.full(restarts, jnp.inf, dtype=jnp.float64))
 
 
 def _alone(loss, lr, steps, p_r):
-    return jax.jit(lambda s: learn._chunk(loss, lr, steps, s))(
-        learn.OptState(p_r, learn._adam(lr).init(p_r), p_r, jnp.asarray(jnp.inf)))
+    return jax.jit(lambda s: optim.adam_chunk(loss, lr, steps, s))(
+        optim.OptState(p_r, optim.adam(lr).init(p_r), p_r, jnp.asarray(jnp.inf)))
 
 
 def _assert_states_close(alone, together_r, rtol):
@@ -50,9 +49,9 @@ def test_restarts_as_one_program_equal_each_restart_alone():
     that difference over the steps)."""
     R, lr = 4, 0.05
     sim, task, params, x0s, noise, H = _search_problem(R)
-    loss = lambda p: learn._approx_return(p, sim, task, x0s, H, noise)  # noqa: E731
+    loss = lambda p: pia_opt.approx_return(p, sim, task, x0s, H, noise)  # noqa: E731
     for steps, rtol in ((1, 1e-10), (15, 1e-6)):
-        together, values = learn._pia_chunk(_fresh(params, lr, R), sim, task, x0s, H, steps, lr, noise)
+        together, values = pia_opt.pia_chunk(_fresh(params, lr, R), sim, task, x0s, H, steps, lr, noise)
         assert values.shape == (R, steps)
         for r in range(R):
             alone, v_r = _alone(loss, lr, steps, jax.tree.map(lambda a: a[r], params))
@@ -65,7 +64,7 @@ def test_restarts_as_one_program_equal_each_restart_alone():
 def test_the_restart_program_holds_no_batched_lapack_call():
     R = 8
     sim, task, params, x0s, noise, H = _search_problem(R)
-    text = learn._pia_chunk.lower(_fresh(params, 0.05, R), sim, task, x0s, H, 2, 0.05, noise).as_text()
+    text = pia_opt.pia_chunk.lower(_fresh(params, 0.05, R), sim, task, x0s, H, 2, 0.05, noise).as_text()
     calls = [ln for ln in text.splitlines() if "lapack_" in ln and "custom_call" in ln]
     assert calls, "expected the policies' Cholesky factorisations in the program"
     for ln in calls:
@@ -74,18 +73,18 @@ def test_the_restart_program_holds_no_batched_lapack_call():
 
 
 def test_restarts_split_over_threads_equal_one_program():
-    """learn._on_cores runs contiguous groups of restarts on threads: restart for restart the
+    """optim.on_cores runs contiguous groups of restarts on threads: restart for restart the
     one-program result (one step: 1e-10), in the original order, with a last group shorter than
     the others; and the same result whatever the number of threads (the groups, not the cores,
     fix the programs)."""
     R, lr = 5, 0.05
     sim, task, params, x0s, noise, H = _search_problem(R)
-    fn = lambda s: learn._pia_chunk(s, sim, task, x0s, H, 1, lr, noise)  # noqa: E731
+    fn = lambda s: pia_opt.pia_chunk(s, sim, task, x0s, H, 1, lr, noise)  # noqa: E731
     one, v_one = fn(_fresh(params, lr, R))
-    split, v_split = learn._on_cores(fn, _fresh(params, lr, R), workers=2, group=2)   # 2, 2, 1
+    split, v_split = optim.on_cores(fn, _fresh(params, lr, R), workers=2, group=2)   # 2, 2, 1
     np.testing.assert_allclose(v_split, v_one, rtol=1e-10, atol=1e-10)
     _assert_states_close(one, split, 1e-10)
-    serial, v_serial = learn._on_cores(fn, _fresh(params, lr, R), workers=1, group=2)
+    serial, v_serial = optim.on_cores(fn, _fresh(params, lr, R), workers=1, group=2)
     np.testing.assert_array_equal(np.asarray(v_serial), np.asarray(v_split))
     for a, b in zip(jax.tree.leaves(serial), jax.tree.leaves(split)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
@@ -93,29 +92,29 @@ def test_restarts_split_over_threads_equal_one_program():
 
 def test_the_restarts_that_go_on_are_chosen_on_fresh_starts():
     """Between the stages of the successive halving, the restarts with the lowest of these held-out
-    returns go on: each must be learn._approx_return of that restart on the fresh start states
+    returns go on: each must be pia_opt.approx_return of that restart on the fresh start states
     and noise draws."""
     R = 3
     sim, task, params, x0s, noise, H = _search_problem(R)
     key = jax.random.PRNGKey(7)
-    held = learn._held_out_returns(params, sim, task, H, key, 6, 0.05, 0.01 * np.ones(2), workers=2)
+    held = pia_opt.held_out_returns(params, sim, task, H, key, 6, 0.05, 0.01 * np.ones(2), workers=2)
     k_x0, k_w = jax.random.split(jax.random.fold_in(key, 0x5E1EC7))
     x6 = task.start[None] + 0.05 * jax.random.normal(k_x0, (6, 2))
     w6 = 0.01 * jax.random.normal(k_w, (6, H, 2))
     for r in range(R):
-        ref = learn._approx_return(jax.tree.map(lambda a: a[r], params), sim, task, x6, H, w6)
+        ref = pia_opt.approx_return(jax.tree.map(lambda a: a[r], params), sim, task, x6, H, w6)
         np.testing.assert_allclose(held[r], ref, rtol=1e-10)
 
 
 def test_held_out_rollouts_equal_each_policy_rolled_out_alone():
-    """learn.held_out_rollouts (the re-planning search's success rates come from it) must be, for
+    """pia_opt.held_out_rollouts (the re-planning search's success rates come from it) must be, for
     every policy and draw, the closed loop of that policy alone on that start and noise, to 1e-10."""
     R, n = 3, 4
     sim, task, params, _, _, H = _search_problem(R)
     key = jax.random.PRNGKey(11)
-    xs = learn.held_out_rollouts(params, sim, task, H, key, n, 0.05, 0.01 * np.ones(2), workers=2)
+    xs = pia_opt.held_out_rollouts(params, sim, task, H, key, n, 0.05, 0.01 * np.ones(2), workers=2)
     assert xs.shape == (R, n, H + 1, 2)
-    x0s, noise = learn._start_draws(*jax.random.split(key), task, n, 0.05, H, 0.01 * np.ones(2))
+    x0s, noise = pia_opt.start_draws(*jax.random.split(key), task, n, 0.05, H, 0.01 * np.ones(2))
     for r in range(R):
         p_r = jax.tree.map(lambda a: a[r], params)
         for j in range(n):
@@ -129,18 +128,18 @@ def test_successive_halving_keeps_the_restarts_with_the_lowest_held_out_returns(
     p = plants.load(MODEL)
     sim, task = system.for_plant(p, 0.02), task_arrays(p)
     seen = []
-    real = learn._held_out_returns
+    real = pia_opt.held_out_returns
 
     def spy(params, *a, **k):
         out = real(params, *a, **k)
         seen.append((np.asarray(params.centers), out))
         return out
 
-    monkeypatch.setattr(learn, "_held_out_returns", spy)
+    monkeypatch.setattr(pia_opt, "held_out_returns", spy)
     runs_ = []
-    real_run = learn._run
-    monkeypatch.setattr(learn, "_run", lambda fn, s, *a: runs_.append(np.asarray(s.params.centers)) or real_run(fn, s, *a))
-    finals, values = learn.find_initial_policy(sim, task, 20, jax.random.PRNGKey(0), n_basis=5, restarts=(6, 3, 2),
+    real_run = optim.run_chunks
+    monkeypatch.setattr(pia_opt, "run_chunks", lambda fn, s, *a: runs_.append(np.asarray(s.params.centers)) or real_run(fn, s, *a))
+    finals, values = pia_opt.find_initial_policy(sim, task, 20, jax.random.PRNGKey(0), n_basis=5, restarts=(6, 3, 2),
                                                iters=(50, 50, 50), lr=0.03, n_starts=2, start_std=0.05,
                                                spread=policy_spread(p, task), progress=False)
     assert [c.shape[0] for c in runs_] == [6, 3, 2] and len(seen) == 2
@@ -165,26 +164,26 @@ def test_bad_re_planning_search_settings_are_one_line_errors(setting, message):
     with pytest.raises(UserError, match=re.escape(message)):
         with_overrides(Config(), [setting])
     cfg = with_overrides(Config(), ["replan_restarts=32,8,4", "replan_iters=100,100,200"])
-    assert cfg.replan_restarts == (32, 8, 4) and all(isinstance(v, int) for v in cfg.replan_iters)
+    assert cfg.replan.restarts == (32, 8, 4) and all(isinstance(v, int) for v in cfg.replan.iters)
 
 
 def test_the_probe_batch_comes_first_and_leaves_the_full_batches_unchanged():
     """replan_probe: a quarter of the restarts first; the full batches after it are the ones a
     search without the probe runs (same attempts, so the same random policies)."""
     from pirem.config import Config, with_overrides
-    from pirem.loop import replan_search
+    from pirem.search import replan_search
     on = replan_search(Config())
     off = replan_search(with_overrides(Config(), ["replan_probe=false"]))
     assert on.batches()[0] == (None, (16, 4, 4))   # at least a group of RESTARTS_PER_PROGRAM
-    assert on.batches()[1:] == off.batches() == [(a, (64, 16, 8)) for a in range(Config().replan_attempts)]
+    assert on.batches()[1:] == off.batches() == [(a, (64, 16, 8)) for a in range(Config().replan.attempts)]
 
 
 @pytest.mark.parametrize("rate_on_sim, expect_fallback", [(0.1, True), (0.5, False)])
 def test_fallback_batch_runs_only_when_the_search_is_hopeless(monkeypatch, rate_on_sim, expect_fallback):
-    """loop.initial_policy's ``fallback`` model gets one more batch only when the best policy
+    """search.initial_policy's ``fallback`` model gets one more batch only when the best policy
     succeeds in under half the target; its policies are judged by the same success rate (on
     ``sim``) and kept only if better."""
-    from pirem import loop
+    from pirem import search as srch
     from pirem.config import Config
 
     p = plants.load(MODEL)
@@ -203,25 +202,25 @@ def test_fallback_batch_runs_only_when_the_search_is_hopeless(monkeypatch, rate_
         assert judge is sim
         return np.array([0.6, 0.0]) if last["model"] is point else np.array([rate_on_sim, 0.0])
 
-    monkeypatch.setattr(loop.learn, "find_initial_policy", fake_search)
-    monkeypatch.setattr(loop, "success_rates", fake_rates)
-    search = loop.Search((4, 4, 4), (1, 1, 1), 1, False, 2, 8, 0.8, False)
-    found = loop.initial_policy(p, Config(progress=False), sim, task, jax.random.PRNGKey(0), search, fallback=point)
+    monkeypatch.setattr(srch.pia_opt, "find_initial_policy", fake_search)
+    monkeypatch.setattr(srch, "success_rates", fake_rates)
+    search = srch.Search((4, 4, 4), (1, 1, 1), 1, False, 2, 8, 0.8, False)
+    found = srch.initial_policy(p, Config(progress=False), sim, task, jax.random.PRNGKey(0), search, fallback=point)
     assert calls == ([sim, point] if expect_fallback else [sim])
     assert found.success_rate == (0.6 if expect_fallback else rate_on_sim)
 
 
 def test_polish_lowers_the_return_on_its_own_draws_and_reports_it():
-    """learn.polish_policy: the returned policy's return on the polish's draws (recomputed here
-    with learn._approx_return on the same draws, to 1e-10) is the 'after' it reports, below
+    """pia_opt.polish_policy: the returned policy's return on the polish's draws (recomputed here
+    with pia_opt.approx_return on the same draws, to 1e-10) is the 'after' it reports, below
     the 'before', which is the starting policy's return on those draws."""
     sim, task, params, _, _, horizon = _search_problem(1)
     start = jax.tree.map(lambda a: a[0], params)
     key, noise_std = jax.random.PRNGKey(11), np.full(2, 0.01)
-    polished, before, after = learn.polish_policy(start, sim, task, horizon, key, iters=50, lr=0.03, n_starts=4,
+    polished, before, after = pia_opt.polish_policy(start, sim, task, horizon, key, iters=50, lr=0.03, n_starts=4,
                                                   start_std=0.05, noise_std=noise_std, progress=False)
-    x0s, noise = learn._start_draws(*jax.random.split(key), task, 4, 0.05, horizon, noise_std)
-    ret = lambda p: float(learn._approx_return(p, sim, task, x0s, horizon, noise))  # noqa: E731
+    x0s, noise = pia_opt.start_draws(*jax.random.split(key), task, 4, 0.05, horizon, noise_std)
+    ret = lambda p: float(pia_opt.approx_return(p, sim, task, x0s, horizon, noise))  # noqa: E731
     np.testing.assert_allclose(before, ret(start), rtol=1e-10)
     np.testing.assert_allclose(after, ret(polished), rtol=1e-10)
     assert after < before - 1e-3
@@ -231,11 +230,11 @@ def test_polish_lowers_the_return_on_its_own_draws_and_reports_it():
                                                                 ((0.8, 0.8), 0.8, True)])
 def test_the_polished_policy_is_kept_only_if_it_succeeds_as_often_on_fresh_draws(monkeypatch, rates, rate_kept,
                                                                                  expect_polished):
-    """loop.initial_policy polishes the kept policy (Search.polish_iters > 0) and keeps the
+    """search.initial_policy polishes the kept policy (Search.polish_iters > 0) and keeps the
     polished one only where it succeeds at least as often on draws that neither the search nor
     the polish saw, and reports that rate; a policy that already succeeds in every judged
     rollout, or polish_iters = 0, is returned as searched."""
-    from pirem import loop
+    from pirem import search as srch
     from pirem.config import Config
 
     p = plants.load(MODEL)
@@ -256,17 +255,17 @@ def test_the_polished_policy_is_kept_only_if_it_succeeds_as_often_on_fresh_draws
         judged.append(key)      # the search's batch judged first, then the polish
         return np.array([selection_rate, 0.0]) if len(judged) == 1 else np.array(rates)
 
-    monkeypatch.setattr(loop.learn, "find_initial_policy", fake_search)
-    monkeypatch.setattr(loop.learn, "polish_policy", fake_polish)
-    monkeypatch.setattr(loop, "success_rates", fake_rates)
-    search = loop.Search((4, 4, 4), (1, 1, 1), 1, False, 2, 8, 0.5, False, polish_iters=50, polish_starts=16)
+    monkeypatch.setattr(srch.pia_opt, "find_initial_policy", fake_search)
+    monkeypatch.setattr(srch.pia_opt, "polish_policy", fake_polish)
+    monkeypatch.setattr(srch, "success_rates", fake_rates)
+    search = srch.Search((4, 4, 4), (1, 1, 1), 1, False, 2, 8, 0.5, False, polish_iters=50, polish_starts=16)
     selection_rate = 0.75
-    found = loop.initial_policy(p, Config(progress=False), sim, task, jax.random.PRNGKey(0), search)
+    found = srch.initial_policy(p, Config(progress=False), sim, task, jax.random.PRNGKey(0), search)
     assert polishes == [16] and len(judged) == 2 and not np.array_equal(judged[0], judged[1])
     kept = jax.tree.leaves(found.params)[0]
     assert np.array_equal(kept, jax.tree.leaves(marker)[0]) == expect_polished
     assert found.success_rate == rate_kept
     for selection_rate, s in ((1.0, search), (0.75, search._replace(polish_iters=0))):
         polishes.clear(), judged.clear()
-        found = loop.initial_policy(p, Config(progress=False), sim, task, jax.random.PRNGKey(0), s)
+        found = srch.initial_policy(p, Config(progress=False), sim, task, jax.random.PRNGKey(0), s)
         assert polishes == [] and found.success_rate == selection_rate

@@ -178,7 +178,7 @@ def test_the_goal_can_be_held_under_u_max(path):
 def test_pia_bounds_parse_and_penalise_only_outside(tmp_path):
     """pirem.pia_bounds: coord:bound items on the state names; the pi^a search's penalty is
     BOUND_WEIGHT * (excess / bound)^2 per step outside |x| <= bound and exactly 0 inside."""
-    from pirem import learn
+    from pirem import pia_opt
     from pirem.errors import UserError
 
     src = open("models/cartpole_spring_50.xml", encoding="utf-8").read()
@@ -192,6 +192,6 @@ def test_pia_bounds_parse_and_penalise_only_outside(tmp_path):
             plants.load(str(tmp_path / "c.xml"))
     bound = jnp.array([0.3, jnp.inf])
     xs = jnp.array([[0.2, 100.0], [-0.45, -5.0], [0.6, 0.0]])
-    want = learn.BOUND_WEIGHT * ((0.15 / 0.3) ** 2 + (0.3 / 0.3) ** 2)
-    np.testing.assert_allclose(learn.bound_penalty(xs, bound), want, rtol=1e-12)
-    assert float(learn.bound_penalty(xs[:1], bound)) == 0.0
+    want = pia_opt.BOUND_WEIGHT * ((0.15 / 0.3) ** 2 + (0.3 / 0.3) ** 2)
+    np.testing.assert_allclose(pia_opt.bound_penalty(xs, bound), want, rtol=1e-12)
+    assert float(pia_opt.bound_penalty(xs[:1], bound)) == 0.0

@@ -110,3 +110,10 @@ def test_importing_pirem_turns_on_no_compilation_cache():
                        env={k: v for k, v in os.environ.items() if k != "PIREM_JAX_CACHE"})
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() in ("None", ""), r.stdout
+
+
+def test_the_loop_is_one_module_of_at_most_350_lines_and_none_over_450():
+    sizes = {name: sum(1 for _ in open(path)) for name, path in _modules().items()}
+    assert sizes["pirem.loop"] <= 350, sizes["pirem.loop"]
+    big = {name: n for name, n in sizes.items() if n > 450}
+    assert not big, f"modules over 450 lines: {big}"

@@ -80,8 +80,9 @@ def test_corrections_with_one_tag_and_other_values_are_other_compiled_models():
     name, e.g. 'cartpole+after01' in two runs in one process) but with other effect values must
     not share compiled code (they did: a later run's re-plan used the first run's tether)."""
     from pirem import plant as plants
-    from pirem.loop import corrected_plant, task_arrays
+    from pirem.discovery import corrected_plant
     from pirem.policy import init_params
+    from pirem.search import task_arrays
 
     p = plants.load("models/cartpole_spring.xml")
     task = task_arrays(p)

@@ -7,11 +7,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from pirem import learn, plant as plants, policy, system, uncertain
+from pirem import pia_opt, plant as plants, policy, system, uncertain
 from pirem.config import Config, with_overrides
 from pirem.diagnose.effects import from_params
+from pirem.discovery import corrected_plant, with_effects
 from pirem.errors import UserError
-from pirem.loop import corrected_plant, policy_spread, search_model, task_arrays, with_effects
+from pirem.replan import search_model
+from pirem.search import policy_spread, task_arrays
 
 # a tether as the diagnosis reports it after one 120 N/m rollout (seed 1 of the grid)
 SPRING = {"effect": "spring", "joint": "slider", "coordinate": "p",
@@ -58,9 +60,9 @@ def test_draws_spread_as_the_intervals_say():
 
 
 def test_search_rollouts_are_each_draws_corrected_model():
-    """learn.held_out_rollouts on the uncertain model: each draw's trajectory is the closed loop of
+    """pia_opt.held_out_rollouts on the uncertain model: each draw's trajectory is the closed loop of
     a corrected model built from that draw's coefficients (another code path: approx.with_forces
-    through pirem.loop.with_effects), to 1e-10."""
+    through pirem.discovery.with_effects), to 1e-10."""
     p, _, _, unc = _models([SPRING, DAMPING])
     task = task_arrays(p)
     H, n = 25, 3
@@ -68,8 +70,8 @@ def test_search_rollouts_are_each_draws_corrected_model():
         jax.random.split(jax.random.PRNGKey(2), 2))
     key = jax.random.PRNGKey(7)
     noise_std = np.asarray(p.task.noise_std)
-    xs = learn.held_out_rollouts(params, unc, task, H, key, n, 0.05, noise_std, workers=1)
-    x0s, noise = learn._start_draws(*jax.random.split(key), task, n, 0.05, H, noise_std)
+    xs = pia_opt.held_out_rollouts(params, unc, task, H, key, n, 0.05, noise_std, workers=1)
+    x0s, noise = pia_opt.start_draws(*jax.random.split(key), task, n, 0.05, H, noise_std)
     theta = np.asarray(unc.draw_coefs(jax.random.fold_in(key, 2), n))
     assert np.ptp(theta[:, 0]) > 0.5       # the draws differ
     for j in range(n):

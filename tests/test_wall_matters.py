@@ -9,8 +9,8 @@ import pytest
 
 from pirem import plant as plants, system
 from pirem.config import Config
-from pirem.loop import initial_policy, task_arrays
 from pirem.policy import controller as policy_fn
+from pirem.search import initial_policy, task_arrays
 
 PENDULUMS = ["models/pendulum_wall.xml", "models/pendulum_wall_200.xml", "models/pendulum_wall_500.xml"]
 CARTPOLES = ["models/cartpole_spring.xml", "models/cartpole_spring_50.xml", "models/cartpole_spring_120.xml"]
@@ -28,7 +28,7 @@ def find_pia(p, seed=0):
 # On the 120 N/m cart-pole, pi^a's swing-up on the approximate model is marginal: seed 0's ends
 # 0.08 rad from upright in the model, and whether it stays within the success tolerance on the
 # spring-free plant changes with the rounding of the search (it did when the restarts were
-# split into groups of 4: learn.RESTARTS_PER_PROGRAM). There the claim is checked on a majority
+# split into groups of 4: optim.RESTARTS_PER_PROGRAM). There the claim is checked on a majority
 # of seeds 0-2.
 MARGINAL = {"models/cartpole_spring_120.xml": (1, 2)}
 

@@ -20,7 +20,8 @@ from pirem.errors import ArgumentParser, UserError, exits_cleanly
 
 def parse_args(argv):
     p = ArgumentParser(prog="python -m pirem.diagnose", description=__doc__.split("\n\n")[0].strip("`"),
-                                epilog="Recordings: CSV/.npz files with t, the state columns and u (see pirem/recordings.py).")
+                                epilog="Recordings: CSV/.npz files with t, the state columns and u "
+                                       "(see pirem/recordings.py).")
     p.add_argument("--approx", required=True, help="approximate model name (pendulum, cartpole) or an MJCF plant path")
     p.add_argument("--train", required=True, help="directory of recordings to fit")
     p.add_argument("--test", required=True, help="directory of recordings used only to score")

@@ -9,7 +9,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from pirem import gp
-from pirem.errors import UserError
 from pirem.diagnose import effects as fx
 from pirem.diagnose.criteria import (
     BIC_MIN,
@@ -42,6 +41,7 @@ from pirem.diagnose.uncertainty import (
     mismatch_windows,
     smooth_mismatch,
 )
+from pirem.errors import UserError
 
 # --- the whole diagnosis ---------------------------------------------------------------------
 

@@ -8,8 +8,7 @@ import numpy as np
 
 from pirem import gp, learn
 from pirem.diagnose.criteria import DELAY_HISTORY, HORIZON_S
-from pirem.diagnose.problem import (Problem, Transitions, control_history, delay_forces, n_substeps, predict,
-                                    step_fn)
+from pirem.diagnose.problem import Problem, Transitions, control_history, delay_forces, n_substeps, predict, step_fn
 
 # --- held-out prediction ---------------------------------------------------------------------
 
@@ -78,7 +77,7 @@ def multistep_error(prob: Problem, recs, effs=(), add=None, horizon_s=HORIZON_S)
 
 def residual_gp(tr: Transitions, max_points=128, steps=50):
     """A residual GP on (x_k, u_k) -> r_k, as PI-REM would learn it (no physics), on 128 evenly
-    spaced transitions (PI-REM's own default cap, gp_max_points)."""
+    spaced transitions (PI-REM's own default cap, gp.max_points)."""
     X = np.concatenate([tr.x0, tr.u.reshape(len(tr.u), -1)], axis=1)
     idx = np.unique(np.linspace(0, len(X) - 1, min(max_points, len(X))).round().astype(int))
     data = gp.make_data(X[idx], tr.r[idx], gp.capacity_for(len(idx)))

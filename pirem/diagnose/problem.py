@@ -12,8 +12,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from pirem import approx, derived
-from pirem import plant as plants
+from pirem import approx, derived, plant as plants
 from pirem.diagnose.criteria import DELAY_HISTORY, SUBSTEP_S
 from pirem.diagnose.effects import Effect, effect_forces, mjmodel_params
 from pirem.errors import UserError

@@ -29,7 +29,8 @@ def summary_text(rep: dict) -> str:
                 ps.append(f"{key} {v:.4g} {unit}" + (f" [{iv[0]:.4g}, {iv[1]:.4g}]" if iv else ""))
         lines.append(f"effect {k}: {e['effect']} on {e['coordinate']}: {', '.join(ps)}; excited in "
                      f"{e['excited_trajectories']}/{e['of_trajectories']} trajectories; BIC gain "
-                     f"{e['evidence']['bic_gain']:.0f}, explains {e['evidence']['share_explained']:.0%} of the residual")
+                     f"{e['evidence']['bic_gain']:.0f}, explains {e['evidence']['share_explained']:.0%} "
+                     f"of the residual")
         lines.append(f"  MJCF: {e['mjcf']}")
     for u in rep["unexplained"]:
         if "n_windows" in u:

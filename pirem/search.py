@@ -1,0 +1,272 @@
+"""Algorithm 1, line 1, as a strategy: pi^a searched for on the approximate model, and searched
+again on a corrected one after discovery (the re-planning search), for every kind of
+approximate model.
+
+On a differentiable (analytic) model the search is gradient descent from random policies at
+once (:mod:`pirem.pia_opt`), in batches while the result does not solve the approximate task,
+each restart judged by its return or by its success rate in simulated rollouts with the real
+ones' start spread and noise, the kept policy polished (:class:`Search`, :func:`initial_policy`).
+On a model that is not differentiable (derived from an MJCF, stepped by MuJoCo) it is PILCO in
+simulation (:func:`pilco_in_simulation`), run by the loop it is handed.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pirem import config, pia_opt, plant as plants, runs, system
+from pirem.config import Config
+from pirem.optim import RESTARTS_PER_PROGRAM, select_restarts
+from pirem.predict import Nominal
+from pirem.types import PolicyParams, TaskArrays
+
+
+def task_arrays(plant: plants.Plant) -> TaskArrays:
+    """The task as arrays for the optimisers."""
+    t = plant.task
+    return TaskArrays(jnp.asarray(t.start), jnp.asarray(t.goal), jnp.asarray(t.cost_width), jnp.asarray(t.u_max))
+
+
+def policy_spread(plant: plants.Plant, task: TaskArrays):
+    """Initial RBF center spread: the start-goal distance (>= 1) in positions, >= 4 in velocities."""
+    spread = jnp.maximum(jnp.abs(task.goal - task.start), 1.0)
+    return jnp.where(jnp.array(plant.approx.is_velocity), jnp.maximum(spread, 4.0), spread)
+
+
+def solves_approximate_task(plant: plants.Plant, nominal: Nominal) -> bool:
+    """The plant's success rule applied to pi^a's trajectory on the approximate model."""
+    xa = np.asarray(nominal.xa)
+    t = np.arange(len(xa)) * plant.task.ctrl_dt
+    return plants.succeeded(plant, plants.Trajectory(t, xa, xa, np.asarray(nominal.ua), xa[:1], "ok"))
+
+
+class Search(NamedTuple):
+    """How pi^a is searched for on a differentiable model (:func:`initial_policy`).
+
+    restarts, iters: per stage of the cost-width schedule (restarts that shrink between stages:
+    successive halving); attempts: fresh batches while the result does not solve the task;
+    noise: the search sees the plant's measurement noise; starts: the simulated rollouts its
+    return averages over (each its own start state, noise and, on a model with uncertain
+    coefficients, coefficients); success_draws: > 0, each final
+    restart is judged by its success rate over that many simulated rollouts with the start
+    spread and measurement noise of the real ones, and the task counts as solved at a rate of
+    ``success_target`` (0: the lowest return is kept, solved when its nominal succeeds); probe:
+    the first batch has a quarter of the restarts in every stage, and the ``attempts`` full
+    batches run only while the task is not solved (an easy corrected task costs a quarter);
+    polish_iters, polish_starts, polish_lr: :func:`polish`."""
+
+    restarts: tuple
+    iters: tuple
+    attempts: int
+    noise: bool
+    starts: int = 8              # simulated rollouts (start, noise, uncertain coefficients) averaged over
+    success_draws: int = 0
+    success_target: float = 1.0
+    probe: bool = False          # first a batch of a quarter the restarts (>= one group); full ones if short
+    polish_iters: int = 0        # > 0 (with success_draws): the kept policy polished (:func:`polish`)
+    polish_starts: int = 64
+    polish_lr: float = 0.01
+    lr: float = 0.03             # Adam's step size
+    start_std: float = 0.05      # the simulated rollouts' start states, N(start, start_std^2)
+
+    def batches(self) -> list[tuple[int | None, tuple]]:
+        """(attempt, restarts per stage) of each batch in the order tried: the probe first
+        (attempt None: its own random policies), then full batches 0 .. attempts - 1, which
+        are the same with or without the probe."""
+        # a quarter, but never fewer than one program's group of restarts: a smaller group is a
+        # program of another shape, traced and compiled anew, which costs what the probe saves
+        quarter = tuple(max(r // 4, min(r, RESTARTS_PER_PROGRAM)) for r in self.restarts)
+        probe = [(None, quarter)] if self.probe and quarter != self.restarts else []
+        return probe + [(a, self.restarts) for a in range(self.attempts)]
+
+
+def pia_search(cfg: Config) -> Search:
+    """Line 1's search: ``pia.restarts`` random policies through every stage, ``pia.iters`` steps
+    each, the lowest return kept, ``pia.attempts`` batches while its nominal fails the task."""
+    n, p = len(cfg.width_schedule), cfg.pia
+    return Search((p.restarts,) * n, (p.iters,) * n, p.attempts, False, p.starts, lr=p.lr, start_std=p.start_std)
+
+
+def replan_search(cfg: Config) -> Search:
+    """The re-planning search on a corrected model (and ``pia.robust``'s): ``replan.restarts``
+    and ``replan.iters`` per stage, the plant's noise inside (``replan.noise``), the restart kept
+    the one that succeeds most often in ``replan.success_draws`` simulated rollouts,
+    ``replan.attempts`` batches while that rate is below ``replan.success_target``, the kept one
+    polished (``replan_polish_*``, :func:`polish`)."""
+    r = cfg.replan
+    return Search(r.restarts, r.iters, r.attempts, r.noise, r.starts, r.success_draws, r.success_target, r.probe,
+                  r.polish_iters, r.polish_starts, r.polish_lr, r.lr, r.start_std)
+
+
+def success_rates(plant: plants.Plant, cfg: Config, sim, task: TaskArrays, params, key, n_draws: int):
+    """Each of R stacked policies' success rate (the plant's rule) on the approximate model, over
+    ``n_draws`` rollouts from start + N(0, replan.start_std^2) seen through the plant's
+    measurement noise (when ``cfg.noise``), the same draws for every policy: (R,). The
+    re-planning search judges its restarts by it."""
+    noise = np.asarray(plant.task.noise_std) if cfg.noise else None
+    xs = pia_opt.held_out_rollouts(params, sim, task, plant.horizon, key, n_draws, cfg.replan.start_std, noise)
+    t = np.arange(xs.shape[2]) * plant.task.ctrl_dt
+    ok = [[plants.succeeded(plant, plants.Trajectory(t, x, x, None, None, "ok")) for x in per] for per in xs]
+    return np.mean(np.asarray(ok, dtype=float), axis=1)
+
+
+class Found(NamedTuple):
+    """What :func:`initial_policy` returns: the policy, and (success_draws > 0) its success rate
+    on the approximate model over that many simulated rollouts (else None)."""
+
+    params: PolicyParams
+    success_rate: float | None
+
+
+PROBE_KEY = 0x9B0BE     # the probe batch's random policies: fold_in(key, PROBE_KEY)
+
+
+FALLBACK_KEY = 0xFA11   # the point-estimate batch's (``fallback``)
+
+
+POLISH_KEY = 0x9011     # the polish's simulated rollouts; POLISH_KEY + 1: the draws that judge it
+
+
+def initial_policy(plant: plants.Plant, cfg: Config, sim: system.Analytic, task: TaskArrays, key,
+                   search: Search | None = None, fallback: system.Analytic | None = None) -> Found:
+    """Algorithm 1, line 1, on a differentiable model: pi^a by gradient descent through it
+    (:func:`pia_opt.find_initial_policy`; ``search`` default :func:`pia_search`). pi^a is meant to
+    solve the approximate task: when the kept policy of a batch of restarts does not, a fresh
+    batch is tried (:meth:`Search.batches`: the probe, then up to ``search.attempts`` full
+    ones); the best policy seen is returned either way (by success rate, then return, where
+    success_draws > 0; by return otherwise).
+
+    ``fallback`` (with success_draws > 0): a second model to search on, for one more full batch
+    when every batch's best succeeds in under half the target on ``sim``, e.g. the point
+    estimate of an :class:`pirem.uncertain.Uncertain` model whose draws the search cannot
+    solve; its policies are judged on ``sim`` like the others."""
+    search = search or pia_search(cfg)
+    spread = policy_spread(plant, task)
+    if plant.task.pia_bounds:     # pirem.pia_bounds: the search only, not the task's own cost
+        bound = [plant.task.pia_bounds.get(s, np.inf) for s in plant.state_names]
+        task = task._replace(bound=jnp.asarray(bound, dtype=jnp.float64))
+    noise_std = np.asarray(plant.task.noise_std) if search.noise else None
+
+    def batch(model, k, restarts):
+        finals, values = pia_opt.find_initial_policy(
+            model, task, plant.horizon, k, n_basis=cfg.n_basis, restarts=restarts,
+            iters=search.iters, lr=search.lr, n_starts=search.starts, start_std=search.start_std,
+            spread=spread, width_schedule=cfg.width_schedule, progress=cfg.progress, noise_std=noise_std)
+        if search.success_draws > 0:
+            rates = success_rates(plant, cfg, sim, task, finals, jax.random.fold_in(key, 0x5CCE55),
+                                  search.success_draws)
+            i = int(np.lexsort((values, -rates))[0])         # the highest rate, then the lowest return
+            return select_restarts(finals, i), (float(rates[i]), -float(values[i]))
+        return select_restarts(finals, 0), (0.0, -float(values[0]))
+
+    def solved(params, score):
+        if search.success_draws > 0:
+            return score[0] >= search.success_target
+        return solves_approximate_task(plant, sim.nominal(params, task.start, plant.horizon, task.u_max))
+
+    best, best_score = None, None
+    batches = search.batches()
+    for b, (attempt, restarts) in enumerate(batches):
+        k = jax.random.fold_in(key, PROBE_KEY if attempt is None else attempt) if attempt != 0 else key
+        params, score = batch(sim, k, restarts)
+        if best_score is None or score > best_score:
+            best, best_score = params, score
+        if solved(best, best_score):
+            break
+        if b + 1 < len(batches):
+            what = (f"succeeds in {100 * best_score[0]:.0f} % of {search.success_draws} simulated rollouts "
+                    f"(target {100 * search.success_target:.0f} %)" if search.success_draws > 0
+                    else "does not solve the approximate task")
+            print(f"pi^a batch {b + 1}: the best policy {what}; trying {batches[b + 1][1][0]} more "
+                  f"restarts", flush=True)
+    if fallback is not None and search.success_draws > 0 and best_score[0] < search.success_target / 2:
+        print(f"pi^a: the best policy succeeds in {100 * best_score[0]:.0f} % of the simulated rollouts; one "
+              f"batch of {search.restarts[0]} restarts searched on the point estimate", flush=True)
+        params, score = batch(fallback, jax.random.fold_in(key, FALLBACK_KEY), search.restarts)
+        if score > best_score:
+            best, best_score = params, score
+    if search.polish_iters > 0 and search.success_draws > 0 and best_score[0] < 1.0:
+        return polish(plant, cfg, sim, task, key, search, best, noise_std)
+    return Found(best, best_score[0] if search.success_draws > 0 else None)
+
+
+def polish(plant: plants.Plant, cfg: Config, sim: system.Analytic, task: TaskArrays, key, search: Search,
+           params: PolicyParams, noise_std) -> Found:
+    """The kept policy of a search, polished: ``search.polish_iters`` Adam steps at the task's
+    own width over ``search.polish_starts`` simulated rollouts (:func:`pia_opt.polish_policy`).
+    A restart's return averages over ``search.starts`` rollouts only, and the restart kept is
+    the best of many by its success rate on the same ``success_draws``, so that rate flatters
+    it; the polished and the unpolished policy are therefore judged on ``success_draws`` other
+    draws, and the one that succeeds more often there is kept (the polished one on a tie), with
+    that rate. Measured on the 120 N/m cart-pole's re-planned policies (docs/results.md,
+    seventh measurement): real success 0.75-0.82 before, 0.88-0.97 after."""
+    width = task._replace(width=task.width * cfg.width_schedule[-1])
+    polished, before, after = pia_opt.polish_policy(
+        params, sim, width, plant.horizon, jax.random.fold_in(key, POLISH_KEY), iters=search.polish_iters,
+        lr=search.polish_lr, n_starts=search.polish_starts, start_std=search.start_std, noise_std=noise_std,
+        progress=cfg.progress)
+    both = jax.tree.map(lambda a, b: jnp.stack([a, b]), params, polished)
+    rates = success_rates(plant, cfg, sim, task, both, jax.random.fold_in(key, POLISH_KEY + 1), search.success_draws)
+    keep = int(rates[1] >= rates[0])
+    print(f"pi^a polished over {search.polish_starts} simulated rollouts (return {before:.2f} -> {after:.2f}): "
+          f"it succeeds in {100 * rates[1]:.0f} % of {search.success_draws} fresh ones, against "
+          f"{100 * rates[0]:.0f} % before; {'the polished one' if keep else 'the unpolished one'} kept", flush=True)
+    return Found(polished if keep else params, float(rates[keep]))
+
+
+def simulated_plant(plant: plants.Plant, own_model: bool = False) -> plants.Plant:
+    """A derived approximate model as a plant of its own (same task), so that any method can be
+    run on it in simulation. ``own_model``: the simulated plant is its own approximate model too
+    (for a method that starts from a given pi^a: its nominal is then the simulated one)."""
+    return dataclasses.replace(plant, model=plant.derived, derived=plant.derived if own_model else None,
+                               name=f"{plant.name}-derived")
+
+
+def pilco_in_simulation(plant: plants.Plant, cfg: Config, run_path: str, runner: Callable,
+                        sub: str = runs.pia_search_name(), start: PolicyParams | None = None):
+    """Algorithm 1, line 1, on a model that is not differentiable (MuJoCo): PILCO on the
+    simulated model, at most ``cfg.pia.sim_rollouts`` simulated rollouts, by ``runner``
+    (:func:`pirem.loop.run`) in ``RUN_DIR/SUB`` (a run directory of its own; a re-plan has its
+    own). A search a kill interrupted is resumed; one that finished is reused. Returns its final
+    policy, which solves the derived task unless the search ran out of rollouts (then said).
+
+    ``start``: a re-plan's policy so far. The search is then PILCO+pi^a from it (its first
+    simulated rollout runs ``start``, and the policy search starts there) rather than PILCO
+    from random controls, which on a model corrected by a friction can leave the joint at rest
+    in every simulated rollout, so that the dynamics GP sees no motion. Discovery is off inside
+    the search: it runs on the model it diagnoses."""
+    out = os.path.join(run_path, sub)
+    inner = config.replace(cfg, {"max_rollouts": cfg.pia.sim_rollouts, "eval.rollouts": 0, "discover": "off"})
+    method = "pilco" if start is None else "pilco+pia"
+    summary_file = os.path.join(out, runs.SUMMARY)
+    if os.path.isfile(summary_file):
+        with open(summary_file) as f:
+            s = json.load(f)
+    else:
+        how = "PILCO" if start is None else "PILCO+pi^a from the policy so far"
+        print(f"pi^a: {how} on the derived model (the plant without {plant.derived_marks}), "
+              f"at most {inner.max_rollouts} simulated rollouts, in {out}", flush=True)
+        resume = out if os.path.isfile(os.path.join(out, runs.CONFIG)) else None
+        s = runner(simulated_plant(plant, own_model=start is not None), inner, None if resume else out,
+                   plots=False, method=method, resume=resume, label="  pi^a search: simulated rollout", pia=start)
+    if not s["solved"]:
+        print(f"pi^a: PILCO did not solve the derived model in {s['rollouts']} simulated rollouts; "
+              f"using its last policy", flush=True)
+    return runs.load_policy_file(os.path.join(out, runs.FINAL_POLICY))
+
+
+def find_pia(plant: plants.Plant, cfg: Config, sim, task: TaskArrays, run_path: str, runner: Callable):
+    """Algorithm 1, line 1: gradient descent through a differentiable approximate model,
+    else PILCO in simulation on it. ``cfg.pia.robust`` (an ablation) uses the re-planning
+    search (:func:`replan_search`, with the plant's noise when ``replan.noise``) for it."""
+    if sim.differentiable:
+        search = replan_search(cfg) if cfg.pia.robust else pia_search(cfg)
+        return initial_policy(plant, cfg, sim, task, jax.random.PRNGKey(cfg.seed), search).params
+    return pilco_in_simulation(plant, cfg, run_path, runner)
+

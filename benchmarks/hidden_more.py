@@ -33,7 +33,7 @@ import mujoco
 import numpy as np
 
 from pirem import plant as plants, record, recordings
-from pirem.diagnose.effects import set_param
+from pirem.effects import set_param
 
 ROOT = hidden.ROOT
 ARM2 = os.path.join(ROOT, "models", "robots", "arm2.xml")

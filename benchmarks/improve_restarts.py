@@ -4,8 +4,8 @@ starting points of the policy improvement cost against one (issue 21, item 4).
 For each problem — PI-REM's residual GP at the pendulum's and the cart-pole's sizes (the 128-point
 cap, D = 2 (d + 1), the plant's horizon) and PILCO at the GPflow peer's (n = 160, D = 4, E = 3,
 H = 40) — and each k, one subprocess compiles the improvement's chunk of ``--steps`` Adam steps
-(``learn._pirem_chunk`` / ``_pilco_chunk`` for one start, the vmapped ``_pirem_restarts_chunk`` /
-``_pilco_restarts_chunk`` for k), then times it (median of ``--repeats`` after compilation). A
+(``learn._improve_chunk`` for one start, the vmapped ``learn._improve_restarts_chunk`` for k, on
+``learn.Residual`` or ``learn.Dynamics``), then times it (median of ``--repeats`` after compilation). A
 subprocess that gives no result within ``--timeout`` s is reported as wedged: the restarts
 program batches the moment matching's small LAPACK calls over the restarts (see
 ``pia_opt.restart_returns`` for why that is watched). Prints ms per Adam step, the ratio to one
@@ -36,8 +36,8 @@ if problem == "pilco":
     post = random_posterior(key, n, d + 1, d)
     x0 = Gaussian(jnp.zeros(d), 0.01 * jnp.eye(d))
     task = learn.TaskArrays(jnp.zeros(d), jnp.ones(d), jnp.asarray(0.5), jnp.asarray(2.0))
-    one = lambda s: learn._pilco_chunk(s, post, x0, task, H, steps, lr)
-    many = lambda s: learn._pilco_restarts_chunk(s, post, x0, task, H, steps, lr)
+    one = lambda s: learn._improve_chunk(s, learn.Dynamics(post, x0, H), task, steps, lr)
+    many = lambda s: learn._improve_restarts_chunk(s, learn.Dynamics(post, x0, H), task, steps, lr)
 else:
     p = plants.load(problem)
     d, H, n = len(p.state_names), p.horizon, 128
@@ -46,8 +46,8 @@ else:
     x0 = Gaussian(jnp.zeros(d), 1e-4 * jnp.eye(d))
     task = learn.TaskArrays(jnp.zeros(d), jnp.asarray(p.task.goal), jnp.asarray(p.task.cost_width),
                             jnp.asarray(p.task.u_max))
-    one = lambda s: learn._pirem_chunk(s, post, nominal, x0, task, steps, lr)
-    many = lambda s: learn._pirem_restarts_chunk(s, post, nominal, x0, task, steps, lr)
+    one = lambda s: learn._improve_chunk(s, learn.Residual(post, nominal, x0), task, steps, lr)
+    many = lambda s: learn._improve_restarts_chunk(s, learn.Residual(post, nominal, x0), task, steps, lr)
 params = policy.init_params(jax.random.fold_in(key, 1), jnp.zeros(d), jnp.ones(d), 30)
 if k == 0:      # the single-start program train.py runs at improve_restarts = 1
     fn, s0 = one, optim.OptState(params, optim.adam(lr).init(params), params, jnp.asarray(jnp.inf))

@@ -20,7 +20,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 # and waits for it (jax::ParallelBatchMap). The flag below does not prevent that (wedges were
 # seen with it, and benchmarks/lapack_wedge.py reproduces one with either setting); what does is
 # keeping such calls unbatched: lax.map over the GP outputs (gp.fit, gp.posterior) and over the
-# pi^a search's restarts (learn._restart_returns). Single-threaded Eigen stays the default as it
+# pi^a search's restarts (pirem.pia_opt.restart_returns). Single-threaded Eigen stays the default as it
 # measured no slower here (J + gradient at n = 160: 41.6 ms against 49.1 ms multi-threaded).
 if "xla_cpu_multi_thread_eigen" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false").strip()

@@ -29,21 +29,12 @@ from typing import NamedTuple
 
 import numpy as np
 
-from pirem import plant as plants, recordings, runs
-from pirem.diagnose import Problem, corrected_model, diagnose
+from pirem import effects as fx, plant as plants, recordings, runs
+from pirem.diagnose import Problem, diagnose
 from pirem.diagnose.core import entry_key as _key
-from pirem.diagnose.effects import IN_MJMODEL, corrected_mjmodel, from_params
 from pirem.diagnose.heldout import corrected_error
 from pirem.diagnose.problem import with_constants
 from pirem.errors import UserError
-
-# the parameter whose interval must exclude "no effect", and that value, per kind
-MAGNITUDE = {"spring": ("stiffness", 0.0), "unilateral_spring": ("stiffness", 0.0),
-             "viscous_damping": ("coefficient", 0.0), "coulomb_friction": ("force", 0.0),
-             "quadratic_drag": ("coefficient", 0.0), "actuator_gain": ("gain", 1.0), "deadzone": ("width", 0.0),
-             "actuator_delay": ("delay_s", 0.0),
-             "constant_force": ("force", 0.0)}
-
 
 MIN_TRANSITIONS = 20   # fewer transitions to fit than this: no diagnosis
 
@@ -72,7 +63,8 @@ def recording(traj: plants.Trajectory, name: str) -> recordings.Recording:
 def _why_not(e: dict, strongest: dict, single: bool, kinds=None) -> str | None:
     """Rules 1-4 of the module docstring for one reported effect (and, for an MJCF model, that
     its kind is one of ``kinds``, those the model's arrays can hold); None if it passes."""
-    if e["effect"] == "actuator_delay":
+    kind = fx.kind(e["effect"])
+    if not kind.in_approx:
         return ("a control delay cannot go into the model pi^a is planned on (it has no control "
                 "history); the residual GP learns it")
     if kinds is not None and e["effect"] not in kinds:
@@ -81,7 +73,7 @@ def _why_not(e: dict, strongest: dict, single: bool, kinds=None) -> str | None:
     drop = e["evidence"].get("bic_gain_drop_one", e["evidence"].get("bic_gain", 0.0))
     if drop <= 0:
         return f"drop-one BIC gain {drop:.1f} <= 0"
-    key, none = ("value", e["params"]["nominal"]) if e["effect"] == "parameter" else MAGNITUDE[e["effect"]]
+    key, none = ("value", e["params"]["nominal"]) if kind.constant else kind.magnitude
     lo, hi = e["interval_95"].get(key, [-np.inf, np.inf])
     if lo <= none <= hi:
         return f"95 % interval of {key} [{lo:.4g}, {hi:.4g}] includes {none:g}"
@@ -120,7 +112,7 @@ def eliminate(prob: Problem, train, test, seed: int) -> tuple[list[dict], list[d
     while True:
         rep = diagnose(prob, train, test, seed=seed, log=lambda *a: None, with_gp=False,
                        exclude=frozenset(exclude)).report
-        accepted, now = accept(rep["effects"], len(train), None if prob.mj is None else IN_MJMODEL)
+        accepted, now = accept(rep["effects"], len(train), None if prob.mj is None else fx.IN_MJMODEL)
         if not now:
             return accepted, rejected
         worst = min((e for e in rep["effects"] if any(_key(e) == r["key"] for r in now)),
@@ -141,7 +133,7 @@ def discover(prob: Problem, trajs, seed: int) -> Finding:
     try:
         accepted, rejected = eliminate(prob, train, test, seed)
         before = corrected_error(prob, test)
-        after = corrected_error(prob, test, [from_params(e["effect"], e["joint"], e["params"], e.get("actuator"))
+        after = corrected_error(prob, test, [fx.from_params(e["effect"], e["joint"], e["params"], e.get("actuator"))
                                              for e in accepted])
     except (UserError, np.linalg.LinAlgError, ValueError, ArithmeticError, IndexError) as err:
         why = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
@@ -169,21 +161,43 @@ def describe(e: dict) -> str:
 
 # --- the approximate model corrected by what discovery accepted ----------------------------
 
-def corrected_plant(plant: plants.Plant, accepted: list[dict], n: int) -> plants.Plant:
-    """The plant with its approximate model plus the effects (report.json entries) accepted after
-    rollout n (:func:`with_effects`)."""
-    effs = [from_params(e["effect"], e["joint"], e["params"], e.get("actuator")) for e in accepted]
-    return with_effects(plant, effs, f"after{n:02d}", f"corrected after rollout {n}")
+class Accepted(NamedTuple):
+    """An effect discovery accepted into the approximate model after rollout ``after_rollout``:
+    the fitted :class:`pirem.effects.Effect`, and its report entry (intervals, evidence, units,
+    MJCF change) as ``discovery/after_NN.json`` holds it."""
+
+    effect: fx.Effect
+    after_rollout: int
+    report: dict
+
+    def as_json(self) -> dict:
+        return {**self.report, "after_rollout": self.after_rollout}
+
+
+def accepted_effects(entries: list[dict], n: int) -> tuple[Accepted, ...]:
+    """The report entries a diagnosis after rollout n accepted, as :class:`Accepted` effects."""
+    return tuple(Accepted(fx.from_params(e["effect"], e["joint"], e["params"], e.get("actuator")), n, e)
+                 for e in entries)
+
+
+def corrected_after(plant: plants.Plant, accepted: tuple[Accepted, ...], n: int) -> plants.Plant:
+    """The plant with its approximate model plus the effects accepted after rollout n."""
+    return with_effects(plant, [a.effect for a in accepted], f"after{n:02d}", f"corrected after rollout {n}")
+
+
+def corrected_plant(plant: plants.Plant, entries: list[dict], n: int) -> plants.Plant:
+    """:func:`corrected_after` from the report entries (discovery/after_NN.json's 'accepted')."""
+    return corrected_after(plant, accepted_effects(entries, n), n)
 
 
 def with_effects(plant: plants.Plant, effs, tag: str, why: str) -> plants.Plant:
     """The plant with the effects in its approximate model: forces in the analytic model's
     equations and its constants changed, or everything in the derived MjModel's arrays."""
     if plant.derived is not None:
-        return dataclasses.replace(plant, derived=corrected_mjmodel(plant.derived, effs),
+        return dataclasses.replace(plant, derived=fx.corrected_mjmodel(plant.derived, effs),
                                    derived_marks=f"{plant.derived_marks} ({why})")
-    forces = [e for e in effs if e.kind != "parameter"]
-    return dataclasses.replace(plant, approx=corrected_model(plant.approx, forces, tag),
+    forces = [e for e in effs if not fx.kind(e.kind).constant]
+    return dataclasses.replace(plant, approx=fx.corrected_model(plant.approx, forces, tag),
                                approx_params=with_constants(plant.approx_params, effs))
 
 

@@ -6,7 +6,7 @@
     4:     apply pi^n to the real robot                -> real_rollout
     5:     X^d = X^r - X^a                             -> Method.data
     6:     learn the residual GP (eq. 7)               -> learn_from (dataset.fit_gp)
-    7-10:  improve pi by gradients on eqs. (11)-(12)   -> learn_from (improve)
+    7-10:  improve pi by gradients on eqs. (11)-(12)   -> learn_from (improve, Method.model)
 
 With discovery (``Config.discover``, on by default for PI-REM), a failed rollout is first
 diagnosed (:func:`pirem.replan.discover_after`): if the data carries effects the approximate
@@ -22,7 +22,6 @@ resuming a killed run restores one from the run directory (:func:`restore`).
 """
 from __future__ import annotations
 
-import os
 import time
 
 import jax
@@ -33,7 +32,6 @@ from pirem import config, dataset, discovery, learn, plant as plants, plots as p
 from pirem.config import Config
 from pirem.cost import saturating_cost
 from pirem.errors import UserError
-from pirem.predict import propagate, propagate_state
 from pirem.replan import apply_finding, discover_after
 from pirem.state import LoopState, Method, Setup, all_data
 from pirem.types import Gaussian, PolicyParams
@@ -43,24 +41,20 @@ IMPROVE_KEY = 0x1A9B0  # the policy improvement's restarts (improve_key)
 
 # --- the methods ----------------------------------------------------------------------------
 
-def improve(setup: Setup, params: PolicyParams, post, key):
-    """Lines 7-10: the policy improved by gradients on the method's expected return, from
-    ``params`` (``cfg.improve``), and its prediction. PI-REM: eqs. (11)-(12) on the residual GP
-    around the nominal trajectory; PILCO: the same optimizer on the full-dynamics GP."""
-    c, x0, task, H = setup.cfg.improve, setup.start, setup.task, setup.plant.horizon
-    kw = dict(iters=c.iters, lr=c.lr, progress=setup.cfg.progress, saturated_schedule=setup.cfg.width_schedule,
-              restarts=c.restarts, key=key, restart_spread=c.restart_spread)
-    if setup.method.residual:
-        params, _ = learn.improve_policy(params, post, setup.nominal, x0, task, **kw)
-        return params, propagate(params, post, setup.nominal, x0, task.goal, task.width, task.u_max)
-    params, _ = learn.improve_policy_pilco(params, post, x0, task, H, **kw)
-    return params, propagate_state(params, post, x0, task.goal, task.width, task.u_max, H)
+def residual_model(setup: Setup, post) -> learn.Residual:
+    """PI-REM's prediction (eqs. 11-12): the residual GP around pi^a's nominal trajectory."""
+    return learn.Residual(post, setup.nominal, setup.start)
+
+
+def dynamics_model(setup: Setup, post) -> learn.Dynamics:
+    """PILCO's prediction: the GP of the full dynamics from the start state."""
+    return learn.Dynamics(post, setup.start, setup.plant.horizon)
 
 
 METHODS = {
-    "pirem": Method("pirem", True, True, dataset.residual_data, improve),
-    "pilco": Method("pilco", False, False, dataset.dynamics_data, improve),
-    "pilco+pia": Method("pilco+pia", True, False, dataset.dynamics_data, improve),
+    "pirem": Method("pirem", True, True, dataset.residual_data, residual_model),
+    "pilco": Method("pilco", False, False, dataset.dynamics_data, dynamics_model),
+    "pilco+pia": Method("pilco+pia", True, False, dataset.dynamics_data, dynamics_model),
 }
 
 
@@ -147,7 +141,7 @@ def metrics_row(setup: Setup, state: LoopState, n: int, traj, x_pred) -> dict:
             "n_gp_points": 0 if X is None else min(int(X.shape[0]), g.max_points),
             "gp": None if X is None else ("fitc" if dataset.uses_sparse_gp(g, X.shape[0]) else "full"),
             **state.learn_times, "wall_s": time.perf_counter() - setup.wall0,
-            **({"model_effects": [discovery.describe(e) for e in state.effects]} if setup.discover else {})}
+            **({"model_effects": [discovery.describe(a.report) for a in state.effects]} if setup.discover else {})}
 
 
 def write_rollout(setup: Setup, n: int, traj, state: LoopState, row: dict, rng, x_pred, x_pred_cov) -> None:
@@ -209,12 +203,23 @@ def learn_from(setup: Setup, state: LoopState, traj: plants.Trajectory) -> LoopS
     jax.block_until_ready(post)
     times = {"gp_fit_s": time.perf_counter() - t}
     t = time.perf_counter()
-    params, prediction = setup.method.improve(setup, improve_start(setup, state), post,      # lines 7-10
-                                              improve_key(setup.cfg, len(trajs)))
+    params, prediction = improve(setup, improve_start(setup, state), post,                  # lines 7-10
+                                 improve_key(setup.cfg, len(trajs)))
     jax.block_until_ready(prediction)
     times["policy_opt_s"] = time.perf_counter() - t
     return state._replace(params=params, prediction=prediction, X=X, Y=Y, learn_times=times, trajs=trajs,
                           learning_time=state.learning_time + times["gp_fit_s"] + times["policy_opt_s"])
+
+
+def improve(setup: Setup, params: PolicyParams, post, key):
+    """Lines 7-10: the policy improved by gradients on the expected return of the method's
+    prediction (``cfg.improve``, :func:`pirem.learn.improve`), from ``params``, and that
+    prediction under it."""
+    c, model = setup.cfg.improve, setup.method.model(setup, post)
+    params, _ = learn.improve(params, model, setup.task, iters=c.iters, lr=c.lr, progress=setup.cfg.progress,
+                              saturated_schedule=setup.cfg.width_schedule, restarts=c.restarts, key=key,
+                              restart_spread=c.restart_spread)
+    return params, model.predict(params, setup.task)
 
 
 def improve_key(cfg: Config, n: int):
@@ -237,14 +242,6 @@ def improve_start(setup: Setup, state: LoopState) -> PolicyParams:
 
 
 # --- the run: open, resume, finish --------------------------------------------------------------
-
-def config_record(plant: plants.Plant, cfg: Config, method: Method) -> dict:
-    """What config.json records of a run besides the code version and argv."""
-    return {"plant": plant.path, "plant_abspath": os.path.abspath(plant.path), "cwd": os.getcwd(),
-            "approx_model": plant.approx.name, "derived_marks": plant.derived_marks, "method": method.name,
-            "config": config.as_dict(cfg), "task": plant.task._asdict(), "approx_params": plant.approx_params,
-            "sim_dt": plant.sim_dt, "n_substeps": plant.n_substeps, "horizon_steps": plant.horizon}
-
 
 def restore(setup: Setup, params: PolicyParams, done: list, rng):
     """The loop state after the last completed rollout of a killed run (the data of every one
@@ -298,8 +295,8 @@ def finish(setup: Setup, state: LoopState, rng, plots: bool, resumed: bool, exte
         "final_real_cost": rows[-1]["real_cost"], "max_rollouts": cfg.max_rollouts, "resumed": resumed,
     }
     if setup.discover:
-        summary |= {"discovered_effects": list(state.effects), "discovery_time_s": state.discovery_time,
-                    "replan_time_s": state.replan_time}
+        summary |= {"discovered_effects": [a.as_json() for a in state.effects],
+                    "discovery_time_s": state.discovery_time, "replan_time_s": state.replan_time}
     if extended is not None:
         summary["extended_from_max_rollouts"] = extended["max_rollouts"]
     setup.rundir.write_npz(runs.FINAL_POLICY, **state.params._asdict())
@@ -326,7 +323,8 @@ def run(plant: plants.Plant, cfg: Config, out: str | None, plots: bool = True, m
     for (a method that uses pi^a)."""
     m = get_method(method)
     wall0 = time.perf_counter()
-    rundir, done = runs.open_run(out, resume, plant.name, m.name, config_record(plant, cfg, m))
+    record = runs.config_record(plant, config.as_dict(cfg), m.name)
+    rundir, done = runs.open_run(out, resume, plant.name, m.name, record)
     rng = np.random.default_rng(cfg.seed)
     setup, params = prepare(plant, cfg, m, rundir, done, label, pia)                  # lines 1-2
     # a resumed run's wall time goes on from its last completed rollout's (an extended run's, from

@@ -38,21 +38,18 @@ def bound_penalty(xs, bound):
     return BOUND_WEIGHT * jnp.sum(jnp.where(jnp.isfinite(bound)[None, :], excess, 0.0) ** 2)
 
 
-def approx_return(params, sim, task, x0s, horizon, noise=None, theta=None):
-    """Mean over start states of sum_t c(x_t) on the approximate model (deterministic),
-    plus :func:`bound_penalty` where the task bounds the search (``pirem.pia_bounds``).
-    ``theta`` (n, p): each start's draw of the model's uncertain coefficients
-    (``sim.draw_coefs``; None: the model's own)."""
-    return approx_return_posterior(policy.as_posterior(params), sim, task, x0s, horizon, noise, theta)
-
-
 def draw_axes(noise, theta):
     """vmap's in_axes for (x0s, noise, theta), either of the last two possibly None."""
     return 0, None if noise is None else 0, None if theta is None else 0
 
 
-def approx_return_posterior(pi, sim, task, x0s, horizon, noise=None, theta=None):
-    """:func:`approx_return` of a policy in its posterior form (``policy.as_posterior``)."""
+def approx_return(pi, sim, task, x0s, horizon, noise=None, theta=None):
+    """Mean over start states of sum_t c(x_t) on the approximate model (deterministic) under
+    the policy ``pi`` (its parameters or its posterior form: :func:`pirem.policy.posterior_form`),
+    plus :func:`bound_penalty` where the task bounds the search (``pirem.pia_bounds``).
+    ``theta`` (n, p): each start's draw of the model's uncertain coefficients
+    (``sim.draw_coefs``; None: the model's own)."""
+    pi = policy.posterior_form(pi)
 
     def one(x0, w, th):
         xs, _ = sim.closed_loop_posterior(pi, x0, horizon, task.u_max, w, th)
@@ -71,7 +68,7 @@ def restart_returns(params, sim, task, x0s, horizon, noise=None, theta=None):
     waits for; inside a compiled loop that wait can deadlock, every pool thread parked
     (deterministically at R = 64 on the pendulum; 4 times in ~70 discovery runs at R = 16).
     See also :func:`pirem.gp.fit`."""
-    return restart_values(params, lambda pi: approx_return_posterior(pi, sim, task, x0s, horizon, noise, theta))
+    return restart_values(params, lambda pi: approx_return(pi, sim, task, x0s, horizon, noise, theta))
 
 
 @partial(jax.jit, static_argnames=("sim", "horizon", "n_steps", "lr"))

@@ -32,6 +32,13 @@ def as_posterior(params: PolicyParams) -> GPPosterior:
     return GPPosterior(params.centers, beta[None, :], jnp.zeros((1, M, M)), ls[None, :], jnp.ones(1))
 
 
+def posterior_form(pi) -> GPPosterior:
+    """A policy given by its parameters or in its posterior form (:func:`as_posterior`), in the
+    latter: so that one prediction takes either, and many policies' Cholesky factors can be
+    formed one at a time outside it (:func:`pirem.optim.restart_values`)."""
+    return as_posterior(pi) if isinstance(pi, PolicyParams) else pi
+
+
 def controller(params: PolicyParams, u_max):
     """pi as a controller for MuJoCo loops: measured state (d,) -> control (a float), compiled once."""
     pi = as_posterior(params)

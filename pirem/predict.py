@@ -77,16 +77,11 @@ def _prediction(start: Gaussian, c0, scanned) -> Prediction:
     )
 
 
-def propagate(params: PolicyParams, post: GPPosterior, nominal: Nominal, dx0: Gaussian,
+def propagate(pi: PolicyParams | GPPosterior, post: GPPosterior, nominal: Nominal, dx0: Gaussian,
               goal, width, u_max) -> Prediction:
-    """Moment-matched long-term prediction of Delta x over the nominal horizon."""
-    return propagate_posterior(policy.as_posterior(params), post, nominal, dx0, goal, width, u_max)
-
-
-def propagate_posterior(pi: GPPosterior, post: GPPosterior, nominal: Nominal, dx0: Gaussian,
-                        goal, width, u_max) -> Prediction:
-    """:func:`propagate` of a policy in its posterior form (``policy.as_posterior``), so that
-    many policies' Cholesky factors can be formed one at a time (``learn._restart_values``)."""
+    """Moment-matched long-term prediction of Delta x over the nominal horizon, under the policy
+    ``pi`` (its parameters or its posterior form: :func:`pirem.policy.posterior_form`)."""
+    pi = policy.posterior_form(pi)
     d = dx0.mean.shape[0]
     weights = second_moment_weights(post)      # fixed over the horizon: once, outside the scan
 
@@ -120,7 +115,7 @@ def dynamics_gp_input(x, u):
     return jnp.concatenate([x, jnp.asarray(u)[..., None]], axis=-1)
 
 
-def propagate_state(params: PolicyParams, post: GPPosterior, x0: Gaussian, goal, width, u_max,
+def propagate_state(pi: PolicyParams | GPPosterior, post: GPPosterior, x0: Gaussian, goal, width, u_max,
                     horizon: int) -> Prediction:
     r"""PILCO's long-term prediction (Deisenroth & Rasmussen 2011): the state itself,
     :math:`x_{t+1} = x_t + f(x_t, u_t)` with f a GP of the full dynamics,
@@ -128,13 +123,8 @@ def propagate_state(params: PolicyParams, post: GPPosterior, x0: Gaussian, goal,
     :math:`\Sigma_{t+1} = \Sigma_t + \Sigma^f + \mathrm{cov}(x_t, f) + \mathrm{cov}(f, x_t)`.
     Same moment matching, policy moments and expected cost as :func:`propagate`;
     only the model differs (no approximate model, no nominal trajectory). ``mean``
-    and ``cov`` are those of the state x_t, t = 0..N."""
-    return propagate_state_posterior(policy.as_posterior(params), post, x0, goal, width, u_max, horizon)
-
-
-def propagate_state_posterior(pi: GPPosterior, post: GPPosterior, x0: Gaussian, goal, width, u_max,
-                              horizon: int) -> Prediction:
-    """:func:`propagate_state` of a policy in its posterior form (``policy.as_posterior``)."""
+    and ``cov`` are those of the state x_t, t = 0..N; ``pi`` as in :func:`propagate`."""
+    pi = policy.posterior_form(pi)
     d = x0.mean.shape[0]
     weights = second_moment_weights(post)
 

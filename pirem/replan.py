@@ -51,7 +51,8 @@ def apply_finding(setup: Setup, state: LoopState, found: dict, n: int, replanned
     it (or ``replanned``, when resuming), its nominal, and the data re-expressed against it.
     Returns (setup, state, the re-planned pi^a's success rate on the corrected model, or None
     when it was not measured: resumed, or a derived model)."""
-    plant = discovery.corrected_plant(setup.plant, found["accepted"], n)
+    new = discovery.accepted_effects(found["accepted"], n)
+    plant = discovery.corrected_after(setup.plant, new, n)
     sim = system.for_plant(plant, setup.cfg.approx_max_substep_s)
     params, model_success = replanned, None
     if params is None and sim.differentiable:
@@ -62,7 +63,7 @@ def apply_finding(setup: Setup, state: LoopState, found: dict, n: int, replanned
                                             runs.pia_search_name(n), start=state.params)
     nominal = sim.nominal(params, setup.task.start, plant.horizon, setup.task.u_max)
     setup = setup._replace(plant=plant, sim=sim, nominal=nominal)
-    effects = state.effects + tuple({**e, "after_rollout": n} for e in found["accepted"])
+    effects = state.effects + new
     gp_from = state.gp_from if setup.cfg.replan.keep_data else n
     X, Y = all_data(setup, state.trajs[gp_from:])
     return setup, state._replace(params=params, prediction=None, X=X, Y=Y, effects=effects, gp_from=gp_from,

@@ -134,6 +134,15 @@ def pia_search_name(after: int | None = None) -> str:
     return "pia_search" if after is None else f"pia_search_after{after:02d}"
 
 
+def config_record(plant, config: dict, method: str) -> dict:
+    """What config.json records of a run of ``plant`` (a :class:`pirem.plant.Plant`) with the
+    resolved ``config`` (:func:`pirem.config.as_dict`), besides the code version and argv."""
+    return {"plant": plant.path, "plant_abspath": os.path.abspath(plant.path), "cwd": os.getcwd(),
+            "approx_model": plant.approx.name, "derived_marks": plant.derived_marks, "method": method,
+            "config": config, "task": plant.task._asdict(), "approx_params": plant.approx_params,
+            "sim_dt": plant.sim_dt, "n_substeps": plant.n_substeps, "horizon_steps": plant.horizon}
+
+
 def open_run(out: str | None, resume: str | None, plant_name: str, method: str, config_json: dict):
     """A new run directory with its config.json (``config_json``, the code version added), or
     the one to resume and its completed rollouts (metrics.jsonl rewritten from them)."""

@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from pirem import config, pia_opt, plant as plants, runs, system
-from pirem.config import Config
+from pirem.config import Config, Pia, Replan
 from pirem.optim import RESTARTS_PER_PROGRAM, select_restarts
 from pirem.predict import Nominal
 from pirem.types import PolicyParams, TaskArrays
@@ -65,15 +65,15 @@ class Search(NamedTuple):
     iters: tuple
     attempts: int
     noise: bool
-    starts: int = 8              # simulated rollouts (start, noise, uncertain coefficients) averaged over
+    starts: int = Pia.starts     # simulated rollouts (start, noise, uncertain coefficients) averaged over
     success_draws: int = 0
     success_target: float = 1.0
     probe: bool = False          # first a batch of a quarter the restarts (>= one group); full ones if short
     polish_iters: int = 0        # > 0 (with success_draws): the kept policy polished (:func:`polish`)
-    polish_starts: int = 64
-    polish_lr: float = 0.01
-    lr: float = 0.03             # Adam's step size
-    start_std: float = 0.05      # the simulated rollouts' start states, N(start, start_std^2)
+    polish_starts: int = Replan.polish_starts
+    polish_lr: float = Replan.polish_lr
+    lr: float = Pia.lr           # Adam's step size
+    start_std: float = Pia.start_std   # the simulated rollouts' start states, N(start, start_std^2)
 
     def batches(self) -> list[tuple[int | None, tuple]]:
         """(attempt, restarts per stage) of each batch in the order tried: the probe first
@@ -204,8 +204,8 @@ def polish(plant: plants.Plant, cfg: Config, sim: system.Analytic, task: TaskArr
     the best of many by its success rate on the same ``success_draws``, so that rate flatters
     it; the polished and the unpolished policy are therefore judged on ``success_draws`` other
     draws, and the one that succeeds more often there is kept (the polished one on a tie), with
-    that rate. Measured on the 120 N/m cart-pole's re-planned policies (docs/results.md,
-    seventh measurement): real success 0.75-0.82 before, 0.88-0.97 after."""
+    that rate. On the 120 N/m cart-pole's re-planned policies the polish takes real success from
+    0.75-0.82 to 0.88-0.97 (docs/log/results-log.md, "the kept policy polished")."""
     width = task._replace(width=task.width * cfg.width_schedule[-1])
     polished, before, after = pia_opt.polish_policy(
         params, sim, width, plant.horizon, jax.random.fold_in(key, POLISH_KEY), iters=search.polish_iters,

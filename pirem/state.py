@@ -20,13 +20,14 @@ class Method(NamedTuple):
     name: as on the command line; uses_pia: the first rollout is pi^a's (else random
     controls, and the policy search starts from a random RBF policy); residual: the GP
     learns the residual of eq. (7) (else the full dynamics); data(traj, nominal) -> (X, Y):
-    Algorithm 1's line 5; improve(setup, params, post, key) -> (params, prediction): lines 7-10."""
+    Algorithm 1's line 5; model(setup, post) -> the prediction lines 7-10 improve the policy on
+    (:class:`pirem.learn.Residual` or :class:`pirem.learn.Dynamics`)."""
 
     name: str
     uses_pia: bool
     residual: bool
     data: Callable
-    improve: Callable
+    model: Callable
 
 
 class Setup(NamedTuple):
@@ -60,7 +61,7 @@ class LoopState(NamedTuple):
     rows: tuple                  # the metrics rows of the rollouts done
     solved: bool
     trajs: tuple = ()            # the real rollouts learned from (their data: Method.data, current nominal)
-    effects: tuple = ()          # discovered effects in the approximate model (report.json entries)
+    effects: tuple = ()          # the discovery.Accepted effects in the approximate model
     discovery_time: float = 0.0  # s of diagnosis (learning time)
     replan_time: float = 0.0     # s of re-planning pi^a on corrected models (simulation time)
     gp_from: int = 0             # the GP learns from trajs[gp_from:] (replan.keep_data false: since the re-plan)

@@ -20,8 +20,8 @@ import sys
 
 from pirem import config, jax_cache, plant as plants, runs
 from pirem.config import Config, from_dict as config_from_dict, with_overrides
-from pirem.diagnose.effects import IN_MJMODEL, load_effects
 from pirem.discovery import with_effects
+from pirem.effects import IN_MJMODEL, kind, load_effects
 from pirem.errors import ArgumentParser, UserError, exits_cleanly
 from pirem.loop import METHODS, get_method, run
 
@@ -126,8 +126,9 @@ def with_approx_effects(plant: plants.Plant, report: str) -> plants.Plant:
         tag = "effects-" + hashlib.sha1(f.read()).hexdigest()[:10]
     print(f"approximate model '{plant.approx.name}' + {len(effs)} effect(s) from {report}: "
           + (", ".join(f"{e.kind} on {e.joint}" for e in effs) or "none"))
-    if any(e.kind == "actuator_delay" for e in effs):
-        raise UserError(f"--approx-effects {report}: the report has an actuator_delay, which the approximate model "
+    held = [e.kind for e in effs if not kind(e.kind).in_approx]
+    if held:
+        raise UserError(f"--approx-effects {report}: the report has an {held[0]}, which the approximate model "
                         f"pi^a is planned on cannot hold (no control history); remove that effect from the report")
     odd = [e.kind for e in effs if e.kind not in IN_MJMODEL]
     if plant.derived is not None and odd:

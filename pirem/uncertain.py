@@ -13,7 +13,7 @@ a guessed range). Its nominal, ``step`` and ``open_loop`` are the point estimate
 
 Sigma: each parameter with an interval [lo, hi] is drawn independently from
 N(p_hat, ((hi - lo) / (2 * 1.96) * spread)^2), mapped to the effect's coefficients
-(:func:`pirem.diagnose.effects.from_params`), and Sigma is the covariance of those samples
+(:func:`pirem.effects.from_params`), and Sigma is the covariance of those samples
 about theta_hat. Nonlinear parameters (a one-sided spring's contact position, a dead zone's
 width, a delay) stay at their fitted values; a Coulomb friction's force varies as a scale on
 its coefficient.
@@ -26,8 +26,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pirem import approx
-from pirem.diagnose.effects import NOT_FORCES, effect_forces, from_params, params as effect_params
+from pirem import approx, effects as fx
+from pirem.effects import effect_forces, from_params, params as effect_params
 from pirem.system import Analytic
 
 # parameters that set an effect's shape, not its size: held at their fitted values
@@ -85,8 +85,9 @@ def _interval_covariance(entry: dict, e, p_hat: dict, spread: float, rng) -> np.
             for k in sorted(varying):          # one order, whatever the report's
                 lo, hi = varying[k]
                 p[k] = float(p_hat[k] + spread * (hi - lo) / (2 * 1.96) * rng.standard_normal())
-            if kind == "coulomb_friction":      # its force is the feature's scale: a coefficient
-                draws[s] = [p["force"] / p_hat["force"]] if p_hat["force"] else [1.0]
+            if fx.kind(kind).nl == "level":     # its force is the feature's scale: a coefficient
+                key = fx.kind(kind).magnitude[0]
+                draws[s] = [p[key] / p_hat[key]] if p_hat[key] else [1.0]
             else:
                 draws[s] = from_params(kind, entry["joint"], p, entry.get("actuator")).coef
     d = draws - np.asarray(e.coef, dtype=float)[None, :]
@@ -105,7 +106,7 @@ def coefficient_spread(accepted: list[dict], spread: float, seed: int = 0):
     effs, mean, blocks = [], [], []
     for entry in accepted:
         kind = entry["effect"]
-        if kind in NOT_FORCES:
+        if not fx.kind(kind).force:
             continue
         e = from_params(kind, entry["joint"], entry["params"], entry.get("actuator"))
         blocks.append(_interval_covariance(entry, e, effect_params(e), spread, rng))

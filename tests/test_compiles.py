@@ -9,7 +9,7 @@ from pirem import gp, learn
 
 
 def _sizes():
-    return (gp.fit._cache_size(), gp.posterior._cache_size(), learn._pirem_chunk._cache_size())
+    return (gp.fit._cache_size(), gp.posterior._cache_size(), learn._improve_chunk._cache_size())
 
 
 def test_three_rollouts_of_data_compile_each_phase_once():
@@ -47,11 +47,11 @@ def test_past_the_cap_the_sparse_gp_keeps_the_policy_search_compiled():
         learn.improve_policy(params, post, nominal, start, task, iters=2, lr=0.01, chunk=2, progress=False)
 
     one_rollout(84)
-    chunk0, sparse0 = learn._pirem_chunk._cache_size(), gp.sparse_posterior._cache_size()
+    chunk0, sparse0 = learn._improve_chunk._cache_size(), gp.sparse_posterior._cache_size()
     one_rollout(126)                 # same data capacity (128)
-    assert (learn._pirem_chunk._cache_size(), gp.sparse_posterior._cache_size()) == (chunk0, sparse0)
+    assert (learn._improve_chunk._cache_size(), gp.sparse_posterior._cache_size()) == (chunk0, sparse0)
     one_rollout(300)                 # capacity 512: the posterior compiles once more, the chunk never
-    assert learn._pirem_chunk._cache_size() == chunk0
+    assert learn._improve_chunk._cache_size() == chunk0
     assert gp.sparse_posterior._cache_size() == sparse0 + 1
 
 
@@ -66,9 +66,9 @@ def test_the_restarts_program_compiles_once_for_every_rollout_within_a_capacity(
                              restarts=3, key=jax.random.PRNGKey(n))
 
     one_rollout(21)
-    size = learn._pirem_restarts_chunk._cache_size()
+    size = learn._improve_restarts_chunk._cache_size()
     one_rollout(42)
     one_rollout(63)
-    assert learn._pirem_restarts_chunk._cache_size() == size
+    assert learn._improve_restarts_chunk._cache_size() == size
     one_rollout(84)
-    assert learn._pirem_restarts_chunk._cache_size() == size + 1
+    assert learn._improve_restarts_chunk._cache_size() == size + 1

@@ -178,7 +178,7 @@ def test_corrected_model_with_the_wall_follows_the_real_plant():
     """The pendulum's wall written as the effect diagnose reports (unilateral spring of
     k r^2 = 9 N m/rad beyond 2.8 rad) makes the analytic model follow MuJoCo's plant with
     its wall (< 1e-3 rad over 4 s of a swing into it), where the plain model misses by > 0.1."""
-    from pirem.diagnose.effects import from_params
+    from pirem.effects import from_params
 
     p = plants.load(os.path.join(ROOT, "models/pendulum_wall.xml"))
     wall = from_params("unilateral_spring", "hinge", {"stiffness": 9.0, "position": 2.8, "side": "above"})

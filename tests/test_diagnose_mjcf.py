@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from pirem import derived, diagnose, plant as plants, record, recordings
-from pirem.diagnose.effects import Effect
 from pirem.diagnose.problem import predict, predict_and_sensitivity
+from pirem.effects import Effect
 from pirem.errors import UserError
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -118,7 +118,7 @@ def test_effects_put_into_the_mjmodel_act_as_the_fitted_forces():
     same steps as the effects' forces applied by qfrc_applied at each physics step's
     extrapolated midpoint (to 5e-4 over a 0.1 s period, velocities of order 1; the gain exactly).
     Taken at the step's start instead, the spring's error is 50 times larger (first order)."""
-    from pirem.diagnose.effects import corrected_mjmodel
+    from pirem.effects import corrected_mjmodel
 
     p = plants.load(CARTPOLE)
     mj = plants.without_unmodeled(p)
@@ -189,7 +189,7 @@ def test_mismatched_columns_and_free_joints_are_one_line_exit_2_nothing_written(
 def test_a_wrong_mass_is_found_as_a_parameter(tmp_path):
     """arm2's real forearm weighs 0.9 kg where the model says 0.6 (its inertia scaled with it):
     named as the constant fore.mass, within 1 % and inside its interval, from 2 x 8 s."""
-    from pirem.diagnose.effects import set_param
+    from pirem.effects import set_param
 
     real = mujoco.MjModel.from_xml_path(ARM2)
     set_param(real, "fore.mass", 0.9)

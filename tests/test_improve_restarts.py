@@ -50,13 +50,13 @@ def test_the_restarts_chunk_equals_each_start_alone(steps=10):
     so they reuse it)."""
     post, nominal, task, params, start = _pirem_problem(live=True)
     starts = learn.restart_starts(params, jax.random.PRNGKey(1), R, 0.1)
-    chunk = lambda s: learn._pirem_restarts_chunk(s, post, nominal, start, task, steps, LR)  # noqa: E731
+    chunk = lambda s: learn._improve_restarts_chunk(s, learn.Residual(post, nominal, start), task, steps, LR)  # noqa: E731
     together, values = optim.on_cores(chunk, optim.fresh_states(starts, LR), workers=2)
     assert values.shape == (R, steps)
     for r in range(R):
         p_r = optim.select_restarts(starts, r)
-        alone, v_r = learn._pirem_chunk(optim.OptState(p_r, optim.adam(LR).init(p_r), p_r, jnp.asarray(jnp.inf)),
-                                        post, nominal, start, task, steps, LR)
+        alone, v_r = learn._improve_chunk(optim.OptState(p_r, optim.adam(LR).init(p_r), p_r, jnp.asarray(jnp.inf)),
+                                          learn.Residual(post, nominal, start), task, steps, LR)
         np.testing.assert_allclose(values[r], v_r, rtol=1e-10, atol=1e-10)
         _close(alone, jax.tree.map(lambda a, r=r: a[r], together), 1e-10)
 
@@ -109,7 +109,7 @@ def test_the_restarts_program_holds_no_batched_policy_cholesky():
     post, nominal, task, params, start = _pirem_problem(live=True)
     k = 5
     states = optim.fresh_states(learn.restart_starts(params, jax.random.PRNGKey(1), k, 0.1), LR)
-    text = learn._pirem_restarts_chunk.lower(states, post, nominal, start, task, 2, LR).as_text()
+    text = learn._improve_restarts_chunk.lower(states, learn.Residual(post, nominal, start), task, 2, LR).as_text()
     calls = [ln for ln in text.splitlines() if "lapack_" in ln and "custom_call" in ln]
     assert calls
     M = params.centers.shape[0]

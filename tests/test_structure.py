@@ -112,8 +112,53 @@ def test_importing_pirem_turns_on_no_compilation_cache():
     assert r.stdout.strip() in ("None", ""), r.stdout
 
 
+def _kind_tests(tree, names: set[str]) -> list[int]:
+    """Lines where code compares something to an effect kind's name (``kind == "spring"``,
+    ``kind in ("deadzone", ...)``) or keys a dict literal by two or more kinds' names."""
+    out = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Compare):
+            for c in [node.left, *node.comparators]:
+                elts = list(c.elts) if isinstance(c, (ast.Tuple, ast.List, ast.Set)) else [c]
+                if any(isinstance(k, ast.Constant) and k.value in names for k in elts):
+                    out.append(node.lineno)
+        elif isinstance(node, ast.Dict):
+            if sum(isinstance(k, ast.Constant) and k.value in names for k in node.keys) >= 2:
+                out.append(node.lineno)
+    return out
+
+
+def test_no_module_tests_an_effect_kind_by_name_outside_the_registry():
+    """Effect kinds are dispatched through pirem.effects' registry (a record per kind): no other
+    module compares a kind to its name or keeps its own table keyed by kinds."""
+    from pirem.effects import KINDS
+    names = set(KINDS)
+    bad = {name: lines for name, path in _modules().items() if name != "pirem.effects"
+           for lines in [_kind_tests(ast.parse(open(path).read()), names)] if lines}
+    assert not bad, f"effect kinds tested by name outside pirem.effects: {bad}"
+
+
+def test_the_kind_walker_finds_a_comparison_and_a_table():
+    """The check above would fail on each form (checked on made-up code)."""
+    names = {"spring", "deadzone"}
+    code = ('if e.kind == "spring":\n    pass\nok = k in ("deadzone",)\nT = {"spring": 1, "deadzone": 2}\n'
+            'fine = x == "geom"\n')
+    assert _kind_tests(ast.parse(code), names) == [1, 3, 4]
+
+
 def test_the_loop_is_one_module_of_at_most_350_lines_and_none_over_450():
     sizes = {name: sum(1 for _ in open(path)) for name, path in _modules().items()}
     assert sizes["pirem.loop"] <= 350, sizes["pirem.loop"]
     big = {name: n for name, n in sizes.items() if n > 450}
     assert not big, f"modules over 450 lines: {big}"
+
+
+def test_every_local_link_in_the_readme_and_docs_resolves():
+    import glob
+    import re
+    missing = []
+    for md in [os.path.join(ROOT, "README.md")] + glob.glob(os.path.join(ROOT, "docs", "**", "*.md"), recursive=True):
+        for m in re.finditer(r"\]\(([^)#:]+)(#[^)]*)?\)", open(md).read()):
+            if not os.path.exists(os.path.normpath(os.path.join(os.path.dirname(md), m.group(1)))):
+                missing.append(f"{os.path.relpath(md, ROOT)} -> {m.group(1)}")
+    assert not missing, missing

@@ -9,8 +9,8 @@ import pytest
 
 from pirem import pia_opt, plant as plants, policy, system, uncertain
 from pirem.config import Config, with_overrides
-from pirem.diagnose.effects import from_params
 from pirem.discovery import corrected_plant, with_effects
+from pirem.effects import from_params
 from pirem.errors import UserError
 from pirem.replan import search_model
 from pirem.search import policy_spread, task_arrays

@@ -13,7 +13,7 @@ r"""``python -m pirem.diagnose``: where do recordings and the approximate model 
 2. **Mismatch.** The velocity residuals, scaled by the noise level (a robust
    estimate from the corrected model's residual), are smoothed over 5 samples;
    where their mean square exceeds 9 (3 sigma) is a mismatch window.
-3. **Hypotheses.** Every effect of :mod:`pirem.diagnose.effects` on every joint is fit by
+3. **Hypotheses.** Every effect of :mod:`pirem.effects` on every joint is fit by
    linear least squares with its sign constraints (the unilateral spring's
    position by a grid search and a bounded 1-D refinement); the score is the
    gain in the Bayesian information criterion over the current model.
@@ -38,7 +38,6 @@ standard errors), ``uncertainty`` (bootstrap, excitation, mismatch windows), ``h
 ``plots`` (what it writes), ``cli`` (the command). ``criteria`` holds the thresholds.
 """
 from pirem.diagnose.core import Diagnosis, diagnose
-from pirem.diagnose.effects import Effect, corrected_model, effect_forces, load_effects
 from pirem.diagnose.problem import (
            Problem,
            n_substeps,
@@ -46,6 +45,7 @@ from pirem.diagnose.problem import (
            step_fn,
            transitions,
 )
+from pirem.effects import Effect, corrected_model, effect_forces, load_effects
 
 __all__ = ["Diagnosis", "Effect", "Problem", "corrected_model", "diagnose", "effect_forces", "load_effects",
            "n_substeps", "resolve_approx", "step_fn", "transitions"]

@@ -8,8 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pirem import gp
-from pirem.diagnose import effects as fx
+from pirem import effects as fx, gp
 from pirem.diagnose.criteria import (
     BIC_MIN,
     HORIZON_S,
@@ -61,7 +60,7 @@ class Diagnosis(NamedTuple):
 def entry_key(e: dict) -> tuple:
     """What tells a report's effect entry apart: kind, joint, side, actuator, constant (:attr:`Spec.key`)."""
     return (e["effect"], e["joint"], e["params"].get("side"), e.get("actuator"),
-            e["params"].get("name") if e["effect"] == "parameter" else None)
+            e["params"].get("name") if fx.kind(e["effect"]).constant else None)
 
 
 def diagnose(prob: Problem, train, test, seed: int = 0, log=print, with_gp: bool = True,
@@ -150,10 +149,10 @@ def _entries(prob: Problem, design: Design, specs, effs, intervals, evidence, rs
         drop = design.bic(design.fit(others)[1], n_params(others)) - design.bic(rss_final, n_params(specs))
         effects_out.append({
             "effect": e.kind, "coordinate": prob.model.position_of(e.joint), "joint": e.joint,
-            **({"actuator": e.actuator} if e.kind in fx.ACTUATOR_KINDS else {}),
+            **({"actuator": e.actuator} if fx.kind(e.kind).actuator else {}),
             "params": fx.params(e), "units": fx.units(e.kind, prob.is_slide(e.joint), e.param),
             "interval_95": {key: iv for key, iv in intervals[k].items() if key != "nominal"},
-            **(identifiable(design, s) if e.kind == "parameter" else {}),
+            **(identifiable(design, s) if fx.kind(e.kind).constant else {}),
             "excited_trajectories": excited_trajectories(design, effs, e, n_train),
             "of_trajectories": n_train,
             "evidence": {**evidence[k], "bic_gain_drop_one": float(drop)},
@@ -190,7 +189,7 @@ def identifiable(design: Design, spec: Spec, min_corr: float = 0.99) -> dict:
     for name, value in design.prob.constants.items():
         if name == spec.param:
             continue
-        other = design.columns(Spec("parameter", spec.joint, param=name, nominal=value))[:, 0]
+        other = design.columns(Spec(fx.PARAMETER, spec.joint, param=name, nominal=value))[:, 0]
         den = np.linalg.norm(col) * np.linalg.norm(other)
         if den > 0 and abs(col @ other) / den >= min_corr:
             group.append(name)
@@ -210,10 +209,10 @@ def _intervals(design: Design, specs, effs_linear, effs, boot, std, kappa) -> li
         lin, ref = fx.params(el), fx.params(e)
         shift = {key: ref[key] - lin[key] for key in ref if not isinstance(ref[key], str)}
         iv = union_intervals(boot[k], std[k], shift)
-        if e.kind == "unilateral_spring":
+        if fx.kind(e.kind).nl == "position":
             iv = union_intervals(iv, profile_intervals(design, specs, k, kappa), {})
         for key in iv:      # physical bounds (a stiffness or a friction force is not negative)
-            if key in PARAM_FLOORS or (key == "force" and e.kind == "coulomb_friction"):
+            if key in PARAM_FLOORS or key in fx.kind(e.kind).floors:
                 iv[key][0] = max(iv[key][0], 0.0)
         intervals.append(iv)
     return intervals

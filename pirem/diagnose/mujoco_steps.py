@@ -19,7 +19,7 @@ import mujoco
 import mujoco.rollout
 import numpy as np
 
-from pirem.diagnose import effects as fx
+from pirem import effects as fx
 
 _SPEC = int(mujoco.mjtState.mjSTATE_FULLPHYSICS)
 _CONTROL = int(mujoco.mjtState.mjSTATE_CTRL) | int(mujoco.mjtState.mjSTATE_QFRC_APPLIED)
@@ -34,10 +34,11 @@ def batch_forces(prob, effs, x: np.ndarray, u: np.ndarray, smooth=None) -> np.nd
         j = model.joints.index(e.joint)
         q = x[:, model.state_names.index(model.position_of(e.joint))]
         qd = x[:, model.state_names.index(model.velocity_of(e.joint))]
-        s = (smooth or {}).get(e.joint) if e.kind == "unilateral_spring" else None
-        if e.kind in fx.NOT_FORCES:
+        kind = fx.kind(e.kind)
+        s = (smooth or {}).get(e.joint) if kind.smoothed else None
+        if not kind.force:
             continue
-        ue = prob.actuator_force(u, e.actuator) if e.kind in fx.ACTUATOR_KINDS else q * 0.0
+        ue = prob.actuator_force(u, e.actuator) if kind.actuator else q * 0.0
         Q[:, j] += np.asarray(fx.force(e, q, qd, ue, xp=np, smooth=s))
     return Q
 
@@ -101,10 +102,10 @@ class MujocoSteps:
         """x_{k+1} (n, d) from x0 (n, d) under u (n,) over dt (n,) s, the effects' forces and an
         extra constant generalized force Q (n, n_joints) acting. u: (n,) or (n, n_actuators)."""
         x0, u, dt = np.asarray(x0, float), np.asarray(u, float), np.asarray(dt, float)
-        constants = [e for e in effs if e.kind == "parameter"]
+        constants = [e for e in effs if fx.kind(e.kind).constant]
         if constants:   # a wrong constant: the model with it changed, the other effects as forces
             return self.with_constants({e.param: e.nominal + e.coef[0] for e in constants}).step(
-                x0, u, dt, [e for e in effs if e.kind != "parameter"], Q, smooth)
+                x0, u, dt, [e for e in effs if not fx.kind(e.kind).constant], Q, smooth)
         out = np.empty_like(x0)
         base = self.mj.opt.timestep
         n_sub = np.maximum(1, np.ceil(dt / base - 1e-6)).astype(int)

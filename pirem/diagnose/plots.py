@@ -9,8 +9,10 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from pirem import recordings  # noqa: E402
-from pirem.diagnose import effects as fx  # noqa: E402
+from pirem import (
+    effects as fx,  # noqa: E402
+    recordings,  # noqa: E402
+)
 from pirem.diagnose.core import Diagnosis  # noqa: E402
 from pirem.diagnose.criteria import HORIZON_S  # noqa: E402
 from pirem.diagnose.heldout import open_loop  # noqa: E402
@@ -64,17 +66,18 @@ def effect_fits(dg: Diagnosis, prob: Problem, out: str) -> str:
         rest = design.y - sum((contribution(design, f) for f in others), np.zeros(design.N))
         rest = rest.reshape(-1, len(prob.vel_idx))
         Qhat = (g * rest).sum(1) / np.maximum((g * g).sum(1), 1e-12)   # per-sample force estimate
-        var = fx.natural_variable(e.kind)
+        kind = fx.kind(e.kind)
+        var = kind.variable
         xs = {"q": tr.xm[:, prob.pos_idx[j]], "qd": tr.xm[:, prob.vel_idx[j]],
               "u": prob.actuator_force(tr.u, e.actuator) if var == "u" else None}[var]
-        if e.kind == "actuator_delay":   # its variable: the delayed force less the commanded one
+        if kind.delayed:   # its variable: the delayed force less the commanded one
             xs = delay_forces(prob, [e], tr.u, tr.u_hist, tr.dt)[:, j]
-        if e.kind == "parameter":        # its variable: the force the changed constant stands for
+        if kind.constant:  # its variable: the force the changed constant stands for
             c = contribution(design, e).reshape(-1, len(prob.vel_idx))
             xs = (g * c).sum(1) / np.maximum((g * g).sum(1), 1e-12)
         ax.plot(xs, Qhat, ".", ms=1.5, color="0.5", alpha=0.5, label="residual as a force")
         x_lo, x_hi = np.percentile(xs, [1, 99])
-        if e.kind == "unilateral_spring":   # the spring's location, what lies beyond it, as much before it
+        if kind.nl == "position":   # the spring's location, what lies beyond it, as much before it
             depth = max(xs.max() - e.nl, 0.0) if e.side == "above" else max(e.nl - xs.min(), 0.0)
             width = max(0.5, 2.0 * depth)
             x_lo, x_hi = (e.nl - width, e.nl + depth) if e.side == "above" else (e.nl - depth, e.nl + width)
@@ -83,13 +86,13 @@ def effect_fits(dg: Diagnosis, prob: Problem, out: str) -> str:
         q = grid if var == "q" else np.zeros_like(grid)
         qd = grid if var == "qd" else np.zeros_like(grid)
         u = grid if var == "u" else np.zeros_like(grid)
-        law = grid if e.kind in fx.NOT_FORCES else np.asarray(fx.force(e, q, qd, u, xp=np))
+        law = grid if not kind.force else np.asarray(fx.force(e, q, qd, u, xp=np))
         ax.plot(grid, law, "C3", lw=2, label="fitted")
         name = {"q": prob.model.position_of(e.joint), "qd": prob.model.velocity_of(e.joint),
                 "u": f"actuator {e.actuator} force" if e.actuator else "u"}[var]
-        if e.kind == "actuator_delay":
+        if kind.delayed:
             name = f"delayed minus commanded force ({fx.params(e)['delay_s'] * 1e3:.3g} ms late)"
-        if e.kind == "parameter":
+        if kind.constant:
             p = fx.params(e)
             name = f"force of {p['name']} = {p['value']:.4g} instead of {p['nominal']:.4g}"
         ax.set_xlabel(name)

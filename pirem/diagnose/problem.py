@@ -12,9 +12,9 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from pirem import approx, derived, plant as plants
+from pirem import approx, derived, effects as fx, plant as plants
 from pirem.diagnose.criteria import DELAY_HISTORY, SUBSTEP_S
-from pirem.diagnose.effects import Effect, effect_forces, mjmodel_params
+from pirem.effects import Effect, effect_forces, mjmodel_params
 from pirem.errors import UserError
 
 # --- the problem --------------------------------------------------------------------------
@@ -76,7 +76,7 @@ class Problem:
     def constants(self) -> dict:
         """The model constants a ``parameter`` effect may find wrong, with their values: an analytic
         model's (but its damping ``b``, the viscous_damping effect, and gravity ``g``), an MJCF
-        model's body masses and joint armatures (:func:`pirem.diagnose.effects.mjmodel_params`)."""
+        model's body masses and joint armatures (:func:`pirem.effects.mjmodel_params`)."""
         if self.mj is not None:
             return mjmodel_params(self.mj)
         return {k: float(v) for k, v in self.params.items() if k not in ("b", "g")}
@@ -229,7 +229,7 @@ def delay_forces(prob: Problem, effs, u, u_hist, dt, xp=np):
     jax.numpy for an analytic model inside a traced refinement."""
     Q = [xp.zeros(len(dt)) for _ in prob.joints]
     for e in effs:
-        if e.kind != "actuator_delay":
+        if not fx.kind(e.kind).delayed:
             continue
         if prob.mj is None:   # an analytic model's u is the force
             now = xp.asarray(u)
@@ -248,7 +248,7 @@ def with_constants(params: dict, effs) -> dict:
     """An analytic model's constants with the ``parameter`` effects' changes (traceable)."""
     out = dict(params)
     for e in effs:
-        if e.kind == "parameter":
+        if fx.kind(e.kind).constant:
             out[e.param] = out[e.param] + e.coef[0]
     return out
 
@@ -267,7 +267,7 @@ def param_sensitivity(prob: Problem, tr: "Transitions", name: str) -> np.ndarray
         n_sub, zero = n_substeps(float(tr.dt.max())), jnp.zeros(len(prob.joints))
 
         def after(d, x, u, dt):   # the step with the constant changed by d (a parameter effect)
-            changed = Effect("parameter", prob.joints[0], (d,), param=name, nominal=prob.params[name])
+            changed = Effect(fx.PARAMETER, prob.joints[0], (d,), param=name, nominal=prob.params[name])
             return step_fn(prob, n_sub, (changed,))(x, u, zero, dt)
 
         S = np.asarray(jax.jit(jax.vmap(jax.jacfwd(after), in_axes=(None, 0, 0, 0)))(

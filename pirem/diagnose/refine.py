@@ -11,10 +11,10 @@ import numpy as np
 from scipy.linalg import cho_factor, cho_solve
 from scipy.optimize import least_squares
 
-from pirem.diagnose import effects as fx
-from pirem.diagnose.effects import Effect
+from pirem import effects as fx
 from pirem.diagnose.problem import Problem, Transitions, delay_forces, n_substeps, predict, step_fn
 from pirem.diagnose.selection import Design, Spec
+from pirem.effects import Effect
 
 # --- exact refinement and the parameters' standard errors -------------------------------------
 
@@ -23,12 +23,12 @@ def _pack(effs):
     for e in effs:
         vec += list(e.coef)
         # a constant stays positive (a mass at least 5 % of its nominal; an armature at least 0)
-        lb += [-0.95 * e.nominal if e.nominal > 0 else -e.nominal] if e.kind == "parameter" \
+        lb += [-0.95 * e.nominal if e.nominal > 0 else -e.nominal] if fx.kind(e.kind).constant \
             else fx.lower_bounds(e.kind)
     for e in effs:
         if e.nl is not None:
             vec.append(e.nl)
-            lb.append(0.0 if e.kind in ("deadzone", "actuator_delay") else -np.inf)
+            lb.append(fx.kind(e.kind).nl_lower)
     return np.array(vec, float), np.array(lb, float)
 
 
@@ -81,7 +81,7 @@ def refine(prob: Problem, tr: Transitions, effs: list[Effect], w: np.ndarray, st
     # from a noisy velocity near 0, would give them a random sign (the linear fit handles them).
     keep = np.ones(len(tr.t))
     for e in effs:
-        if e.kind == "coulomb_friction" and stuck is not None:
+        if fx.kind(e.kind).stiction and stuck is not None:
             keep[stuck[e.joint]] = 0.0
     keep = jnp.asarray(keep)[:, None]
 

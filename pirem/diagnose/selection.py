@@ -7,10 +7,10 @@ from typing import NamedTuple
 import numpy as np
 from scipy.optimize import lsq_linear, minimize_scalar
 
-from pirem.diagnose import effects as fx
+from pirem import effects as fx
 from pirem.diagnose.criteria import BIC_MIN, GRID, MAX_DELAY_SAMPLES, MAX_EFFECTS, SHARE_MIN
-from pirem.diagnose.effects import Effect
 from pirem.diagnose.problem import Problem, Transitions, delay_forces, param_sensitivity, robust_sigma
+from pirem.effects import Effect
 
 # --- least squares over hypotheses ----------------------------------------------------------
 
@@ -25,7 +25,7 @@ class Spec(NamedTuple):
 
     @property
     def label(self):
-        if self.kind == "parameter":
+        if fx.kind(self.kind).constant:
             return f"parameter {self.param}"
         side = f" ({self.side})" if self.side else ""
         act = f" of actuator {self.actuator}" if self.actuator else ""
@@ -71,17 +71,17 @@ class Design:
             self.hold[joint] = -(tr.pred[self.rows, v] - tr.x0[self.rows, v]) / np.where(np.abs(g) > 1e-12, g, 1e-12)
 
     def columns(self, spec: Spec) -> np.ndarray:
-        tr, prob, rows = self.tr, self.prob, self.rows
-        if spec.kind == "parameter":   # d x_{k+1} / d constant, whitened: the column of its change
+        tr, prob, rows, kind = self.tr, self.prob, self.rows, fx.kind(spec.kind)
+        if kind.constant:   # d x_{k+1} / d constant, whitened: the column of its change
             S = param_sensitivity(prob, tr, spec.param)
             return (S[rows][:, self.vel] * self.w).reshape(self.N, 1)
         j = prob.joints.index(spec.joint)
         q = tr.xm[rows, prob.pos_idx[j]]
         qd = tr.xm[rows, prob.vel_idx[j]]
-        u = prob.actuator_force(tr.u[rows], spec.actuator) if spec.kind in fx.ACTUATOR_KINDS else q * 0.0
+        u = prob.actuator_force(tr.u[rows], spec.actuator) if kind.actuator else q * 0.0
         f = np.asarray(fx.features(spec.kind, q, qd, u, spec.nl, spec.side, xp=np,
                                    smooth=self.pos_noise[spec.joint]))   # (n, p)
-        if spec.kind == "coulomb_friction":   # stuck: whatever holds the joint, up to F
+        if kind.stiction:   # stuck: whatever holds the joint, up to F
             st = self.stuck[spec.joint]
             f = f.copy()
             f[st, 0] = np.clip(self.hold[spec.joint][st], -spec.nl, spec.nl)
@@ -91,7 +91,7 @@ class Design:
     def offset(self, spec: Spec) -> np.ndarray:
         """(N,) the whitened velocity change of the part of an effect that has no coefficient: a
         control delay's (its delay is its nonlinear parameter); zero for every other kind."""
-        if spec.kind != "actuator_delay":
+        if not fx.kind(spec.kind).delayed:
             return np.zeros(self.N)
         tr, rows = self.tr, self.rows
         Q = delay_forces(self.prob, [spec.effect(())], tr.u[rows], tr.u_hist[rows], tr.dt[rows])
@@ -129,7 +129,7 @@ class Design:
 def plausible(spec: Spec, coef) -> bool:
     """Whether a fitted candidate is the physics it names: a dead band's fraction is near 1 (a
     band as wide as the commands with a fraction f is an actuator gain of 1 - f, not a dead band)."""
-    return spec.kind != "deadzone" or 0.5 <= coef[0] <= 1.5
+    return fx.kind(spec.kind).plausible(coef)
 
 
 def n_params(specs) -> int:
@@ -151,17 +151,18 @@ def best_nl(design: Design, fixed: list[Spec], spec: Spec) -> float:
     """The nonlinear parameter of a candidate: a unilateral spring's position, a delay, a dead
     band's width, or Coulomb friction's level (a log grid around the level a stiction-free fit
     gives), each on a grid, then refined (:func:`grid_then_refine`)."""
-    if spec.kind == "unilateral_spring":
+    nl = fx.kind(spec.kind).nl
+    if nl == "position":
         return best_position(design, fixed, spec.kind, spec.joint, spec.side)
 
     def rss_at(v):
         return design.fit(fixed + [spec._replace(nl=v)])[1]
 
-    if spec.kind == "actuator_delay":   # a grid of a tenth of a sample up to MAX_DELAY_SAMPLES
+    if nl == "delay":   # a grid of a tenth of a sample up to MAX_DELAY_SAMPLES
         dt = float(np.median(design.tr.dt[design.rows]))
         return grid_then_refine(rss_at, dt * np.linspace(0.0, MAX_DELAY_SAMPLES, 10 * MAX_DELAY_SAMPLES + 1),
                                 1e-4 * dt)
-    if spec.kind == "deadzone":   # a log grid of widths up to the largest force the actuator gave
+    if nl == "width":   # a log grid of widths up to the largest force the actuator gave
         top = float(np.max(np.abs(design.prob.actuator_force(design.tr.u[design.rows], spec.actuator))))
         return grid_then_refine(rss_at, max(top, 1e-6) * np.geomspace(0.01, 0.9, 30))
     j = design.prob.joints.index(spec.joint)
@@ -195,26 +196,16 @@ def candidates(prob: Problem) -> list[Spec]:
     """Every hypothesis: each force law on each joint, each actuator's gain, each model constant."""
     out = []
     for j in prob.joints:
-        for kind in fx.KINDS:
-            if kind == "actuator_gain":
-                out += [Spec(kind, j, actuator=a) for a in prob.actuators if prob.actuator_joint(a) == j]
+        for kind in fx.KINDS.values():
+            if kind.constant:   # once per constant, on the joint it moves most (below)
                 continue
-            if kind == "deadzone":
-                out += [Spec(kind, j, 1.0, actuator=a) for a in prob.actuators if prob.actuator_joint(a) == j]
-                continue
-            if kind == "actuator_delay":
-                out += [Spec(kind, j, 0.0, actuator=a) for a in prob.actuators if prob.actuator_joint(a) == j]
-                continue
-            if kind == "parameter":   # once per constant, on the joint it moves most (below)
-                continue
-            if kind == "unilateral_spring":
-                out += [Spec(kind, j, 0.0, "above"), Spec(kind, j, 0.0, "below")]
-            elif kind == "coulomb_friction":
-                out.append(Spec(kind, j, 1.0))
+            if kind.actuator:
+                out += [Spec(kind.name, j, kind.nl_start, actuator=a) for a in prob.actuators
+                        if prob.actuator_joint(a) == j]
             else:
-                out.append(Spec(kind, j))
+                out += [Spec(kind.name, j, kind.nl_start, side) for side in kind.sides]
     for name, value in prob.constants.items():
-        out.append(Spec("parameter", prob.param_joint(name), param=name, nominal=value))
+        out.append(Spec(fx.PARAMETER, prob.param_joint(name), param=name, nominal=value))
     return out
 
 

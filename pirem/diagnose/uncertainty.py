@@ -5,20 +5,21 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import minimize_scalar
 
-from pirem.diagnose import effects as fx
+from pirem import effects as fx
 from pirem.diagnose.criteria import BOOTSTRAP, EXCITED_CHI2, SMOOTH_RATIO_MAX, WINDOW, Z2_MIN
-from pirem.diagnose.effects import Effect
 from pirem.diagnose.problem import Problem, Transitions
 from pirem.diagnose.selection import Design, Spec, fitted
+from pirem.effects import Effect
 
 # --- uncertainty, excitation, mismatch ---------------------------------------------------------
 
 def _touched(design: Design, spec: Spec) -> bool:
     """Whether the data excite the effect at all (a one-sided spring: some sample beyond its
     position by more than twice the position noise)."""
-    if spec.kind == "actuator_delay":
+    kind = fx.kind(spec.kind)
+    if kind.delayed:
         return bool(np.any(design.offset(spec)))
-    if spec.kind != "unilateral_spring":
+    if kind.nl != "position":
         return bool(np.any(design.columns(spec)))
     j = design.prob.joints.index(spec.joint)
     q = design.tr.xm[design.rows, design.prob.pos_idx[j]]
@@ -53,7 +54,7 @@ def bootstrap(prob, tr, sigma, specs, n_traj, rng, n_boot=BOOTSTRAP):
                 j = prob.joints.index(s.joint)
                 q = tr.xm[:, prob.pos_idx[j]]
                 span = 0.1 * (np.quantile(q, 0.998) - np.quantile(q, 0.002)) \
-                    if s.kind not in ("coulomb_friction", "deadzone", "actuator_delay") else 0.5 * s.nl
+                    if fx.kind(s.kind).nl == "position" else 0.5 * s.nl
                 others = cur[:i] + cur[i + 1:]
                 res = minimize_scalar(lambda g: d.fit(others + [s._replace(nl=g)])[1],
                                       bounds=(s.nl - span, s.nl + span), method="bounded")

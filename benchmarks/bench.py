@@ -5,7 +5,7 @@ Times, as medians over repeats after compilation (compile time reported apart):
 (a) PILCO's expected return and its gradient at the GPflow peer's sizes (issue 6:
     n = 160 and 320 GP points, E = 3 outputs, D = 4 inputs, H = 40 steps, 30 RBF
     basis functions; random data), with the full GP and with the sparse GP (FITC, 128
-    inducing inputs) that train.py uses past ``gp_max_points`` = 128;
+    inducing inputs) that train.py uses past ``gp.max_points`` = 128;
 (b) the same for PI-REM's residual model at each shipped plant's sizes (n = the
     128-point cap, the plant's horizon and dimensions);
 (c) one GP hyperparameter fit (100 L-BFGS steps) at n = 128 and 256, in one program and
@@ -60,12 +60,12 @@ def _time(fn, repeats: int):
     return statistics.median(times), compile_s
 
 
-SPARSE_M = 128   # inducing inputs past the cap (train.py: gp_max_points)
+SPARSE_M = 128   # inducing inputs past the cap (train.py: gp.max_points)
 
 
 def sparse_random_posterior(key, n: int, D: int, E: int, m: int = SPARSE_M):
     """FITC over n random points with m of them (evenly spaced) as inducing inputs, as
-    train.py builds it past gp_max_points. Returns the posterior and its build time (s)."""
+    train.py builds it past gp.max_points. Returns the posterior and its build time (s)."""
     k1, k2 = jax.random.split(key)
     X = jax.random.normal(k1, (n, D))
     Y = jnp.sin(X[:, :E]) + 0.01 * jax.random.normal(k2, (n, E))

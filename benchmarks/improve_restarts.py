@@ -49,7 +49,7 @@ else:
     one = lambda s: learn._improve_chunk(s, learn.Residual(post, nominal, x0), task, steps, lr)
     many = lambda s: learn._improve_restarts_chunk(s, learn.Residual(post, nominal, x0), task, steps, lr)
 params = policy.init_params(jax.random.fold_in(key, 1), jnp.zeros(d), jnp.ones(d), 30)
-if k == 0:      # the single-start program train.py runs at improve_restarts = 1
+if k == 0:      # the single-start program train.py runs at improve.restarts = 1
     fn, s0 = one, optim.OptState(params, optim.adam(lr).init(params), params, jnp.asarray(jnp.inf))
 else:
     fn, s0 = many, optim.fresh_states(learn.restart_starts(params, key, abs(k), 0.1), lr)

@@ -47,7 +47,7 @@ from pirem import gp, plant as plants, runs, system
 from pirem.config import from_dict as config_from_dict
 from pirem.dataset import dynamics_data, fit_gp, residual_data
 from pirem.predict import Nominal, dynamics_gp_input, propagate, propagate_state
-from pirem.search import task_arrays
+from pirem.search import start_covariance, task_arrays
 from pirem.types import Gaussian
 
 
@@ -104,7 +104,7 @@ def compare(cells: str, data_method: str, seeds: list[int], fits: int) -> list[d
             # f^a over one control period, batched: the real-state residual's known part
             fa = jax.jit(jax.vmap(sim.step)) if sim.differentiable else None
             d = len(plant.state_names)
-            noise_cov = jnp.diag(jnp.asarray(plant.task.noise_std) ** 2)
+            noise_cov = start_covariance(plant)   # the run's own prediction start
             width = np.broadcast_to(np.asarray(plant.task.cost_width, dtype=float), (d,))
         nominal = Nominal(jnp.asarray(rolls[0]["xa"]), jnp.asarray(rolls[0]["ua"]))
         for j in range(1, min(fits, len(rolls) - 1) + 1):
@@ -123,7 +123,7 @@ def compare(cells: str, data_method: str, seeds: list[int], fits: int) -> list[d
                 parts = [make(t) for t in train]
                 X, Y = np.concatenate([x for x, _ in parts]), np.concatenate([y for _, y in parts])
                 row["n_train"] = len(X)
-                post, hyper = fit_gp(X, Y, cfg)      # the run's own line 6
+                post, hyper = fit_gp(X, Y, cfg.gp)   # the run's own line 6
                 Xt, Yt = make(test)
                 err, nlpd = one_step(post, hyper, Xt, Yt)
                 srmse = np.sqrt(np.mean(err ** 2, axis=0)) / inc_rms

@@ -4,13 +4,13 @@ corrected model's success rate predicts the real one.
 For each run directory whose diagnosis accepted effects after rollout 1, the corrected model
 (f^a + those effects, as the loop builds it) is re-planned on with this code's Config (plus
 ``--set`` overrides), or, with ``--as-run``, the run's own re-planned pi^a is taken. Printed per
-run: the search's seconds, the kept policy's success rate in ``replan_success_draws`` simulated
+run: the search's seconds, the kept policy's success rate in ``replan.success_draws`` simulated
 rollouts on the corrected model, and its success rate in ``--real N`` rollouts of the real
 (MuJoCo) plant from the same start spread with measurement noise, plus each one's mean cost.
 
     python benchmarks/replan_search.py runs/s5/grid/cells/cartpole_50/pirem+discovery/seed*
     python benchmarks/replan_search.py RUN_DIR --as-run --real 32
-    python benchmarks/replan_search.py RUN_DIR --set replan_restarts=16,4,2
+    python benchmarks/replan_search.py RUN_DIR --set replan.restarts=16,4,2
 """
 from __future__ import annotations
 

@@ -72,7 +72,7 @@ def prepare(plant, cfg, method: Method, rundir: runs.RunDir, done, label: str,
     nominal trajectory, the first controller. Returns the run's :class:`Setup` and the policy
     the search starts from."""
     sim, task = system.for_plant(plant, cfg.approx_max_substep_s), search.task_arrays(plant)
-    noise_cov = jnp.diag(jnp.asarray(plant.task.noise_std) ** 2 + 1e-8)
+    noise_cov = search.start_covariance(plant)
     d = len(plant.state_names)
     if method.uses_pia:
         t = time.perf_counter()

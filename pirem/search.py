@@ -33,6 +33,12 @@ def task_arrays(plant: plants.Plant) -> TaskArrays:
     return TaskArrays(jnp.asarray(t.start), jnp.asarray(t.goal), jnp.asarray(t.cost_width), jnp.asarray(t.u_max))
 
 
+def start_covariance(plant: plants.Plant):
+    """The covariance of the prediction's start (Delta x_0 for PI-REM, x_0 for PILCO): one
+    measurement's, diag(noise_std^2), plus 1e-8 so that it is positive definite without noise."""
+    return jnp.diag(jnp.asarray(plant.task.noise_std) ** 2 + 1e-8)
+
+
 def policy_spread(plant: plants.Plant, task: TaskArrays):
     """Initial RBF center spread: the start-goal distance (>= 1) in positions, >= 4 in velocities."""
     spread = jnp.maximum(jnp.abs(task.goal - task.start), 1.0)

@@ -131,11 +131,7 @@ class Found(NamedTuple):
 
 
 PROBE_KEY = 0x9B0BE     # the probe batch's random policies: fold_in(key, PROBE_KEY)
-
-
 FALLBACK_KEY = 0xFA11   # the point-estimate batch's (``fallback``)
-
-
 POLISH_KEY = 0x9011     # the polish's simulated rollouts; POLISH_KEY + 1: the draws that judge it
 
 

@@ -338,11 +338,6 @@ def mjcf(e: Effect, joint_damping: float = 0.0) -> str:
     return kind(e.kind).mjcf(e, params(e), joint_damping)
 
 
-def natural_variable(name: str) -> str:
-    """What the effect's force is a function of, for plots: 'q', 'qd' or 'u'."""
-    return kind(name).variable
-
-
 def mjmodel_params(mj) -> dict:
     """The constants of an MjModel the ``parameter`` effect may find wrong: ``BODY.mass`` of every
     named body with mass, ``JOINT.armature`` of every hinge or slide joint. (Damping and gear are

@@ -150,8 +150,7 @@ def write_rollout(setup: Setup, n: int, traj, state: LoopState, row: dict, rng, 
     empty, nom, pred = np.zeros((0,)), setup.nominal, state.prediction
     residual_pred = setup.method.residual and pred is not None
     runs.write_rollout(
-        setup.rundir, n, row, {"row": row, "rng_state": rng.bit_generator.state,
-                               "simulation_time_s": setup.simulation_time},
+        setup.rundir, n, {"row": row, "rng_state": rng.bit_generator.state, "simulation_time_s": setup.simulation_time},
         t=traj.t, x_true=traj.x_true, x_meas=traj.x_meas, u=traj.u,
         qpos=traj.qpos, xa=empty if nom is None else nom.xa, ua=empty if nom is None else nom.ua,
         pred_mean=pred.mean if residual_pred else empty, pred_cov=pred.cov if residual_pred else empty,

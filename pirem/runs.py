@@ -155,11 +155,11 @@ def open_run(out: str | None, resume: str | None, plant_name: str, method: str, 
     return rundir, []
 
 
-def write_rollout(rundir: "RunDir", n: int, row: dict, meta: dict, **arrays) -> None:
-    """Rollout n's arrays and ``meta`` (its metrics row among them), atomically: the commit point
-    of rollout n; then its metrics.jsonl row."""
+def write_rollout(rundir: "RunDir", n: int, meta: dict, **arrays) -> None:
+    """Rollout n's arrays and ``meta`` (its metrics row, ``meta["row"]``, among them), atomically:
+    the commit point of rollout n; then its metrics.jsonl row."""
     rundir.write_npz(rollout_name(n), **arrays, meta=json.dumps(jsonable(meta)))
-    rundir.append_metrics(row)
+    rundir.append_metrics(meta["row"])
 
 
 def plant_file(config: dict, run_dir: str) -> str:

@@ -5,7 +5,10 @@ Each effect adds a generalized force Q(q, q_dot, u) to the equation of motion of
 A force is written as Q = sum_i theta_i * f_i(q, q_dot, u; nl) -- linear in the coefficients
 theta for a fixed nonlinear parameter nl (the unilateral spring's position; Coulomb friction's
 level F, because stuck phases clip at it; its coefficient is then a scale ~1 and the force is
-coef x F) -- so that fitting is linear least squares, with nl searched on a grid:
+coef x F) -- so that fitting is linear least squares, with nl searched on a grid. The actuator's effects
+act on its command path: on c, what the actuator's own law receives (an analytic model's u, its
+force; an MJCF actuator's ctrl, before MuJoCo's transmission, gain, bias and force limit -- a
+position servo's target angle), so a servo's late command is a delay, not a damping:
 
 =====================  ==========================================  ===================================
 effect                 Q                                           params
@@ -17,10 +20,10 @@ viscous_damping        -c q_dot                                    coefficient c
 coulomb_friction       -F tanh(q_dot / eps), eps = 0.05 (moving);  force F > 0
                        while stuck, whatever holds the joint, up to F
 quadratic_drag         -c q_dot |q_dot|                            coefficient c > 0
-actuator_gain          (g - 1) u  (delivered = g x commanded)      gain g > 0 (the actuated joint only)
+actuator_gain          c -> g c (delivered = g x commanded)        gain g > 0
 constant_force         F                                           force F
-deadzone               -clip(u, -w, w) (the actuator's dead band)  width w > 0, fraction ~1
-actuator_delay         u delayed by tau, less u                    delay_s tau >= 0
+deadzone               c -> c - clip(c, -w, w) (a dead band)       width w > 0, fraction ~1
+actuator_delay         c -> c delayed by tau                       delay_s tau >= 0
 parameter              a model constant changed                    name, value, nominal
 =====================  ==========================================  ===================================
 
@@ -31,8 +34,6 @@ asks the record (:func:`kind`); none tests a kind's name. A new kind is one reco
 """
 from __future__ import annotations
 
-import json
-import os
 from dataclasses import dataclass
 from typing import Callable, NamedTuple
 
@@ -43,7 +44,7 @@ from jax.scipy.special import ndtr as jax_ndtr
 from scipy.special import ndtr as scipy_ndtr
 
 from pirem import approx
-from pirem.errors import UserError
+from pirem.actuators import Actuator
 
 COULOMB_EPS = 0.05   # rad/s or m/s: the velocity over which Coulomb friction's sign is smoothed
 
@@ -66,7 +67,7 @@ class Kind:
     """One kind of effect. ``features(q, qd, u, nl, side, xp, smooth)`` -> (n, n_coef);
     ``params(e)`` its physical parameters (SI units) and ``build(kind, joint, p, actuator)`` the
     inverse; ``units(f, q, param)`` their units given the joint's force and position units;
-    ``mjcf(e, p, joint_damping)`` the MJCF change; ``to_mjmodel(mj, e, p)`` the same change in
+    ``mjcf(e, p, ctx)`` the MJCF change (``ctx``: :class:`MjcfContext`); ``to_mjmodel(mj, e, p)`` the same change in
     an MjModel's arrays (None: a compiled model cannot hold it)."""
 
     name: str
@@ -164,15 +165,25 @@ def _mj_add(array, i: int, value: float) -> None:
     array[i] += value
 
 
-def _mjcf_gain(e: Effect, p: dict) -> str:
+def _mjcf_gain(e: Effect, p: dict, act: "Actuator | None") -> str:
+    g = p["gain"]
     name = f' name="{e.actuator}"' if e.actuator else ""
-    return (f'<motor{name} joint="{e.joint}" gear="{p["gain"]:.4g}"/>  '
-            f'(multiply the actuator\'s gear by {p["gain"]:.4g})')
+    if act is None or act.law == "motor":
+        gear = g * (act.gear if act else 1.0)
+        return (f'<motor{name} joint="{e.joint}" gear="{gear:.4g}"/>  '
+                f'(the motor\'s gear multiplied by {g:.4g}: it delivers {g:.4g} x the commanded force)')
+    gain = " ".join(f"{v * g:.4g}" for v in act.gainprm)
+    bias = " ".join(f"{v:.4g}" for v in act.biasprm)
+    return (f'<general{name} gainprm="{gain}" biasprm="{bias}" .../>  (a {act.law} actuator whose command '
+            f'arrives scaled by {g:.4g}: its gain times {g:.4g}, its bias -- the servo\'s feedback on position '
+            f'and velocity -- unchanged)')
 
 
 def _mj_gain(mj, e: Effect, p: dict) -> None:
+    """The command path's gain: the actuator's gain (gainprm, the force per unit ctrl) times g;
+    its bias (a servo's feedback) is unchanged. For a motor the same as its gear times g."""
     a = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_ACTUATOR, e.actuator) if e.actuator else 0
-    mj.actuator_gear[a, 0] *= p["gain"]
+    mj.actuator_gainprm[a, :3] *= p["gain"]
 
 
 def _one(kind, joint, p, actuator, key):
@@ -205,8 +216,8 @@ KINDS: dict[str, Kind] = {k.name: k for k in (
          params=lambda e: {"coefficient": float(e.coef[0])},
          build=lambda kind, j, p, a: _one(kind, j, p, a, "coefficient"),
          units=lambda f, q, _: {"coefficient": f"{f} s/{q}"},
-         mjcf=lambda e, p, damping: (f'<joint name="{e.joint}" damping="{damping + p["coefficient"]:.4g}"/>  '
-                                     f'(the model\'s {damping:.4g} plus {p["coefficient"]:.4g})'),
+         mjcf=lambda e, p, ctx: (f'<joint name="{e.joint}" damping="{ctx.damping + p["coefficient"]:.4g}"/>  '
+                                 f'(the model\'s {ctx.damping:.4g} plus {p["coefficient"]:.4g})'),
          to_mjmodel=lambda mj, e, p: _mj_add(mj.dof_damping, _dof(mj, e.joint), p["coefficient"])),
     Kind("coulomb_friction", nl="level", nl_start=1.0, stiction=True, magnitude=("force", 0.0), floors=("force",),
          features=lambda q, qd, u, nl, side, xp, smooth: (-nl * xp.tanh(qd / COULOMB_EPS))[..., None],
@@ -228,7 +239,7 @@ KINDS: dict[str, Kind] = {k.name: k for k in (
          params=lambda e: {"gain": float(1.0 + e.coef[0])},
          build=lambda kind, j, p, a: Effect(kind, j, (float(p["gain"]) - 1.0,), actuator=a or ""),
          units=lambda f, q, _: {"gain": "1"},
-         mjcf=lambda e, p, _: _mjcf_gain(e, p),
+         mjcf=lambda e, p, ctx: _mjcf_gain(e, p, ctx.actuator),
          to_mjmodel=_mj_gain),
     Kind("constant_force", lower=(-np.inf,), variable="q", magnitude=("force", 0.0),
          features=lambda q, qd, u, nl, side, xp, smooth: xp.ones_like(q)[..., None],
@@ -253,8 +264,8 @@ KINDS: dict[str, Kind] = {k.name: k for k in (
          build=lambda kind, j, p, a: Effect(kind, j, (float(p.get("fraction", 1.0)),), float(p["width"]),
                                             actuator=a or ""),
          units=lambda f, q, _: {"width": f, "fraction": "1"},
-         mjcf=lambda e, p, _: (f"no MJCF attribute: a dead band of the actuator{_act(e)}: its force u_f becomes "
-                               f"sign(u_f) max(|u_f| - {p['width']:.4g}, 0) (filter ctrl before each mj_step)")),
+         mjcf=lambda e, p, _: (f"no MJCF attribute: a dead band in the command of the actuator{_act(e)}: its input "
+                               f"c becomes sign(c) max(|c| - {p['width']:.4g}, 0) (filter ctrl before each mj_step)")),
     Kind("actuator_delay", n_coef=0, lower=(), nl="delay", nl_start=0.0, nl_lower=0.0, actuator=True, delayed=True,
          in_approx=False, variable="u", magnitude=("delay_s", 0.0),
          # no coefficient: the force is the delayed control's (pirem.diagnose.problem.delay_forces)
@@ -333,9 +344,17 @@ def units(name: str, slide: bool, param: str | None = None) -> dict:
     return kind(name).units(f, q, param)
 
 
-def mjcf(e: Effect, joint_damping: float = 0.0) -> str:
-    """The same physics as an MJCF change."""
-    return kind(e.kind).mjcf(e, params(e), joint_damping)
+class MjcfContext(NamedTuple):
+    """What an effect's MJCF change reads from the model: the joint's damping, the actuator's law."""
+
+    damping: float = 0.0
+    actuator: Actuator | None = None
+
+
+def mjcf(e: Effect, joint_damping: float = 0.0, actuator: Actuator | None = None) -> str:
+    """The same physics as an MJCF change (``actuator``: an MJCF model's actuator the effect
+    is on, so that a servo's change names its gain, not a gear)."""
+    return kind(e.kind).mjcf(e, params(e), MjcfContext(joint_damping, actuator))
 
 
 def mjmodel_params(mj) -> dict:
@@ -371,7 +390,7 @@ def corrected_mjmodel(mj, effs: list[Effect]):
     """A copy of the MjModel ``mj`` with the effects in its arrays (the kinds of
     :data:`IN_MJMODEL`): a spring adds to the joint's stiffness (its reference moved so that
     both springs' forces add), damping and dry friction add to the dof's, a gain multiplies the
-    gear of the actuator, a constant is set."""
+    actuator's gain (a motor's force per ctrl; a servo's, its feedback unchanged), a constant is set."""
     out = mj.__copy__()
     for e in effs:
         k = kind(e.kind)
@@ -397,42 +416,6 @@ def effect_forces(model: approx.ApproxModel, effs, x, u, smooth=None):
         s = (smooth or {}).get(e.joint) if k.smoothed else None
         Q[j] = Q[j] + force(e, q[None], qd[None], jnp.asarray(u)[None], smooth=s)[0]
     return jnp.stack(Q)
-
-
-def load_effects(path: str, model: approx.ApproxModel) -> list[Effect]:
-    """The accepted effects of a report.json, checked against the approximate model."""
-    if not os.path.isfile(path):
-        raise UserError(f"--approx-effects {path}: no such file; pass a report.json written by pirem.diagnose")
-    try:
-        with open(path) as f:
-            rep = json.load(f)
-    except (json.JSONDecodeError, UnicodeDecodeError, ValueError):
-        raise UserError(f"--approx-effects {path}: not a pirem.diagnose report (not JSON)") from None
-    if not isinstance(rep, dict) or not isinstance(rep.get("effects"), list):
-        raise UserError(f"--approx-effects {path}: not a pirem.diagnose report (no 'effects' list)")
-    if rep.get("approx") not in (None, model.name):
-        raise UserError(f"--approx-effects {path}: the report is for approximate model '{rep.get('approx')}', "
-                        f"the plant's is '{model.name}'")
-    out = []
-    for k, e in enumerate(rep["effects"]):
-        if not isinstance(e, dict):
-            raise UserError(f"--approx-effects {path}: effect {k + 1} is not an object with effect, joint, params")
-        joint, p = e.get("joint"), e.get("params", {})
-        if not isinstance(joint, str) or joint not in model.joints:
-            raise UserError(f"--approx-effects {path}: effect {k + 1} acts on joint '{joint}', which model "
-                            f"'{model.name}' does not have ({', '.join(model.joints)})")
-        if not isinstance(p, dict):
-            raise UserError(f"--approx-effects {path}: effect {k + 1}'s params is not an object")
-        for key, v in p.items():
-            if isinstance(v, (int, float)) and not isinstance(v, bool) and not (np.isfinite(v) and abs(v) <= 1e6):
-                raise UserError(f"--approx-effects {path}: effect {k + 1} ('{e.get('effect')}') has {key} = {v}; "
-                                f"it must be a finite number within +-1e6")
-        try:
-            out.append(from_params(e.get("effect"), joint, p, e.get("actuator")))
-        except (KeyError, ValueError, TypeError) as err:
-            raise UserError(f"--approx-effects {path}: effect {k + 1} ('{e.get('effect')}') is malformed: "
-                            f"{err}; valid kinds: {', '.join(KINDS)}") from None
-    return out
 
 
 def corrected_model(model: approx.ApproxModel, effs: list[Effect], tag: str) -> approx.ApproxModel:

@@ -90,13 +90,15 @@ def simulate(plant: plants.Plant, x0, controls: np.ndarray | Callable, n: int, d
 
 def record_model(path: str, out: str, n: int = 8, seconds: float = 10.0, dt: float = 0.02, noise=None,
                  seed: int = 0, amplitude=AMPLITUDE, mj: mujoco.MjModel | None = None,
-                 prefix: str = "traj") -> list[str]:
+                 prefix: str = "traj", command: Callable | None = None) -> list[str]:
     """Recordings of any MuJoCo model (no pirem task fields): its hinge and slide joints' state
     (``JOINT``, ``JOINT_dot`` in file order) and one control column per actuator (``u``, or
     ``u_ACTUATOR`` for several), each actuator excited independently with piecewise-constant
     values in the middle ``amplitude`` of its ctrlrange (+-amplitude where it has none), from
     qpos0 perturbed (positions +-0.5 rad or +-0.2 m, velocities N(0, 0.5^2)); noise std
-    ``noise`` (default 0). ``mj``: the model to simulate instead of the file's (a "real" one)."""
+    ``noise`` (default 0). ``mj``: the model to simulate instead of the file's (a "real" one);
+    ``command(time, u) -> ctrl``: what reaches its actuators at every physics step when the
+    recorded command is u (a "real" command path: a delay, a gain; default u itself)."""
     from pirem.diagnose.problem import mjcf_problem
 
     check_sizes(n, seconds, dt, noise, amplitude)
@@ -127,8 +129,13 @@ def record_model(path: str, out: str, n: int = 8, seconds: float = 10.0, dt: flo
             if why:
                 raise UserError(f"{path}: the simulation diverged ({why}); check the MJCF's stiffness and timestep")
             xs.append(x)
-            data.ctrl[:] = u[k]
-            mujoco.mj_step(mj, data, nstep=int(round(n_sub)))
+            if command is None:
+                data.ctrl[:] = u[k]
+                mujoco.mj_step(mj, data, nstep=int(round(n_sub)))
+            else:
+                for _ in range(int(round(n_sub))):
+                    data.ctrl[:] = command(data.time, u[k])
+                    mujoco.mj_step(mj, data)
         xm = np.array(xs) + sd * rng.standard_normal((steps + 1, len(prob.model.state_names)))
         name = f"{prefix}_{i:03d}.csv"
         recordings.write_csv(os.path.join(tmp, name), np.arange(steps + 1) * dt, xm, u,

@@ -21,7 +21,8 @@ import sys
 from pirem import config, jax_cache, plant as plants, runs
 from pirem.config import Config, from_dict as config_from_dict, with_overrides
 from pirem.discovery import with_effects
-from pirem.effects import IN_MJMODEL, kind, load_effects
+from pirem.effects import IN_MJMODEL, kind
+from pirem.effects_file import load_effects
 from pirem.errors import ArgumentParser, UserError, exits_cleanly
 from pirem.loop import METHODS, get_method, run
 

@@ -68,12 +68,18 @@ def test_mujoco_force_sensitivity_matches_a_larger_difference():
     prob = diagnose.Problem(derived.state_model(mj, p.path), {}, p.path, mj)
     rng = np.random.default_rng(1)
     x0, u, dt = rng.normal(scale=0.3, size=(5, 4)), rng.uniform(-5, 5, 5), np.full(5, p.task.ctrl_dt)
-    pred, G = predict_and_sensitivity(prob, x0, u, dt)
+    pred, G, Gu = predict_and_sensitivity(prob, x0, u, dt)
     for j in range(2):
         Q = np.zeros((5, 2))
         Q[:, j] = 1e-2
         fd = (prob.steps.step(x0, u, dt, Q=Q) - pred) / 1e-2
         assert np.allclose(G[:, :, j], fd, rtol=0.02, atol=1e-6)
+    # the actuator's input: the motor's gear times its generalized force's column
+    fd = (prob.steps.step(x0, u + 1e-2, dt) - pred) / 1e-2
+    assert np.allclose(Gu[:, :, 0], fd, rtol=0.02, atol=1e-6)
+    gear = float(mj.actuator_gear[0, 0])
+    j = prob.joints.index(prob.actuator_joint(prob.actuators[0]))
+    assert np.allclose(Gu[:, :, 0], gear * G[:, :, j], rtol=1e-3, atol=1e-8)
 
 
 def test_the_diagnosis_recovers_a_derived_plants_concealed_friction(tmp_path):
@@ -104,7 +110,8 @@ def test_a_plain_mujoco_model_is_an_approximate_model_and_free_joints_are_refuse
       <actuator><motor joint="shoulder" gear="2"/></actuator></mujoco>""")
     prob = diagnose.resolve_approx(str(plain))
     assert prob.model.state_names == ("shoulder", "shoulder_dot", "elbow", "elbow_dot")
-    assert prob.actuator_force(np.array([1.5]), "") == 3.0 and prob.damping("shoulder") == pytest.approx(0.1)
+    assert prob.actuator_input(np.array([1.5]), "") == 1.5 and prob.damping("shoulder") == pytest.approx(0.1)
+    assert prob.actuator("").law == "motor" and prob.control_unit("") == "N m / 2 (its gear)"
     assert prob.controls == ("u",) and prob.actuator_joint("") == "shoulder"
     free = tmp_path / "free.xml"
     free.write_text('<mujoco><worldbody><body><freejoint name="root"/><geom size="0.1"/></body></worldbody></mujoco>')

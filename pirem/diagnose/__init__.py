@@ -45,7 +45,8 @@ from pirem.diagnose.problem import (
            step_fn,
            transitions,
 )
-from pirem.effects import Effect, corrected_model, effect_forces, load_effects
+from pirem.effects import Effect, corrected_model, effect_forces
+from pirem.effects_file import load_effects
 
 __all__ = ["Diagnosis", "Effect", "Problem", "corrected_model", "diagnose", "effect_forces", "load_effects",
            "n_substeps", "resolve_approx", "step_fn", "transitions"]

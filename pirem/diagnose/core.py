@@ -9,6 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from pirem import effects as fx, gp
+from pirem.diagnose import screen
 from pirem.diagnose.criteria import (
     BIC_MIN,
     HORIZON_S,
@@ -74,11 +75,13 @@ def diagnose(prob: Problem, train, test, seed: int = 0, log=print, with_gp: bool
     t0 = time.perf_counter() if started is None else started
     if started is None:
         check_lengths(train, test)
-    tr = transitions(prob, train)
     names = [r.name for r in train]
+    tr, excluded = screen.usable(prob, transitions(prob, train), names)
     sigma0 = robust_sigma(tr.r[:, prob.vel_idx])
     design = Design(prob, tr, sigma0)
     log(f"{len(train)} training recordings, {len(tr.t)} transitions; {len(test)} test recordings")
+    for key, ex in excluded.items():
+        log(f"  left out of the fit: {ex['transitions']} of {ex['of']} transitions at {key.replace(':', ' ')}")
     specs, tried, evidence, rss0 = select(design, log=log)
     kept = [k for k, sp in enumerate(specs) if sp.key not in exclude]
     specs, evidence = [specs[k] for k in kept], [evidence[k] for k in kept]
@@ -118,6 +121,7 @@ def diagnose(prob: Problem, train, test, seed: int = 0, log=print, with_gp: bool
         "one_step_residual_sigma": {prob.model.velocity_of(j): float(s) for j, s in zip(prob.joints, sigma)},
         "effects": effects_out,
         "mismatch": windows[:50], "n_mismatch_windows": len(windows),
+        "excluded": excluded,
         "unexplained": unexplained,
         "fit": fit,
         "rejected": list(rejected),
@@ -150,15 +154,23 @@ def _entries(prob: Problem, design: Design, specs, effs, intervals, evidence, rs
         effects_out.append({
             "effect": e.kind, "coordinate": prob.model.position_of(e.joint), "joint": e.joint,
             **({"actuator": e.actuator} if fx.kind(e.kind).actuator else {}),
-            "params": fx.params(e), "units": fx.units(e.kind, prob.is_slide(e.joint), e.param),
+            "params": fx.params(e), "units": _units(prob, e),
             "interval_95": {key: iv for key, iv in intervals[k].items() if key != "nominal"},
             **(identifiable(design, s) if fx.kind(e.kind).constant else {}),
             "excited_trajectories": excited_trajectories(design, effs, e, n_train),
             "of_trajectories": n_train,
             "evidence": {**evidence[k], "bic_gain_drop_one": float(drop)},
-            "mjcf": fx.mjcf(e, prob.damping(e.joint)),
+            "mjcf": fx.mjcf(e, prob.damping(e.joint), prob.actuator(e.actuator) if fx.kind(e.kind).actuator else None),
         })
     return effects_out
+
+
+def _units(prob: Problem, e) -> dict:
+    """An effect's parameters' units: a joint effect's in the joint's force and position units,
+    a command-path effect's in its actuator's input unit (a servo's target: rad)."""
+    if fx.kind(e.kind).actuator:
+        return fx.kind(e.kind).units(prob.control_unit(e.actuator), "rad", e.param)
+    return fx.units(e.kind, prob.is_slide(e.joint), e.param)
 
 
 def _one_to_leave_out(prob: Problem, test, effs, entries, fit) -> tuple[int, dict] | None:

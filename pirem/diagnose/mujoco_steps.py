@@ -25,21 +25,20 @@ _SPEC = int(mujoco.mjtState.mjSTATE_FULLPHYSICS)
 _CONTROL = int(mujoco.mjtState.mjSTATE_CTRL) | int(mujoco.mjtState.mjSTATE_QFRC_APPLIED)
 
 
-def batch_forces(prob, effs, x: np.ndarray, u: np.ndarray, smooth=None) -> np.ndarray:
-    """Q (n, n_joints) of the effects at states x (n, d) and controls u (n,) or (n, n_actuators),
-    in NumPy (an actuator effect sees its actuator's force, :meth:`Problem.actuator_force`)."""
+def batch_forces(prob, effs, x: np.ndarray, smooth=None) -> np.ndarray:
+    """Q (n, n_joints) of the joint effects at states x (n, d), in NumPy. (The command-path
+    effects, an actuator's, act on ctrl: :func:`pirem.diagnose.problem.commanded`.)"""
     model = prob.model
     Q = np.zeros((len(x), len(model.joints)))
     for e in effs:
+        kind = fx.kind(e.kind)
+        if not kind.force or kind.actuator:
+            continue
         j = model.joints.index(e.joint)
         q = x[:, model.state_names.index(model.position_of(e.joint))]
         qd = x[:, model.state_names.index(model.velocity_of(e.joint))]
-        kind = fx.kind(e.kind)
         s = (smooth or {}).get(e.joint) if kind.smoothed else None
-        if not kind.force:
-            continue
-        ue = prob.actuator_force(u, e.actuator) if kind.actuator else q * 0.0
-        Q[:, j] += np.asarray(fx.force(e, q, qd, ue, xp=np, smooth=s))
+        Q[:, j] += np.asarray(fx.force(e, q, qd, q * 0.0, xp=np, smooth=s))
     return Q
 
 
@@ -83,6 +82,7 @@ class MujocoSteps:
         if key not in self._models:
             m = self.mj.__copy__()
             m.opt.timestep = dt / n_sub
+            m.actuator_ctrllimited[:] = 0   # ctrl arrives clamped (Problem.actuator_input), then changed
             self._models[key] = m
         return self._models[key]
 
@@ -98,14 +98,24 @@ class MujocoSteps:
         x[:, self.vel_idx] = s[:, self.qvel0 + self.dofs]
         return x
 
-    def step(self, x0, u, dt, effs=(), Q=None, smooth=None) -> np.ndarray:
-        """x_{k+1} (n, d) from x0 (n, d) under u (n,) over dt (n,) s, the effects' forces and an
-        extra constant generalized force Q (n, n_joints) acting. u: (n,) or (n, n_actuators)."""
+    def step(self, x0, u, dt, effs=(), Q=None, smooth=None, u_hist=None) -> np.ndarray:
+        """x_{k+1} (n, d) from x0 (n, d) under the command u ((n,) or (n, n_actuators)) over dt
+        (n,) s: the command-path effects change the ctrl (:func:`commanded`; ``u_hist`` the
+        earlier commands, default u held), the joint effects' forces and an extra constant
+        generalized force Q (n, n_joints) act as qfrc_applied."""
+        from pirem.diagnose.problem import DELAY_HISTORY, commanded
+
         x0, u, dt = np.asarray(x0, float), np.asarray(u, float), np.asarray(dt, float)
         constants = [e for e in effs if fx.kind(e.kind).constant]
         if constants:   # a wrong constant: the model with it changed, the other effects as forces
             return self.with_constants({e.param: e.nominal + e.coef[0] for e in constants}).step(
-                x0, u, dt, [e for e in effs if not fx.kind(e.kind).constant], Q, smooth)
+                x0, u, dt, [e for e in effs if not fx.kind(e.kind).constant], Q, smooth, u_hist)
+        if u_hist is None:
+            u_hist = np.repeat(u[:, None], DELAY_HISTORY, axis=1)
+        return self.advance(x0, commanded(self.prob, effs, u, u_hist, dt), dt, effs, Q, smooth)
+
+    def advance(self, x0, ctrl, dt, effs=(), Q=None, smooth=None) -> np.ndarray:
+        """x_{k+1} from x0 with ctrl (n, n_actuators) as the actuators' input (not clamped again)."""
         out = np.empty_like(x0)
         base = self.mj.opt.timestep
         n_sub = np.maximum(1, np.ceil(dt / base - 1e-6)).astype(int)
@@ -118,19 +128,33 @@ class MujocoSteps:
             for _ in range(int(key[0])):
                 x = self._read(s)
                 qfrc = np.zeros((len(rows), self.mj.nv))
-                forces = batch_forces(self.prob, effs, self._midpoint(x, prev, h), u[rows], smooth)
+                forces = batch_forces(self.prob, effs, self._midpoint(x, prev, h), smooth)
                 prev = x
                 if Q is not None:
                     forces = forces + Q[rows]
                 qfrc[:, self.dofs] = forces
-                ctrl = np.zeros((len(rows), self.mj.nu))
-                if self.mj.nu:
-                    ctrl[:, :] = u[rows].reshape(len(rows), -1)[:, :self.mj.nu]
-                control = np.concatenate([ctrl, qfrc], axis=1)[:, None, :]
+                control = np.concatenate([ctrl[rows].reshape(len(rows), self.mj.nu), qfrc], axis=1)[:, None, :]
                 state, _ = mujoco.rollout.rollout(m, self._data, s, control, control_spec=_CONTROL, nstep=1)
                 s = state[:, 0, :]
             out[rows] = self._read(s)
         return out
+
+    def input_sensitivity(self, x0, u, dt, h: float = 1e-4) -> np.ndarray:
+        """d x_{k+1} / d c (n, d, n_actuators): the step's sensitivity to each actuator's input c
+        (its clamped ctrl), by central differences of h times the ctrl's scale."""
+        from pirem.diagnose.problem import commanded
+
+        x0, dt = np.asarray(x0, float), np.asarray(dt, float)
+        u = np.asarray(u, float)
+        ctrl = commanded(self.prob, (), u, None, dt)
+        rng = self.mj.actuator_ctrlrange
+        scale = np.where(self.mj.actuator_ctrllimited, np.maximum(0.5 * (rng[:, 1] - rng[:, 0]), 1e-3), 1.0)
+        G = np.empty((len(x0), len(self.model.state_names), self.mj.nu))
+        for a in range(self.mj.nu):
+            d = np.zeros(self.mj.nu)
+            d[a] = h * scale[a]
+            G[:, :, a] = (self.advance(x0, ctrl + d, dt) - self.advance(x0, ctrl - d, dt)) / (2 * d[a])
+        return G
 
     def _midpoint(self, x: np.ndarray, prev: np.ndarray | None, h: float) -> np.ndarray:
         """The state half a physics step on, extrapolated from the last step's change (at the

@@ -16,7 +16,8 @@ from pirem import (
 from pirem.diagnose.core import Diagnosis  # noqa: E402
 from pirem.diagnose.criteria import HORIZON_S  # noqa: E402
 from pirem.diagnose.heldout import open_loop  # noqa: E402
-from pirem.diagnose.problem import Problem, delay_forces, transitions  # noqa: E402
+from pirem.diagnose.problem import Problem, delayed_input, transitions  # noqa: E402
+from pirem.diagnose.selection import Spec  # noqa: E402
 from pirem.diagnose.uncertainty import contribution  # noqa: E402
 
 
@@ -61,7 +62,7 @@ def effect_fits(dg: Diagnosis, prob: Problem, out: str) -> str:
     for k, e in enumerate(effs):
         ax = axes[0, k]
         j = prob.joints.index(e.joint)
-        g = tr.G[:, prob.vel_idx, j] * design.w                      # (n, nv)
+        g = design.sensitivity(Spec.of(e))                            # (n, nv)
         others = [f for f in effs if f is not e]
         rest = design.y - sum((contribution(design, f) for f in others), np.zeros(design.N))
         rest = rest.reshape(-1, len(prob.vel_idx))
@@ -69,9 +70,9 @@ def effect_fits(dg: Diagnosis, prob: Problem, out: str) -> str:
         kind = fx.kind(e.kind)
         var = kind.variable
         xs = {"q": tr.xm[:, prob.pos_idx[j]], "qd": tr.xm[:, prob.vel_idx[j]],
-              "u": prob.actuator_force(tr.u, e.actuator) if var == "u" else None}[var]
-        if kind.delayed:   # its variable: the delayed force less the commanded one
-            xs = delay_forces(prob, [e], tr.u, tr.u_hist, tr.dt)[:, j]
+              "u": prob.actuator_input(tr.u, e.actuator) if var == "u" else None}[var]
+        if kind.delayed:   # its variable: the delayed input less the commanded one
+            xs = delayed_input(prob, e, tr.u, tr.u_hist, tr.dt)
         if kind.constant:  # its variable: the force the changed constant stands for
             c = contribution(design, e).reshape(-1, len(prob.vel_idx))
             xs = (g * c).sum(1) / np.maximum((g * g).sum(1), 1e-12)
@@ -89,7 +90,7 @@ def effect_fits(dg: Diagnosis, prob: Problem, out: str) -> str:
         law = grid if not kind.force else np.asarray(fx.force(e, q, qd, u, xp=np))
         ax.plot(grid, law, "C3", lw=2, label="fitted")
         name = {"q": prob.model.position_of(e.joint), "qd": prob.model.velocity_of(e.joint),
-                "u": f"actuator {e.actuator} force" if e.actuator else "u"}[var]
+                "u": f"actuator {e.actuator or 'u'}'s input [{prob.control_unit(e.actuator)}]" if var == "u" else ""}[var]
         if kind.delayed:
             name = f"delayed minus commanded force ({fx.params(e)['delay_s'] * 1e3:.3g} ms late)"
         if kind.constant:
@@ -97,7 +98,10 @@ def effect_fits(dg: Diagnosis, prob: Problem, out: str) -> str:
             name = f"force of {p['name']} = {p['value']:.4g} instead of {p['nominal']:.4g}"
         ax.set_xlabel(name)
         ax.set_xlim(x_lo, x_hi)
-        ax.set_ylabel(f"generalized force on {e.joint} [{'N' if prob.is_slide(e.joint) else 'N m'}]")
+        if kind.actuator:   # a command-path effect: the change of the actuator's input
+            ax.set_ylabel(f"change of actuator {e.actuator or 'u'}'s input [{prob.control_unit(e.actuator)}]")
+        else:
+            ax.set_ylabel(f"generalized force on {e.joint} [{'N' if prob.is_slide(e.joint) else 'N m'}]")
         inside = (xs >= x_lo) & (xs <= x_hi)
         lo, hi = np.percentile(Qhat[inside], [0.5, 99.5])
         pad = 0.2 * (hi - lo + 1e-9)

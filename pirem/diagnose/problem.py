@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from pirem import approx, derived, effects as fx, plant as plants
+from pirem import actuators, approx, derived, effects as fx, plant as plants
 from pirem.diagnose.criteria import DELAY_HISTORY, SUBSTEP_S
 from pirem.effects import Effect, effect_forces, mjmodel_params
 from pirem.errors import UserError
@@ -51,26 +51,50 @@ class Problem:
         """The recordings' control columns: ``u`` for one actuator, ``u_ACTUATOR`` for each of several."""
         return ("u",) if len(self.actuators) <= 1 else tuple(f"u_{a}" for a in self.actuators)
 
+    def actuator_index(self, actuator: str | None) -> int:
+        """The column of u (and of ctrl) an actuator's effect reads."""
+        return self.actuators.index(actuator or "") if actuator or len(self.actuators) > 1 else 0
+
     def actuator_joint(self, actuator: str) -> str | None:
-        """The joint an actuator drives directly (a joint transmission), else None."""
+        """The joint an actuator's effects are reported on: the one it drives (a joint
+        transmission), else the hinge or slide joint its unit control moves most (a tendon, a
+        site, a slider-crank); None when it moves none of them."""
         if self.mj is None:
             return self.model.actuated or None
         a = self.actuators.index(actuator)
-        if int(self.mj.actuator_trntype[a]) != int(mujoco.mjtTrn.mjTRN_JOINT):
+        if int(self.mj.actuator_trntype[a]) in (int(mujoco.mjtTrn.mjTRN_JOINT), int(mujoco.mjtTrn.mjTRN_JOINTINPARENT)):
+            name = mujoco.mj_id2name(self.mj, mujoco.mjtObj.mjOBJ_JOINT, int(self.mj.actuator_trnid[a, 0]))
+            return name if name in self.joints else None
+        moment = actuators.actuator_moments(self.mj)[a]
+        dofs = self.steps.dofs
+        if not np.any(np.abs(moment[dofs]) > 1e-12):
             return None
-        return mujoco.mj_id2name(self.mj, mujoco.mjtObj.mjOBJ_JOINT, int(self.mj.actuator_trnid[a, 0]))
+        return self.joints[int(np.argmax(np.abs(moment[dofs])))]
 
-    def actuator_force(self, u, actuator: str | None) -> np.ndarray:
-        """The generalized force (n,) an actuator's control gives on its joint: u itself for an
-        analytic model, gear x u for an MJCF motor. ``u``: (n,) or (n, n_actuators)."""
+    def actuator_input(self, u, actuator: str | None) -> np.ndarray:
+        """(n,) what an actuator's own law receives from the command u ((n,) or (n, n_actuators)):
+        an analytic model's u is its force; an MJCF actuator's is its ctrl, clamped to its
+        ctrlrange. Command-path effects (a gain, a dead band, a delay) act on this value, before
+        the actuator's transmission, gain, bias and dynamics (MuJoCo's own, for an MJCF model)."""
         u = np.asarray(u, float)
-        a = self.actuators.index(actuator or "") if actuator or len(self.actuators) > 1 else 0
-        col = u[:, a] if u.ndim == 2 else u
-        if self.mj is None:
-            return col
-        if self.mj.actuator_ctrllimited[a]:
+        a = self.actuator_index(actuator)
+        col = u[..., a] if len(self.actuators) > 1 else u
+        if self.mj is not None and self.mj.actuator_ctrllimited[a]:
             col = np.clip(col, *self.mj.actuator_ctrlrange[a])
-        return col * float(self.mj.actuator_gear[a, 0])
+        return col
+
+    def control_unit(self, actuator: str | None) -> str:
+        """The unit of an actuator's input: an analytic model's force (N or N m); an MJCF
+        actuator's ctrl by its law (:func:`pirem.actuators.control_unit`)."""
+        if self.mj is None:
+            return "N" if self.is_slide(self.model.actuated) else "N m"
+        a = self.actuator_index(actuator)
+        joint = self.actuator_joint(self.actuators[a])
+        return actuators.control_unit(actuators.actuator_of(self.mj, a), joint is not None and self.is_slide(joint))
+
+    def actuator(self, actuator: str | None) -> actuators.Actuator | None:
+        """An MJCF actuator's law (for its MJCF changes); None for an analytic model."""
+        return None if self.mj is None else actuators.actuator_of(self.mj, self.actuator_index(actuator))
 
     @property
     def constants(self) -> dict:
@@ -153,9 +177,7 @@ def mjcf_problem(path: str, mj: mujoco.MjModel | None = None) -> Problem:
     if mj.nu > 1 and unnamed:
         raise UserError(f"--approx {path}: actuator {unnamed[0]} has no name; with several actuators each "
                         f"names its control column u_NAME: name every actuator, e.g. <motor name=\"shoulder\" .../>")
-    if mj.na:
-        raise UserError(f"--approx {path}: the model has actuator activation states (dyntype filter or "
-                        f"integrator), which recordings do not carry; use direct actuators (motor, position)")
+    actuators.check_representable(mj, path)
     return Problem(derived.state_model(mj, path), {}, path, mj)
 
 
@@ -201,6 +223,8 @@ class Transitions(NamedTuple):
     r: np.ndarray      # (n, d) residual x_{k+1} - f^a(x_k, u_k)
     G: np.ndarray      # (n, d, n_joints) d f^a / d Q
     pred: np.ndarray   # (n, d) f^a(x_k, u_k)
+    Gu: np.ndarray     # (n, d, n_actuators) d f^a / d c: the step's sensitivity to each actuator's
+    #                    input (an analytic model's u is its actuated joint's force: G's column)
     u_hist: np.ndarray | None = None   # (n, DELAY_HISTORY[, n_act]) u_{k-1}, u_{k-2}, ... (the
     #                                    recording's u_0 before its start): for a control delay
 
@@ -221,27 +245,49 @@ def delayed_weights(tau, dt, n: int = DELAY_HISTORY, xp=np):
     return xp.maximum(0.0, 1.0 - xp.abs(s[:, None] - i[None, :]))
 
 
+def delayed_input(prob: Problem, e: Effect, u, u_hist, dt, xp=np):
+    """(n,) how much a control delay tau (``e.nl``) changes what the actuator's law receives on
+    average over the sample: sum_i w_i(tau) c_{k-i} - c_k (:func:`delayed_weights`; c: the
+    actuator's input, :meth:`Problem.actuator_input`). ``u_hist``: (n, DELAY_HISTORY[, n_act])
+    the earlier controls, most recent first; ``xp``: jax.numpy inside a traced refinement."""
+    if prob.mj is None:   # an analytic model's u is its force, not clamped
+        now, past = xp.asarray(u), xp.asarray(u_hist)
+    else:
+        now = prob.actuator_input(u, e.actuator)
+        past = np.stack([prob.actuator_input(u_hist[:, i], e.actuator) for i in range(u_hist.shape[1])], axis=1)
+    w = delayed_weights(e.nl, dt, past.shape[1], xp=xp)
+    return w[:, 0] * now + (w[:, 1:] * past).sum(axis=1) - now
+
+
 def delay_forces(prob: Problem, effs, u, u_hist, dt, xp=np):
-    """Q (n, n_joints) of the ``actuator_delay`` effects: a control that reaches the actuator tau
-    s late gives, on average over the sample, sum_i w_i(tau) u_f,{k-i} instead of u_f,k
-    (:func:`delayed_weights`; u_f: the actuator's force), so the extra force is the difference.
-    ``u_hist``: (n, DELAY_HISTORY[, n_act]) the earlier controls, most recent first; ``xp``:
-    jax.numpy for an analytic model inside a traced refinement."""
+    """Q (n, n_joints) of an analytic model's ``actuator_delay`` effects: its u is the force on
+    the actuated joint, so the delay's extra force is :func:`delayed_input`. (An MJCF model's
+    delay acts on ctrl itself, :func:`commanded`.)"""
     Q = [xp.zeros(len(dt)) for _ in prob.joints]
     for e in effs:
-        if not fx.kind(e.kind).delayed:
-            continue
-        if prob.mj is None:   # an analytic model's u is the force
-            now = xp.asarray(u)
-            past = xp.asarray(u_hist)
-        else:
-            now = prob.actuator_force(u, e.actuator)
-            past = np.stack([prob.actuator_force(u_hist[:, i], e.actuator) for i in range(u_hist.shape[1])], axis=1)
-        w = delayed_weights(e.nl, dt, past.shape[1], xp=xp)
-        delayed = w[:, 0] * now + (w[:, 1:] * past).sum(axis=1)
-        j = prob.joints.index(e.joint)
-        Q[j] = Q[j] + delayed - now
+        if fx.kind(e.kind).delayed:
+            j = prob.joints.index(e.joint)
+            Q[j] = Q[j] + delayed_input(prob, e, u, u_hist, dt, xp=xp)
     return xp.stack(Q, axis=1)
+
+
+def commanded(prob: Problem, effs, u, u_hist, dt) -> np.ndarray:
+    """(n, n_actuators) the ctrl an MJCF model's actuators receive when the command path has the
+    effects: each actuator's input (:meth:`Problem.actuator_input`, clamped to its ctrlrange),
+    delayed first (a late command), then changed by its gain and dead-band effects
+    (c + Q(c), the kinds' force laws in the control's units). MuJoCo then applies the actuator's
+    own transmission, gain, bias and force limits to it."""
+    n = len(dt)
+    ctrl = np.stack([prob.actuator_input(u, a) for a in prob.actuators], axis=1).reshape(n, -1)
+    zero = np.zeros(n)
+    acts = [e for e in effs if fx.kind(e.kind).actuator]
+    for e in sorted(acts, key=lambda e: not fx.kind(e.kind).delayed):
+        a = prob.actuator_index(e.actuator)
+        if fx.kind(e.kind).delayed:
+            ctrl[:, a] += delayed_input(prob, e, u, u_hist, dt)
+        else:
+            ctrl[:, a] += np.asarray(fx.force(e, zero, zero, ctrl[:, a], xp=np))
+    return ctrl
 
 
 def with_constants(params: dict, effs) -> dict:
@@ -281,19 +327,20 @@ def predict(prob: Problem, x0, u, dt, effs=(), smooth=None, u_hist=None) -> np.n
     RK4 of the analytic model, or MuJoCo for an MJCF one. ``u_hist``: the earlier controls
     (:class:`Transitions`), for a delay (default: u held)."""
     if u_hist is None:
-        u_hist = np.repeat(np.asarray(u)[:, None], DELAY_HISTORY, axis=1)
-    Q = delay_forces(prob, effs, u, u_hist, np.asarray(dt, float))
+        u = np.asarray(u)
+        u_hist = np.repeat(u[:, None], DELAY_HISTORY, axis=1)
     if prob.mj is not None:
-        return prob.steps.step(x0, u, dt, tuple(effs), Q=Q, smooth=smooth)
+        return prob.steps.step(x0, u, dt, tuple(effs), smooth=smooth, u_hist=u_hist)
+    Q = delay_forces(prob, effs, u, u_hist, np.asarray(dt, float))
     step = step_fn(prob, n_substeps(float(np.max(dt))), tuple(effs), smooth)
     return np.asarray(jax.jit(jax.vmap(step))(jnp.asarray(x0), jnp.asarray(u), jnp.asarray(Q), jnp.asarray(dt)))
 
 
 def predict_and_sensitivity(prob: Problem, x0, u, dt):
-    """(x_{k+1} (n, d), d x_{k+1} / d Q (n, d, n_joints)) of the model alone: autodiff through
-    the analytic model, or central differences through MuJoCo."""
+    """(x_{k+1} (n, d), d x_{k+1} / d Q (n, d, n_joints), d x_{k+1} / d c (n, d, n_actuators)) of
+    the model alone: autodiff through the analytic model, central differences through MuJoCo."""
     if prob.mj is not None:
-        return prob.steps.step(x0, u, dt), prob.steps.sensitivity(x0, u, dt)
+        return prob.steps.step(x0, u, dt), prob.steps.sensitivity(x0, u, dt), prob.steps.input_sensitivity(x0, u, dt)
     step = step_fn(prob, n_substeps(float(np.max(dt))))
     nj = len(prob.joints)
 
@@ -307,7 +354,9 @@ def predict_and_sensitivity(prob: Problem, x0, u, dt):
         return jax.vmap(one)(x, u, dt)
 
     pred, G = residual_and_sensitivity(jnp.asarray(x0), jnp.asarray(u), jnp.asarray(dt))
-    return np.asarray(pred), np.asarray(G)
+    G = np.asarray(G)
+    j = prob.joints.index(prob.model.actuated) if prob.model.actuated in prob.joints else 0
+    return np.asarray(pred), G, G[:, :, j:j + 1]
 
 
 def transitions(prob: Problem, recs) -> Transitions:
@@ -315,11 +364,11 @@ def transitions(prob: Problem, recs) -> Transitions:
     x1 = np.concatenate([r.x[1:] for r in recs])
     u = np.concatenate([r.u[:-1] for r in recs])
     dt = np.concatenate([np.diff(r.t) for r in recs])
-    pred, G = predict_and_sensitivity(prob, x0, u, dt)
+    pred, G, Gu = predict_and_sensitivity(prob, x0, u, dt)
     traj = np.concatenate([np.full(len(r.t) - 1, i) for i, r in enumerate(recs)])
     t = np.concatenate([r.t[:-1] for r in recs])
     u_hist = np.concatenate([control_history(r.u)[:-1] for r in recs])
-    return Transitions(traj, t, dt, x0, 0.5 * (x0 + x1), u, x1 - pred, G, pred, u_hist)
+    return Transitions(traj, t, dt, x0, 0.5 * (x0 + x1), u, x1 - pred, G, pred, Gu, u_hist)
 
 
 def one_step_residual(prob: Problem, tr: Transitions, effs) -> np.ndarray:

@@ -9,7 +9,7 @@ from scipy.optimize import lsq_linear, minimize_scalar
 
 from pirem import effects as fx
 from pirem.diagnose.criteria import BIC_MIN, GRID, MAX_DELAY_SAMPLES, MAX_EFFECTS, SHARE_MIN
-from pirem.diagnose.problem import Problem, Transitions, delay_forces, param_sensitivity, robust_sigma
+from pirem.diagnose.problem import Problem, Transitions, delayed_input, param_sensitivity, robust_sigma
 from pirem.effects import Effect
 
 # --- least squares over hypotheses ----------------------------------------------------------
@@ -78,15 +78,24 @@ class Design:
         j = prob.joints.index(spec.joint)
         q = tr.xm[rows, prob.pos_idx[j]]
         qd = tr.xm[rows, prob.vel_idx[j]]
-        u = prob.actuator_force(tr.u[rows], spec.actuator) if kind.actuator else q * 0.0
+        u = prob.actuator_input(tr.u[rows], spec.actuator) if kind.actuator else q * 0.0
         f = np.asarray(fx.features(spec.kind, q, qd, u, spec.nl, spec.side, xp=np,
                                    smooth=self.pos_noise[spec.joint]))   # (n, p)
         if kind.stiction:   # stuck: whatever holds the joint, up to F
             st = self.stuck[spec.joint]
             f = f.copy()
             f[st, 0] = np.clip(self.hold[spec.joint][st], -spec.nl, spec.nl)
-        g = tr.G[rows][:, self.vel, j] * self.w                                                 # (n, nv)
+        g = self.sensitivity(spec)                                                              # (n, nv)
         return (g[:, :, None] * f[:, None, :]).reshape(self.N, f.shape[1])
+
+    def sensitivity(self, spec: Spec) -> np.ndarray:
+        """(n, nv) the whitened velocity change per unit of the effect's force law: a joint
+        effect's generalized force on its joint (G), a command-path effect's change of its
+        actuator's input (Gu: through MuJoCo's own actuator law, e.g. a servo's kp)."""
+        tr, rows = self.tr, self.rows
+        if fx.kind(spec.kind).actuator:
+            return tr.Gu[rows][:, self.vel, self.prob.actuator_index(spec.actuator)] * self.w
+        return tr.G[rows][:, self.vel, self.prob.joints.index(spec.joint)] * self.w
 
     def offset(self, spec: Spec) -> np.ndarray:
         """(N,) the whitened velocity change of the part of an effect that has no coefficient: a
@@ -94,8 +103,8 @@ class Design:
         if not fx.kind(spec.kind).delayed:
             return np.zeros(self.N)
         tr, rows = self.tr, self.rows
-        Q = delay_forces(self.prob, [spec.effect(())], tr.u[rows], tr.u_hist[rows], tr.dt[rows])
-        return (np.einsum("nvj,nj->nv", tr.G[rows][:, self.vel, :], Q) * self.w).ravel()
+        dc = delayed_input(self.prob, spec.effect(()), tr.u[rows], tr.u_hist[rows], tr.dt[rows])
+        return (self.sensitivity(spec) * dc[:, None]).ravel()
 
     def contribution(self, spec: Spec, coef) -> np.ndarray:
         """(N,) the whitened velocity change an effect with these coefficients explains."""
@@ -162,8 +171,8 @@ def best_nl(design: Design, fixed: list[Spec], spec: Spec) -> float:
         dt = float(np.median(design.tr.dt[design.rows]))
         return grid_then_refine(rss_at, dt * np.linspace(0.0, MAX_DELAY_SAMPLES, 10 * MAX_DELAY_SAMPLES + 1),
                                 1e-4 * dt)
-    if nl == "width":   # a log grid of widths up to the largest force the actuator gave
-        top = float(np.max(np.abs(design.prob.actuator_force(design.tr.u[design.rows], spec.actuator))))
+    if nl == "width":   # a log grid of widths up to the largest input the actuator received
+        top = float(np.max(np.abs(design.prob.actuator_input(design.tr.u[design.rows], spec.actuator))))
         return grid_then_refine(rss_at, max(top, 1e-6) * np.geomspace(0.01, 0.9, 30))
     j = design.prob.joints.index(spec.joint)
     qd = design.tr.xm[design.rows, design.prob.vel_idx[j]]

@@ -1,0 +1,84 @@
+"""Samples the fit cannot use, found before it: transitions where an MJCF model's actuator is at
+its force limit, or a joint is at its range limit or in contact.
+
+There the step is not the smooth function of the state and command that the effects'
+linearized fit assumes (a saturated servo does not pass a late or a scaled command on; a limit's
+or a contact's soft constraint has parameters nobody measured), and a small error in where the
+limit lies looks like a large force. Such transitions are left out of the fit (the held-out
+scoring still simulates them, with MuJoCo's own limits) and reported.
+"""
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from pirem.diagnose.problem import Problem, Transitions
+from pirem.errors import UserError
+
+_LIMITS = (int(mujoco.mjtConstraint.mjCNSTR_LIMIT_JOINT), int(mujoco.mjtConstraint.mjCNSTR_LIMIT_TENDON))
+_CONTACTS = tuple(int(c) for c in (mujoco.mjtConstraint.mjCNSTR_CONTACT_FRICTIONLESS,
+                                   mujoco.mjtConstraint.mjCNSTR_CONTACT_PYRAMIDAL,
+                                   mujoco.mjtConstraint.mjCNSTR_CONTACT_ELLIPTIC))
+
+
+def flags(prob: Problem, x: np.ndarray, u: np.ndarray) -> dict[str, np.ndarray]:
+    """Per sample (n,) booleans: ``force_limit:ACTUATOR`` (the actuator's force, computed from the
+    state and its ctrl, reaches its forcerange), ``joint_limit`` and ``contact`` (an active
+    constraint of that type at the state). Empty for an analytic model (no limits it models)."""
+    if prob.mj is None:
+        return {}
+    mj, st = prob.mj, prob.steps
+    free = mj.__copy__()
+    free.actuator_forcelimited[:] = 0
+    data, data_free = mujoco.MjData(mj), mujoco.MjData(free)
+    limited = np.flatnonzero(mj.actuator_forcelimited)
+    out = {f"force_limit:{prob.actuators[a] or 'u'}": np.zeros(len(x), bool) for a in limited}
+    out["joint_limit"], out["contact"] = np.zeros(len(x), bool), np.zeros(len(x), bool)
+    ctrl = np.stack([prob.actuator_input(u, a) for a in prob.actuators], axis=1).reshape(len(x), -1)
+    for i in range(len(x)):
+        for d, m in ((data, mj), (data_free, free)):
+            d.qpos[st.qpos_adr], d.qvel[st.dofs] = x[i, st.pos_idx], x[i, st.vel_idx]
+            if m.nu:
+                d.ctrl[:] = ctrl[i]
+        mujoco.mj_forward(mj, data)
+        if limited.size:
+            mujoco.mj_forward(free, data_free)
+            f = data_free.actuator_force[limited]
+            lo, hi = mj.actuator_forcerange[limited, 0], mj.actuator_forcerange[limited, 1]
+            at = (f <= lo + 1e-9 * np.abs(lo)) | (f >= hi - 1e-9 * np.abs(hi))
+            for a, hit in zip(limited, at):
+                out[f"force_limit:{prob.actuators[a] or 'u'}"][i] = hit
+        types = data.efc_type[:data.nefc]
+        out["joint_limit"][i] = bool(np.isin(types, _LIMITS).any())
+        out["contact"][i] = bool(np.isin(types, _CONTACTS).any())
+    return out
+
+
+def usable(prob: Problem, tr: Transitions, names: list[str]) -> tuple[Transitions, dict]:
+    """The transitions with neither end flagged (:func:`flags`), and the report's entry: per flag
+    the transitions left out and in which recordings. UserError (one line) when none is left."""
+    x1 = 2.0 * tr.xm - tr.x0
+    f0, f1 = flags(prob, tr.x0, tr.u), flags(prob, x1, tr.u)
+    bad = np.zeros(len(tr.t), bool)
+    report = {}
+    for key in f0:
+        hit = f0[key] | f1[key]
+        if hit.any():
+            report[key] = {"transitions": int(hit.sum()), "of": int(len(hit)),
+                           "recordings": sorted({names[int(i)] for i in np.unique(tr.traj[hit])})}
+        bad |= hit
+    for key in (k for k in f0 if k.startswith("force_limit:")):
+        for i in np.unique(tr.traj):
+            m = tr.traj == i
+            if (f0[key][m] | f1[key][m]).all():
+                raise UserError(f"{names[int(i)]}: actuator {key.partition(':')[2]} is at its force limit "
+                                f"(forcerange) throughout the recording, so it says nothing about the model; "
+                                f"record with a smaller excitation or leave it out")
+    if bad.all():
+        why = ", ".join(report) or "flagged"
+        raise UserError(f"--train: every training transition is at an actuator's force limit or a joint's limit or "
+                        f"in contact ({why}); the fit needs samples away from them: record with a smaller excitation")
+    if not bad.any():
+        return tr, report
+    keep = ~bad
+    return Transitions(*(a[keep] if isinstance(a, np.ndarray) else a for a in tr)), report

@@ -248,7 +248,7 @@ KINDS: dict[str, Kind] = {k.name: k for k in (
          units=_force_units("force"),
          mjcf=lambda e, p, _: (f"no MJCF attribute: add qfrc_applied[dof of '{e.joint}'] = {p['force']:.4g} "
                                f"(a constant generalized force)")),
-    Kind("parameter", lower=(-np.inf,), constant=True,
+    Kind("parameter", lower=(-np.inf,), constant=True, floors=("value",),   # coef >= -nominal: Spec bounds
          features=lambda q, qd, u, nl, side, xp, smooth: xp.zeros(q.shape + (0,)),
          params=lambda e: {"name": e.param, "value": float(e.nominal + e.coef[0]), "nominal": float(e.nominal)},
          build=lambda kind, j, p, a: Effect(kind, j, (float(p["value"]) - float(p["nominal"]),),
@@ -256,7 +256,7 @@ KINDS: dict[str, Kind] = {k.name: k for k in (
          units=lambda f, q, param: {"value": param_unit(param or ""), "nominal": param_unit(param or "")},
          mjcf=_mjcf_parameter,
          to_mjmodel=lambda mj, e, p: set_param(mj, e.param, p["value"])),
-    Kind("deadzone", nl="width", nl_start=1.0, nl_lower=0.0, actuator=True, variable="u",
+    Kind("deadzone", nl="width", nl_start=1.0, nl_lower=0.0, actuator=True, variable="u", floors=("width",),
          magnitude=("width", 0.0), fraction_range=(0.5, 1.5),
          # the actuator's force u_f gives u_f - clip(u_f, -w, w): Q = -clip(u_f, -w, w)
          features=lambda q, qd, u, nl, side, xp, smooth: (-xp.clip(u, -nl, nl))[..., None] * xp.ones_like(q)[..., None],
@@ -267,6 +267,7 @@ KINDS: dict[str, Kind] = {k.name: k for k in (
          mjcf=lambda e, p, _: (f"no MJCF attribute: a dead band in the command of the actuator{_act(e)}: its input "
                                f"c becomes sign(c) max(|c| - {p['width']:.4g}, 0) (filter ctrl before each mj_step)")),
     Kind("actuator_delay", n_coef=0, lower=(), nl="delay", nl_start=0.0, nl_lower=0.0, actuator=True, delayed=True,
+         floors=("delay_s",),
          in_approx=False, variable="u", magnitude=("delay_s", 0.0),
          # no coefficient: the force is the delayed control's (pirem.diagnose.problem.delay_forces)
          features=lambda q, qd, u, nl, side, xp, smooth: xp.zeros(q.shape + (0,)),

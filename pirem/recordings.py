@@ -26,6 +26,8 @@ class Recording(NamedTuple):
     t: np.ndarray        # (T,) s
     x: np.ndarray        # (T, d) measured state
     u: np.ndarray        # (T,) control from row k to row k+1; (T, n_actuators) for several
+    extra: tuple = ()    # columns the file has that the model does not use (ignored)
+    missing: tuple = ()  # optional state columns the file lacks (filled with their still value)
 
 
 def _read_csv(path: str):
@@ -74,18 +76,25 @@ def _read_npz(path: str):
     return cols, False
 
 
-def load(path: str, state_names: tuple[str, ...], controls: tuple[str, ...] = ("u",)) -> Recording:
+def load(path: str, state_names: tuple[str, ...], controls: tuple[str, ...] = ("u",),
+         optional: dict | None = None) -> Recording:
     """One recording, validated against the approximate model's state and control columns
-    (``u``, or ``u_ACTUATOR`` per actuator of a model with several)."""
+    (``u``, or ``u_ACTUATOR`` per actuator of a model with several). Columns the model does not
+    use (a measured torque, another clock) are ignored and listed in ``extra``; ``optional``:
+    state columns that may be absent, with the value each then holds (a joint that never
+    moves: its position at rest, velocity 0), listed in ``missing``."""
     cols, is_csv = _read_csv(path) if path.endswith(".csv") else _read_npz(path)
+    optional = optional or {}
+    missing = [c for c in ("t", *state_names, *controls) if c not in cols and c not in optional]
+    if missing:
+        raise UserError(f"{path}: columns {', '.join(missing)} missing; a recording for this model has "
+                        f"{', '.join(('t', *state_names, *controls))}"
+                        + (f" ({', '.join(optional)} may be left out where a joint never moves)" if optional else ""))
+    absent = tuple(c for c in state_names if c not in cols)
+    extra = tuple(c for c in cols if c not in ("t", *state_names, *controls))
+    for c in absent:
+        cols[c] = np.full(len(cols["t"]), float(optional[c]))
     need = ("t", *state_names, *controls)
-    missing = [c for c in need if c not in cols]
-    extra = [c for c in cols if c not in need]
-    if missing or extra:
-        what = "; ".join(s for s in (f"missing {', '.join(missing)}" if missing else "",
-                                     f"extra {', '.join(extra)}" if extra else "") if s)
-        raise UserError(f"{path}: columns do not match the model ({what}); a recording for this model has "
-                        f"exactly {', '.join(need)}")
     n = len(cols["t"])
     if any(len(cols[c]) != n for c in need):
         raise UserError(f"{path}: columns {', '.join(need)} must all have the same length")
@@ -112,17 +121,18 @@ def load(path: str, state_names: tuple[str, ...], controls: tuple[str, ...] = ("
                         f"(previous {cols['t'][bad[0]]}); t must be strictly increasing")
     x = np.stack([cols[c] for c in state_names], axis=1)
     u = cols[controls[0]] if len(controls) == 1 else np.stack([cols[c] for c in controls], axis=1)
-    return Recording(os.path.basename(path), cols["t"], x, u)
+    return Recording(os.path.basename(path), cols["t"], x, u, extra, absent)
 
 
-def load_dir(path: str, state_names: tuple[str, ...], flag: str, controls: tuple[str, ...] = ("u",)) -> list[Recording]:
-    """Every recording in a directory (sorted by name)."""
+def load_dir(path: str, state_names: tuple[str, ...], flag: str, controls: tuple[str, ...] = ("u",),
+             optional: dict | None = None) -> list[Recording]:
+    """Every recording in a directory (sorted by name); ``optional``: as :func:`load`."""
     if not os.path.isdir(path):
         raise UserError(f"{flag} {path}: no such directory; pass a directory of recordings (*.csv or *.npz)")
     files = sorted(glob.glob(os.path.join(path, "*.csv")) + glob.glob(os.path.join(path, "*.npz")))
     if not files:
         raise UserError(f"{flag} {path}: no recordings (*.csv or *.npz files) in the directory")
-    return [load(f, state_names, controls) for f in files]
+    return [load(f, state_names, controls, optional) for f in files]
 
 
 def write_csv(path: str, t: np.ndarray, x: np.ndarray, u: np.ndarray, state_names,

@@ -208,7 +208,7 @@ def test_a_wrong_mass_is_found_as_a_parameter(tmp_path):
     rep = dg.report
     assert [(e["effect"], e["params"]["name"]) for e in rep["effects"]] == [("parameter", "fore.mass")]
     from pirem.diagnose.plots import plots  # every plot, a constant's effect one included
-    assert len(plots(dg, prob, load("train"), load("test"), str(tmp_path))) == 3
+    assert len(plots(dg, prob, load("train"), load("test"), str(tmp_path))) == 4
     e = rep["effects"][0]
     lo, hi = e["interval_95"]["value"]
     assert abs(e["params"]["value"] - 0.9) < 0.009 and lo <= 0.9 <= hi and e["params"]["nominal"] == 0.6

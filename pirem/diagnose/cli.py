@@ -38,8 +38,8 @@ def main(argv=None):
     jax_cache.enable()
     prob = resolve_approx(args.approx)
     names = prob.model.state_names
-    train = recordings.load_dir(args.train, names, "--train", prob.controls)
-    test = recordings.load_dir(args.test, names, "--test", prob.controls)
+    train = recordings.load_dir(args.train, names, "--train", prob.controls, prob.still_values)
+    test = recordings.load_dir(args.test, names, "--test", prob.controls, prob.still_values)
     out = args.out or os.path.join("runs", f"diagnose-{time.strftime('%Y%m%d-%H%M%S')}")
     if os.path.exists(out) and (not os.path.isdir(out) or os.listdir(out)):
         raise UserError(f"--out {out}: exists and is not an empty directory; pass a new one")

@@ -1,6 +1,7 @@
 """The whole diagnosis: select, refine, bound and score the effects; a :class:`Diagnosis`."""
 from __future__ import annotations
 
+import dataclasses
 import time
 from typing import NamedTuple
 
@@ -9,9 +10,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from pirem import effects as fx, gp
-from pirem.diagnose import screen
+from pirem.diagnose import equivalent, residuals, screen
 from pirem.diagnose.criteria import (
     BIC_MIN,
+    HELDOUT_GAIN_MIN,
     HORIZON_S,
     MIN_SAMPLES,
     PARAM_FLOORS,
@@ -20,12 +22,13 @@ from pirem.diagnose.criteria import (
     WINDOW,
     Z2_MIN,
 )
-from pirem.diagnose.heldout import corrected_error, multistep_error, residual_gp
+from pirem.diagnose.heldout import corrected_error, multistep_error, residual_gp, segment_errors
 from pirem.diagnose.problem import (
     Problem,
     Transitions,
     one_step_residual,
     robust_sigma,
+    still_joints,
     transitions,
 )
 from pirem.diagnose.refine import (
@@ -75,6 +78,10 @@ def diagnose(prob: Problem, train, test, seed: int = 0, log=print, with_gp: bool
     t0 = time.perf_counter() if started is None else started
     if started is None:
         check_lengths(train, test)
+        prob = dataclasses.replace(prob, still=still_joints(prob, train))
+        if len(prob.still) == len(prob.joints):
+            raise UserError(f"--train: no joint moves in the training recordings ({', '.join(prob.joints)} stay "
+                            f"within their noise); excite the system")
     names = [r.name for r in train]
     tr, excluded = screen.usable(prob, transitions(prob, train), names)
     sigma0 = robust_sigma(tr.r[:, prob.vel_idx])
@@ -101,12 +108,21 @@ def diagnose(prob: Problem, train, test, seed: int = 0, log=print, with_gp: bool
     effects_out = _entries(prob, design, specs, effs, intervals, evidence, rss_final, len(train))
     t_fit = time.perf_counter() - t0
     fit = _heldout_fit(prob, tr, effs, test, False)
-    out = _one_to_leave_out(prob, test, effs, effects_out, fit)
+    resid = residuals.analysis(prob, tr, resid_vel)
+    structured = residuals.unexplained(prob, resid)
+    out = _one_to_leave_out(prob, test, effs, effects_out, fit, {u["coordinate"] for u in structured})
     if out is not None:
         k, why = out
         log(f"  left out: {specs[k].label} ({why['why']})")
         return diagnose(prob, train, test, seed, log, with_gp, exclude | {entry_key(effects_out[k])},
                         (*rejected, why), t0)
+    if effs:   # equivalent explanations (pirem.diagnose.equivalent), beside each effect
+        after = segment_errors(prob, test, effs)
+        for k, entry in enumerate(effects_out):
+            alts = equivalent.alternatives(design, specs, effs, test, after, k)
+            if alts:
+                entry["alternatives"] = alts
+                log(f"  equivalent to {specs[k].label}: " + ", ".join(f"{a['effect']} on {a['joint']}" for a in alts))
     if with_gp:
         fit = _heldout_fit(prob, tr, effs, test, with_gp)
     fit["improvement"] = fit["before"] / max(fit["after"], 1e-12)
@@ -114,7 +130,8 @@ def diagnose(prob: Problem, train, test, seed: int = 0, log=print, with_gp: bool
     if leftover:
         unexplained = [{"windows": leftover[:20], "n_windows": len(leftover),
                         "model": "residual GP (no named effect fits these)"}]
-    unexplained += smooth_mismatch(prob, tr, resid_vel)
+    flagged = {u["coordinate"] for u in structured}
+    unexplained += structured + [u for u in smooth_mismatch(prob, tr, resid_vel) if u["coordinate"] not in flagged]
     report = {
         "approx": prob.model.name, "approx_source": prob.source, "approx_params": prob.params,
         "train": names, "test": [r.name for r in test], "n_transitions": int(len(tr.t)),
@@ -122,7 +139,10 @@ def diagnose(prob: Problem, train, test, seed: int = 0, log=print, with_gp: bool
         "effects": effects_out,
         "mismatch": windows[:50], "n_mismatch_windows": len(windows),
         "excluded": excluded,
+        "still_joints": sorted(prob.still),
+        "columns": _columns(train, test),
         "unexplained": unexplained,
+        "residual_analysis": resid,
         "fit": fit,
         "rejected": list(rejected),
         "candidates": sorted(tried, key=lambda c: (c["round"], -c["bic_gain"])),
@@ -131,6 +151,13 @@ def diagnose(prob: Problem, train, test, seed: int = 0, log=print, with_gp: bool
         "seconds": {"fit": t_fit, "total": time.perf_counter() - t0},
     }
     return Diagnosis(report, tr, design, effs, sigma, resid_vel)
+
+
+def _columns(train, test) -> dict:
+    """The recordings' columns the diagnosis ignored (extra) and filled (missing: a still joint's)."""
+    recs = list(train) + list(test)
+    return {"ignored": sorted({c for r in recs for c in r.extra}),
+            "filled": sorted({c for r in recs for c in r.missing})}
 
 
 def check_lengths(train, test) -> None:
@@ -156,6 +183,7 @@ def _entries(prob: Problem, design: Design, specs, effs, intervals, evidence, rs
             **({"actuator": e.actuator} if fx.kind(e.kind).actuator else {}),
             "params": fx.params(e), "units": _units(prob, e),
             "interval_95": {key: iv for key, iv in intervals[k].items() if key != "nominal"},
+            **_at_bound(e),
             **(identifiable(design, s) if fx.kind(e.kind).constant else {}),
             "excited_trajectories": excited_trajectories(design, effs, e, n_train),
             "of_trajectories": n_train,
@@ -163,6 +191,16 @@ def _entries(prob: Problem, design: Design, specs, effs, intervals, evidence, rs
             "mjcf": fx.mjcf(e, prob.damping(e.joint), prob.actuator(e.actuator) if fx.kind(e.kind).actuator else None),
         })
     return effects_out
+
+
+def _at_bound(e) -> dict:
+    """``at_bound``: the parameters whose estimate sits at its physical bound (0 for a stiffness,
+    a damping, a friction, a delay, a mass or armature; a gain's 0): the data push past it, so the
+    estimate is the bound, not a measurement."""
+    floors = set(PARAM_FLOORS) | set(fx.kind(e.kind).floors)
+    at = [key for key, v in fx.params(e).items()
+          if key in floors and not isinstance(v, str) and abs(v) <= 1e-9 * max(1.0, abs(e.nominal or 0.0))]
+    return {"at_bound": at} if at else {}
 
 
 def _units(prob: Problem, e) -> dict:
@@ -173,21 +211,28 @@ def _units(prob: Problem, e) -> dict:
     return fx.units(e.kind, prob.is_slide(e.joint), e.param)
 
 
-def _one_to_leave_out(prob: Problem, test, effs, entries, fit) -> tuple[int, dict] | None:
+def _one_to_leave_out(prob: Problem, test, effs, entries, fit, structured=frozenset()) -> tuple[int, dict] | None:
     """An effect that should not stay, and why: one that the others, refined, make redundant
     (drop-one BIC gain <= 0), else, when the corrected model predicts the held-out recordings
-    worse than the approximate one, the effect whose removal helps them most. (Equal errors
-    keep the effects: the held-out recordings do not excite them, e.g. a spring they never reach.)"""
+    worse than the approximate one -- or hardly better (by less than ``HELDOUT_GAIN_MIN``) while
+    the residual analysis still finds structure on its coordinate (``structured``: the effects
+    stand in for a mismatch outside the vocabulary) -- the effect whose removal helps them
+    most. (Equal errors with a white residual keep the effects: the held-out recordings do not
+    excite them, e.g. a spring they never reach.)"""
     drops = [e["evidence"]["bic_gain_drop_one"] for e in entries]
     if drops and min(drops) <= 0:
         k = int(np.argmin(drops))
         return k, {"effect": entries[k]["effect"], "joint": entries[k]["joint"],
                    "why": f"drop-one BIC gain {drops[k]:.1f} <= 0 after the exact refinement"}
-    if effs and fit["after"] > fit["before"]:
+    stand_in = fit["after"] > (1.0 - HELDOUT_GAIN_MIN) * fit["before"] and any(
+        e["coordinate"] in structured for e in entries)
+    if effs and (fit["after"] > fit["before"] or stand_in):
         errs = [corrected_error(prob, test, effs[:k] + effs[k + 1:]) for k in range(len(effs))]
         k = int(np.argmin(errs))
+        why = "is not below" if fit["after"] > fit["before"] else \
+            f"is less than {HELDOUT_GAIN_MIN:.0%} below, with structure left in the residual on its coordinate, of"
         return k, {"effect": entries[k]["effect"], "joint": entries[k]["joint"],
-                   "why": f"the corrected model's held-out error {fit['after']:.4g} is not below the approximate "
+                   "why": f"the corrected model's held-out error {fit['after']:.4g} {why} the approximate "
                           f"model's {fit['before']:.4g}; without it {errs[k]:.4g}"}
     return None
 

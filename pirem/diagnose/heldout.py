@@ -61,6 +61,12 @@ def open_loop(prob: Problem, x0, us, dts, effs=(), add=None, u_hist0=None) -> np
 def multistep_error(prob: Problem, recs, effs=(), add=None, horizon_s=HORIZON_S) -> float:
     """Normalized multi-step RMSE on segments of the recordings of the model with the effects
     (and ``add``, :func:`open_loop`)."""
+    return float(np.sqrt(np.mean(segment_errors(prob, recs, effs, add, horizon_s))))
+
+
+def segment_errors(prob: Problem, recs, effs=(), add=None, horizon_s=HORIZON_S) -> np.ndarray:
+    """(n_segments,) the mean squared normalized error of each held-out segment
+    (:func:`multistep_error` is the root of their mean)."""
     segs = segments(recs, horizon_s)
     H = min(h for _, _, h in segs)
     x0 = np.stack([recs[i].x[s] for i, s, _ in segs])
@@ -69,10 +75,11 @@ def multistep_error(prob: Problem, recs, effs=(), add=None, horizon_s=HORIZON_S)
     dts = np.stack([np.diff(recs[i].t[s:s + H + 1]) for i, s, _ in segs])
     meas = np.stack([recs[i].x[s + 1:s + H + 1] for i, s, _ in segs])
     std = np.maximum(np.concatenate([r.x for r in recs]).std(axis=0), 1e-9)
+    idx = prob.moving_idx   # a joint that never moves has no spread to normalize by: left out
     with np.errstate(over="ignore", invalid="ignore"):
-        err = (open_loop(prob, x0, us, dts, effs, add, u_hist0) - meas) / std
+        err = ((open_loop(prob, x0, us, dts, effs, add, u_hist0) - meas) / std)[..., idx]
     err = np.where(np.isfinite(err), err, 1e3)
-    return float(np.sqrt(np.mean(np.minimum(err ** 2, 1e6))))
+    return np.minimum(err ** 2, 1e6).reshape(len(segs), -1).mean(axis=1)
 
 
 def residual_gp(tr: Transitions, max_points=128, steps=50):

@@ -90,7 +90,7 @@ def effect_fits(dg: Diagnosis, prob: Problem, out: str) -> str:
         law = grid if not kind.force else np.asarray(fx.force(e, q, qd, u, xp=np))
         ax.plot(grid, law, "C3", lw=2, label="fitted")
         name = {"q": prob.model.position_of(e.joint), "qd": prob.model.velocity_of(e.joint),
-                "u": f"actuator {e.actuator or 'u'}'s input [{prob.control_unit(e.actuator)}]" if var == "u" else ""}[var]
+                "u": var == "u" and f"actuator {e.actuator or 'u'}'s input [{prob.control_unit(e.actuator)}]"}[var]
         if kind.delayed:
             name = f"delayed minus commanded force ({fx.params(e)['delay_s'] * 1e3:.3g} ms late)"
         if kind.constant:
@@ -146,9 +146,38 @@ def heldout_prediction(dg: Diagnosis, prob: Problem, test, out: str) -> str:
 
 
 
+def residual_analysis(dg: Diagnosis, out: str) -> str:
+    """Per velocity coordinate, the corrected model's residual autocorrelation (lags 0-20) and
+    its cross-correlation with each actuator's input, with the 95 % bounds of white noise
+    (:mod:`pirem.diagnose.residuals`); lag 1 is the measurement noise's own (about -0.5)."""
+    entries = dg.report["residual_analysis"]
+    fig, axes = plt.subplots(2, len(entries), figsize=(4.2 * len(entries), 5.5), squeeze=False)
+    for k, e in enumerate(entries):
+        lags = np.arange(len(e["acf"]))
+        ax = axes[0, k]
+        ax.vlines(lags[1:], 0, e["acf"][1:], color="C0" if not e.get("structure") else "C3")
+        ax.axhspan(-e["bound_95"], e["bound_95"], color="0.85")
+        ax.axhline(0, color="0.4", lw=0.6)
+        ax.set_title(f"{e['coordinate']}: Q = {e['ljung_box_q']:.0f} (lags 2-{lags[-1]}), p = {e['p_value']:.2g}",
+                     fontsize=8)
+        ax.set_xlabel("lag [samples]")
+        ax.set_ylabel("residual autocorrelation")
+        ax = axes[1, k]
+        for i, (name, c) in enumerate(e["cross"].items()):
+            ax.plot(lags, c["ccf"], ".-", color=f"C{i}", lw=0.8, ms=3, label=f"{name} (Q {c['q']:.0f})")
+        ax.axhspan(-e["bound_95"], e["bound_95"], color="0.85")
+        ax.axhline(0, color="0.4", lw=0.6)
+        ax.set_xlabel("lag [samples] (residual after input)")
+        ax.set_ylabel("cross-correlation with input")
+        if e["cross"]:
+            ax.legend(fontsize=6)
+    fig.tight_layout()
+    return _save(fig, out, "residual_analysis.png")
+
+
 def plots(dg: Diagnosis, prob: Problem, train, test, out: str) -> list[str]:
     """Every figure that applies, written into ``out``; their paths."""
-    files = [residual_over_time(dg, prob, train, out)]
+    files = [residual_over_time(dg, prob, train, out), residual_analysis(dg, out)]
     if dg.effects:
         files.append(effect_fits(dg, prob, out))
     files.append(heldout_prediction(dg, prob, test, out))

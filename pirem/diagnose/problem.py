@@ -30,6 +30,7 @@ class Problem:
     params: dict
     source: str          # 'seed parameters' or the plant / model path
     mj: mujoco.MjModel | None = None
+    still: frozenset = frozenset()   # joints that never move in the training recordings (:func:`still_joints`)
 
     @classmethod
     def for_plant(cls, plant: plants.Plant) -> "Problem":
@@ -146,6 +147,25 @@ class Problem:
         return self.model.joints
 
     @property
+    def still_values(self) -> dict:
+        """The state columns a recording may leave out, with the value each then holds: a joint
+        that never moves rests at its model position (an MJCF model's qpos0; 0) with velocity 0."""
+        out = {}
+        for j in self.joints:
+            q0 = 0.0
+            if self.mj is not None:
+                q0 = float(self.mj.qpos0[self.steps.qpos_adr[self.joints.index(j)]])
+            out[self.model.position_of(j)], out[self.model.velocity_of(j)] = q0, 0.0
+        return out
+
+    @property
+    def moving_idx(self) -> list[int]:
+        """The state coordinates of the joints that move (every one but :attr:`still`'s)."""
+        return sorted(i for j in self.joints if j not in self.still
+                      for i in (self.model.state_names.index(self.model.position_of(j)),
+                                self.model.state_names.index(self.model.velocity_of(j))))
+
+    @property
     def pos_idx(self):
         return [self.model.state_names.index(self.model.position_of(j)) for j in self.joints]
 
@@ -193,6 +213,18 @@ def resolve_approx(name: str) -> Problem:
         raise UserError(f"--approx {name}: unknown approximate model; known: {', '.join(approx.names())}, "
                         f"or the path of an MJCF plant") from None
     return Problem(model, dict(model.seed_params), "seed parameters")
+
+
+def still_joints(prob: Problem, recs) -> frozenset:
+    """The joints that never move in the recordings: the position's spread within noise (std at
+    most 3 times the measurement noise, estimated from its successive differences, or 1e-6)."""
+    out = set()
+    for j, i in zip(prob.joints, prob.pos_idx):
+        q = np.concatenate([r.x[:, i] - r.x[:, i].mean() for r in recs])
+        noise = float(robust_sigma(np.concatenate([np.diff(r.x[:, i]) for r in recs])[:, None])[0]) / np.sqrt(2.0)
+        if q.std() <= max(1e-6, 3.0 * noise):
+            out.add(j)
+    return frozenset(out)
 
 
 def n_substeps(dt_max: float) -> int:

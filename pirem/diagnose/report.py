@@ -16,6 +16,17 @@ def summary_text(rep: dict) -> str:
                      f"(in [{w['region'][0]:.3g}, {w['region'][1]:.3g}])")
     else:
         lines.append("mismatch: none beyond the noise")
+    for key, ex in rep.get("excluded", {}).items():
+        lines.append(f"left out of the fit: {ex['transitions']} of {ex['of']} transitions at {key.replace(':', ' ')} "
+                     f"(the model's step is not smooth there)")
+    if rep.get("still_joints"):
+        lines.append(f"still joints (never move; no effects sought, not in the held-out metric): "
+                     f"{', '.join(rep['still_joints'])}")
+    cols = rep.get("columns", {})
+    if cols.get("ignored"):
+        lines.append(f"columns ignored (not the model's): {', '.join(cols['ignored'])}")
+    if cols.get("filled"):
+        lines.append(f"columns not recorded, filled with the joint at rest: {', '.join(cols['filled'])}")
     if not rep["effects"]:
         lines.append("effects: none (the approximate model explains the training data)")
     for k, e in enumerate(rep["effects"], 1):
@@ -32,6 +43,12 @@ def summary_text(rep: dict) -> str:
                      f"{e['evidence']['bic_gain']:.0f}, explains {e['evidence']['share_explained']:.0%} "
                      f"of the residual")
         lines.append(f"  MJCF: {e['mjcf']}")
+        if e.get("at_bound"):
+            lines.append(f"  at its physical bound: {', '.join(e['at_bound'])} (the data push past it)")
+        for a in e.get("alternatives", []):
+            lines.append(f"  equally well explained by {a['effect']} on {a['coordinate']} "
+                         f"({', '.join(f'{k} {v:.4g}' for k, v in a['params'].items() if not isinstance(v, str))}; "
+                         f"held-out {a['heldout_after']:.4g}): {a['separate_by']}")
     for u in rep["unexplained"]:
         if "n_windows" in u:
             lines.append(f"unexplained: {u['n_windows']} windows still beyond noise after the correction "

@@ -41,6 +41,14 @@ class Spec(NamedTuple):
         """The hypothesis a fitted :class:`Effect` is an instance of."""
         return cls(e.kind, e.joint, e.nl, e.side, e.actuator, e.param, e.nominal)
 
+    def lower_bounds(self) -> list[float]:
+        """The coefficients' physical lower bounds: the kind's sign constraints; a constant's
+        change no lower than its nominal value's negative (a mass, an inertia, an armature,
+        a length stays >= 0)."""
+        if fx.kind(self.kind).constant and self.nominal is not None:
+            return [-abs(float(self.nominal))]
+        return fx.lower_bounds(self.kind)
+
     def effect(self, coef) -> Effect:
         return Effect(self.kind, self.joint, tuple(coef), self.nl, self.side, self.actuator, self.param, self.nominal)
 
@@ -116,7 +124,7 @@ class Design:
             return [], float(self.y @ self.y)
         y = self.y - sum((self.offset(s) for s in specs), np.zeros(self.N))
         A = np.concatenate([self.columns(s) for s in specs], axis=1)
-        lb = np.concatenate([fx.lower_bounds(s.kind) for s in specs])
+        lb = np.concatenate([s.lower_bounds() for s in specs])
         if A.shape[1]:
             scale = np.maximum(np.sqrt((A ** 2).sum(axis=0)), 1e-12)
             res = lsq_linear(A / scale, y, bounds=(lb * scale, np.full_like(lb, np.inf)), method="bvls")
@@ -204,7 +212,7 @@ def best_position(design: Design, fixed: list[Spec], kind: str, joint: str, side
 def candidates(prob: Problem) -> list[Spec]:
     """Every hypothesis: each force law on each joint, each actuator's gain, each model constant."""
     out = []
-    for j in prob.joints:
+    for j in (j for j in prob.joints if j not in prob.still):   # a joint that never moves shows nothing
         for kind in fx.KINDS.values():
             if kind.constant:   # once per constant, on the joint it moves most (below)
                 continue
@@ -214,7 +222,9 @@ def candidates(prob: Problem) -> list[Spec]:
             else:
                 out += [Spec(kind.name, j, kind.nl_start, side) for side in kind.sides]
     for name, value in prob.constants.items():
-        out.append(Spec(fx.PARAMETER, prob.param_joint(name), param=name, nominal=value))
+        joint = prob.param_joint(name)
+        if joint not in prob.still:
+            out.append(Spec(fx.PARAMETER, joint, param=name, nominal=value))
     return out
 
 

@@ -1,0 +1,77 @@
+"""Equivalent explanations: another effect that explains the training data and predicts the
+held-out data as well as an accepted one, reported beside it with what would tell them apart.
+
+For each accepted effect, every other hypothesis is fitted in its place (the rest kept); those
+within ``BIC_CLOSE`` of the accepted set's information criterion on the training data are
+scored on the held-out recordings. One whose held-out error differs from the corrected model's
+by less than the held-out noise -- twice the standard error of the paired difference over
+segments, or 2 % -- is an equivalent explanation: the recordings cannot separate them, so the
+report names both instead of picking one by a small BIC margin.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from pirem import effects as fx
+from pirem.diagnose.heldout import segment_errors
+from pirem.diagnose.selection import Design, Spec, best_nl, candidates, n_params, plausible
+
+BIC_CLOSE = 10.0     # a replacement this close on the training data is scored on the held-out data
+MAX_SCORED = 3       # at most this many replacements per effect are scored
+REL_CLOSE = 0.02     # held-out errors within 2 % (or two standard errors) are the same
+
+_SIGNAL = {"q": "position", "qd": "velocity", "u": "command"}
+
+
+def signal(spec: Spec) -> str:
+    """What a hypothesis's force follows: the joint's position, velocity, the command, or (a
+    model constant) its acceleration and gravity load."""
+    if fx.kind(spec.kind).constant:
+        return "acceleration (inertia) and gravity load"
+    return _SIGNAL[fx.kind(spec.kind).variable]
+
+
+def separate_by(a: Spec, b: Spec) -> str:
+    """What recording would tell two equivalent explanations apart."""
+    sa, sb = signal(a), signal(b)
+    where = a.joint if a.joint == b.joint else f"{a.joint} and {b.joint}"
+    if sa == sb:
+        return (f"both follow the {sa} of {where}: a recording over a wider range of it (larger and smaller "
+                f"amplitudes, both signs) separates them")
+    return (f"{a.label} follows the {sa} of {a.joint}, {b.label} the {sb} of {b.joint}: excite {where} so that "
+            f"those vary independently (steps of several sizes held to steady motion, and fast reversals; or a "
+            f"sine sweep from 0.1 to 5 Hz at two amplitudes)")
+
+
+def alternatives(design: Design, specs: list[Spec], effs, test, after_segments: np.ndarray, k: int) -> list[dict]:
+    """The equivalent replacements of accepted effect k (:mod:`pirem.diagnose.equivalent`)."""
+    prob = design.prob
+    others = specs[:k] + specs[k + 1:]
+    _, rss = design.fit(specs)
+    bic0 = design.bic(rss, n_params(specs))
+    taken = {s.key for s in specs}
+    close = []
+    for cand in candidates(prob):
+        if cand.key in taken:
+            continue
+        if cand.nl is not None:
+            cand = cand._replace(nl=best_nl(design, others, cand))
+        trial = others[:k] + [cand] + others[k:]
+        coefs, rss_c = design.fit(trial)
+        if not plausible(cand, coefs[k]) or not np.any(coefs[k]) and fx.n_coef(cand.kind):
+            continue
+        gap = design.bic(rss_c, n_params(trial)) - bic0
+        if gap <= BIC_CLOSE:
+            close.append((gap, cand, cand.effect(coefs[k])))
+    out = []
+    for gap, cand, e in sorted(close, key=lambda c: c[0])[:MAX_SCORED]:
+        alt = segment_errors(prob, test, effs[:k] + [e] + effs[k + 1:])
+        d = alt - after_segments
+        se = float(d.std(ddof=1) / np.sqrt(len(d))) if len(d) > 1 else 0.0
+        err, err_alt = float(np.sqrt(after_segments.mean())), float(np.sqrt(alt.mean()))
+        if abs(err_alt - err) <= max(REL_CLOSE * err, 2.0 * se / max(2.0 * err, 1e-12)):
+            out.append({"effect": cand.kind, "joint": cand.joint, "coordinate": prob.model.position_of(cand.joint),
+                        **({"actuator": cand.actuator} if fx.kind(cand.kind).actuator else {}),
+                        "params": fx.params(e), "bic_gap": float(gap), "heldout_after": err_alt,
+                        "separate_by": separate_by(specs[k], cand)})
+    return out

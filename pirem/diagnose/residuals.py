@@ -1,0 +1,122 @@
+r"""Residual analysis of the corrected model, as system identification does it (Ljung, *System
+Identification*, 2nd ed., sec. 16.6; MATLAB's ``resid``): is anything left in the one-step
+residual that a model could predict?
+
+For each velocity coordinate, the residual e_k (each recording's mean removed) has the
+autocorrelation rho_e(l) = sum_k e_k e_{k+l} / sum_k e_k^2 (pooled over recordings, pairs within
+one) and the cross-correlation with each actuator's input c, rho_ec(l) = sum_k e_{k+l} c_k /
+sqrt(sum e^2 sum c^2), l >= 0 (the residual after the input). A model that leaves nothing out
+leaves measurement noise only; with noise n on both ends of a transition the residual is
+e_k ~ n_{k+1} - A n_k, white beyond lag 1 (rho_e(1) ~ -0.5), so the portmanteau statistic
+(Ljung-Box) over lags 2..L,
+
+    Q = N (N + 2) sum_{l=2}^{L} rho_e(l)^2 / (N - l)    ~ chi^2(L - 1),
+
+and its cross-correlation analogue over lags 0..L (~ chi^2(L + 1); conservative for a smooth
+input) test it, with N the number of residual samples. A coordinate whose p-value is below
+``P_MIN`` (Bonferroni over coordinates and tests) has structure left: a periodic disturbance,
+a force of the state the vocabulary has no law for. The dominant lag and the periodogram's
+peak frequency say what it looks like.
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.signal import periodogram
+from scipy.stats import chi2
+
+MAX_LAG = 20          # lags tested (the residual's first MAX_LAG sample periods)
+P_MIN = 1e-4          # the family-wise p-value below which structure is reported
+SHARE_MIN = 0.02      # ... and only if the predictable part (the sum of the squared correlations
+#                       tested) is at least this share of the residual's variance
+
+
+def _pooled(res: np.ndarray, traj: np.ndarray, other: np.ndarray | None, max_lag: int) -> np.ndarray:
+    """(max_lag + 1,) the pooled correlation at lags 0..max_lag of res with ``other`` (None: itself)."""
+    num, ss_a, ss_b = np.zeros(max_lag + 1), 0.0, 0.0
+    for i in np.unique(traj):
+        a = res[traj == i] - res[traj == i].mean()
+        b = a if other is None else other[traj == i] - other[traj == i].mean()
+        ss_a += float(a @ a)
+        ss_b += float(b @ b)
+        for lag in range(min(max_lag + 1, len(a))):
+            num[lag] += float(a[lag:] @ b[:len(b) - lag])
+    return num / max(np.sqrt(ss_a * ss_b), 1e-300)
+
+
+def ljung_box(rho: np.ndarray, n: int, lags) -> float:
+    lags = np.asarray(list(lags))
+    return float(n * (n + 2) * np.sum(rho[lags] ** 2 / (n - lags)))
+
+
+def dominant_frequency(res: np.ndarray, traj: np.ndarray, dt: float) -> float:
+    """The peak (Hz) of the recordings' mean periodogram of the residual (0 Hz left out)."""
+    n = min(int(np.sum(traj == i)) for i in np.unique(traj))
+    power = np.zeros(n // 2 + 1)
+    for i in np.unique(traj):
+        f, p = periodogram(res[traj == i][:n], fs=1.0 / dt, detrend="constant")
+        power += p
+    return float(f[1 + int(np.argmax(power[1:]))]) if len(f) > 1 else 0.0
+
+
+def analysis(prob, tr, resid_vel: np.ndarray) -> list[dict]:
+    """Per velocity coordinate of the corrected model's one-step residual (n, n_joints): the
+    autocorrelation (lags 0..MAX_LAG), its Ljung-Box Q over lags 2..MAX_LAG and p-value, the
+    cross-correlation with each actuator's input and its Q and p-value, the 95 % bound
+    1.96 / sqrt(N), and, where structure is left (:data:`P_MIN`), its dominant lag and frequency."""
+    dt = float(np.median(tr.dt))
+    n_tests = 2 * len(prob.joints)
+    out = []
+    inputs = {a or "u": prob.actuator_input(tr.u, a) for a in prob.actuators}
+    for j, joint in enumerate(prob.joints):
+        e = resid_vel[:, j]
+        n = len(e)
+        rho = _pooled(e, tr.traj, None, MAX_LAG)
+        q = ljung_box(rho, n, range(2, MAX_LAG + 1))
+        p = float(chi2.sf(q, MAX_LAG - 1))
+        cross = {}
+        for name, c in inputs.items():
+            if np.ptp(c) == 0:
+                continue
+            r = _pooled(e, tr.traj, c, MAX_LAG)   # e_{k+l} c_k: res shifted against the input
+            qc = ljung_box(r, n, range(0, MAX_LAG + 1))
+            cross[name] = {"ccf": [float(v) for v in r], "q": qc, "p_value": float(chi2.sf(qc, MAX_LAG + 1)),
+                           "predictable_share": float(np.sum(r ** 2))}
+        # the predictable share: what the autocorrelations beyond lag 1 explain of the variance
+        share = float(np.sum(rho[2:] ** 2))
+        entry = {"coordinate": prob.model.velocity_of(joint), "n": n, "acf": [float(v) for v in rho],
+                 "bound_95": 1.96 / np.sqrt(n), "ljung_box_q": q, "lags": [2, MAX_LAG], "p_value": p,
+                 "cross": cross, "predictable_share": share}
+        # structure: a test fails (Bonferroni over coordinates and tests) and what it finds is a
+        # share of the residual worth a model (with thousands of samples a p-value alone flags
+        # structure far below what any correction could use)
+        floor = max(SHARE_MIN, 3.0 * (MAX_LAG + 1) / n)   # noise alone gives ~(lags tested) / N
+        strong = {k: c for k, c in cross.items() if c["p_value"] * n_tests < P_MIN
+                  and c["predictable_share"] >= floor}
+        worst_cross = min((c["p_value"] for c in strong.values()), default=1.0)
+        if (p * n_tests < P_MIN and share >= floor) or strong:
+            lag = 2 + int(np.argmax(np.abs(rho[2:])))
+            strongest = min(strong, key=lambda k: strong[k]["p_value"]) if worst_cross < p else None
+            entry["structure"] = {"dominant_lag_s": lag * dt, "with_input": strongest,
+                                  "dominant_frequency_hz": dominant_frequency(e, tr.traj, dt)}
+        out.append(entry)
+    return out
+
+
+def unexplained(prob, entries: list[dict]) -> list[dict]:
+    """report.json's ``unexplained`` entries of the coordinates with structure left."""
+    out = []
+    for e in entries:
+        s = e.get("structure")
+        if not s:
+            continue
+        joint = next(j for j in prob.joints if prob.model.velocity_of(j) == e["coordinate"])
+        with_input = f", correlated with the input of {s['with_input']}" if s["with_input"] else ""
+        out.append({"coordinate": prob.model.position_of(joint), "test": "ljung_box",
+                    "ljung_box_q": e["ljung_box_q"], "p_value": e["p_value"],
+                    "dominant_lag_s": s["dominant_lag_s"], "dominant_frequency_hz": s["dominant_frequency_hz"],
+                    "model": "residual GP (no named effect fits it)",
+                    "why": f"the one-step residual on {e['coordinate']} is not noise: "
+                           f"Ljung-Box Q = {e['ljung_box_q']:.0f} "
+                           f"over lags {e['lags'][0]}-{e['lags'][1]} (noise alone: ~{e['lags'][1] - 1}), "
+                           f"strongest at {s['dominant_frequency_hz']:.3g} Hz{with_input}"})
+    return out

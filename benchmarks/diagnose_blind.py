@@ -124,6 +124,7 @@ def main(argv=None):
     p.add_argument("--suite", choices=("classic", "more", "all"), default="all",
                    help="classic: the analytic plants' force laws; more: hidden_more's categories; all: both")
     p.add_argument("--per-category", type=int, default=5, help="draws per category of the 'more' suite")
+    p.add_argument("--categories", help="comma-separated categories of the 'more' suite to run (default: all)")
     p.add_argument("--rescore", action="store_true",
                    help="score the extended suite's reports already in --keep again (same seed and "
                         "suite), running nothing")
@@ -132,7 +133,8 @@ def main(argv=None):
     draws = plan(args.draws, rng) if args.suite != "more" else []
     more = [] if args.suite == "classic" else [hidden_more.draw(c, np.random.default_rng([args.seed, k, n]))
                                               for k, c in enumerate(hidden_more.CATEGORIES)
-                                              for n in range(args.per_category)]
+                                              for n in range(args.per_category)
+                                              if not args.categories or c in args.categories.split(",")]
     root = args.keep or tempfile.mkdtemp(prefix="pirem-blind-")
     t0 = time.perf_counter()
     run_more_ = rescore_more if args.rescore else run_more   # --rescore: the extended suite's saved reports

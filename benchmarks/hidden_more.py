@@ -21,6 +21,15 @@ how its recordings are made. Categories:
 ``null``        nothing hidden (arm2 or an analytic plant): no effect may be reported
 ``oov``         out of the vocabulary: a cogging force, A sin(2 pi q / P) on the actuated joint (P 0.4-0.8
                 rad or 0.05-0.1 m); no effect may be named (the mismatch stays flagged, unexplained)
+``servo``       ``models/robots/arm6_servo.xml`` (six position servos) from 4 x 6 s recordings, one hidden:
+                a command latency of 10-40 ms on one or two servos, a servo's command gain (0.6-0.85 or
+                1.15-1.4), extra damping or dry friction on a joint
+``servo_two``   arm6_servo with two at once on different joints (a latency and a joint effect, or two)
+``periodic``    an analytic plant with a disturbance torque A sin(2 pi f t + phi) on the actuated joint (A
+                8-15 % of u_max, f 0.2-0.8 Hz): outside the vocabulary; nothing may be named and the
+                residual analysis must flag the joint
+``columns``     ``mjcf``'s arm2 draws with two extra columns in every recording (a measured torque, a second
+                clock): ignored and listed, the hidden effect still found
 ==============  =================================================================================
 """
 from __future__ import annotations
@@ -38,7 +47,9 @@ from pirem.effects import set_param
 ROOT = hidden.ROOT
 ARM2 = os.path.join(ROOT, "models", "robots", "arm2.xml")
 ARM_FRICTION = os.path.join(ROOT, "models", "arm_friction.xml")
-CATEGORIES = ("mjcf", "multi", "parameter", "deadzone", "delay", "single", "null", "oov")
+ARM6 = os.path.join(ROOT, "models", "robots", "arm6_servo.xml")
+CATEGORIES = ("mjcf", "multi", "parameter", "deadzone", "delay", "single", "null", "oov",
+              "servo", "servo_two", "periodic", "columns")
 
 
 class Case(NamedTuple):
@@ -286,7 +297,124 @@ def _oov_case(rng) -> Case:
     return _analytic_case("oov", base, real, [])
 
 
+ARM6_JOINTS = ("j1", "j2", "j3", "j4", "j5", "j6")
+ARM6_RANGES = {"viscous_damping": {"coefficient": (0.3, 1.0)}, "coulomb_friction": {"force": (0.3, 1.0)}}
+
+
+def _arm6_effect(rng, joint: str, kind: str):
+    """One hidden effect of the servo arm: (kind, joint, params, actuator)."""
+    act = "a" + joint[1:]
+    if kind == "actuator_delay":
+        return kind, joint, {"delay_s": 0.002 * int(rng.integers(5, 21))}, act
+    if kind == "actuator_gain":
+        return kind, joint, _draw_params(rng, {"gain": (0.6, 0.85)}), act
+    scale = 1.0 if joint in ("j1", "j2", "j3") else 0.3   # the wrist's links are lighter
+    p = {k: scale * float(rng.uniform(*r)) for k, r in ARM6_RANGES[kind].items()}
+    return kind, joint, p, ""
+
+
+def _delayed(truth):
+    """record_model's command path of the servo arm's hidden latencies: at time t each late
+    actuator receives the command that was current at t - tau (the first held before)."""
+    late = [(int(x[1:]) - 1, p["delay_s"]) for k, j, p, x in truth if k == "actuator_delay"]
+    if not late:
+        return lambda: None
+    def make():
+        s = {"changes": [], "last": -1.0}
+
+        def command(t, u):
+            if t < s["last"] or not s["changes"]:
+                s["changes"] = [(-np.inf, u.copy())]
+            if not np.array_equal(u, s["changes"][-1][1]):
+                s["changes"].append((t, u.copy()))
+            s["last"] = t
+            c = u.copy()
+            for a, tau in late:
+                c[a] = [v for tt, v in s["changes"] if tt <= t - tau + 1e-12][-1][a]
+            return c
+        return command
+    return make
+
+
+def _arm6_case(category: str, truth) -> Case:
+    mj = mujoco.MjModel.from_xml_path(ARM6)
+    for kind, joint, p, extra in truth:
+        dof = mj.jnt_dofadr[mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_JOINT, joint)]
+        if kind == "viscous_damping":
+            mj.dof_damping[dof] += p["coefficient"]
+        elif kind == "coulomb_friction":
+            mj.dof_frictionloss[dof] += p["force"]
+        elif kind == "actuator_gain":   # the command path's gain: gainprm only, the servo's feedback kept
+            mj.actuator_gainprm[mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_ACTUATOR, extra), 0] *= p["gain"]
+    make = _delayed(truth)
+
+    def write(work, seed):
+        tr, te = os.path.join(work, "train"), os.path.join(work, "test")
+        record.record_model(ARM6, tr, n=4, seconds=6, noise=0.002, seed=seed, mj=mj, command=make())
+        record.record_model(ARM6, te, n=2, seconds=6, noise=0.002, seed=seed + 1_000_003, mj=mj, prefix="test",
+                            command=make())
+        return tr, te
+
+    return Case(category, ARM6, tuple(truth), write)
+
+
+def _servo_case(rng, n_effects: int) -> Case:
+    kinds = ["actuator_delay", "actuator_gain", "viscous_damping", "coulomb_friction"]
+    joints = rng.choice(ARM6_JOINTS[:4], size=n_effects, replace=False)
+    truth = [_arm6_effect(rng, str(j), str(rng.choice(kinds))) for j in joints]
+    if n_effects == 1 and truth[0][0] == "actuator_delay" and rng.random() < 0.5:   # two late servos
+        other = str(rng.choice([j for j in ARM6_JOINTS[:3] if j != truth[0][1]]))
+        truth.append(("actuator_delay", other, dict(truth[0][2]), "a" + other[1:]))
+    return _arm6_case("servo" if n_effects == 1 else "servo_two", truth)
+
+
+def _periodic_case(rng) -> Case:
+    """A disturbance torque periodic in time on the actuated joint: no effect of the vocabulary."""
+    base = str(rng.choice(["pendulum", "cartpole"]))
+    pl = hidden.base_plant(base)
+    amp = float(rng.uniform(0.08, 0.15)) * pl.task.u_max
+    freq, phase = float(rng.uniform(0.2, 0.8)), float(rng.uniform(0, 2 * np.pi))
+
+    def real(mj):
+        dof = mj.jnt_dofadr[mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_JOINT, pl.approx.actuated)]
+
+        def applied(d):
+            q = np.zeros(mj.nv)
+            q[dof] = amp * np.sin(2 * np.pi * freq * d.time + phase)
+            return q
+        return mj, applied
+
+    return _analytic_case("periodic", base, real, [])
+
+
+def _with_columns(case: Case) -> Case:
+    """The case's recordings with a measured torque and a second clock added to every file."""
+    def write(work, seed):
+        dirs = case.write(work, seed)
+        for d in dirs:
+            for f in sorted(os.listdir(d)):
+                path = os.path.join(d, f)
+                with open(path) as fh:
+                    lines = fh.read().splitlines()
+                rng = np.random.default_rng(seed + len(f))
+                out = [lines[0] + ",tau_measured,t_other_clock"]
+                out += [f"{row},{rng.normal():.6f},{1e9 + 0.5 * k:.3f}" for k, row in enumerate(lines[1:])]
+                with open(path, "w") as fh:
+                    fh.write("\n".join(out) + "\n")
+        return dirs
+    return case._replace(category="columns", write=write)
+
+
 def draw(category: str, rng: np.random.Generator) -> Case:
+    if category == "servo":
+        return _servo_case(rng, 1)
+    if category == "servo_two":
+        return _servo_case(rng, 2)
+    if category == "periodic":
+        return _periodic_case(rng)
+    if category == "columns":
+        joint = str(rng.choice(["shoulder", "elbow"]))
+        return _with_columns(_arm2_case("mjcf", [_arm2_effect(rng, joint, str(rng.choice(list(ARM2_EFFECTS))))]))
     if category == "mjcf":
         if rng.random() < 0.3:
             return _arm_friction_case(rng)
@@ -338,12 +466,18 @@ def score(case: Case, report: dict) -> dict:
             why.append(f"named {found[0]['effect']} on {found[0]['joint']} where the vocabulary has nothing")
         if case.category == "oov" and not (report["unexplained"] or report["mismatch"]):
             why.append("the mismatch was not flagged")
+        tests = [u for u in report["unexplained"] if u.get("test") == "ljung_box"]
+        if case.category == "null" and tests:
+            why.append(f"residual analysis flagged {tests[0]['coordinate']} where nothing is hidden")
+        if case.category == "periodic" and not tests:
+            why.append("the residual analysis did not flag the periodic disturbance")
         return {"ok": not why, "why": why, "category": case.category}
-    top = found[:len(case.truth)]
+    # a finding names its effect, or an equivalent explanation the report lists beside it
+    top = [a for e in found[:len(case.truth)] for a in (e, *e.get("alternatives", []))]
     for kind, joint, p, extra in case.truth:
         match = [e for e in top if e["effect"] == kind and
                  (e["params"].get("name") == extra if kind == "parameter" else e["joint"] == joint) and
-                 (kind != "actuator_gain" or not extra or e.get("actuator") == extra)]
+                 (kind not in ("actuator_gain", "actuator_delay") or not extra or e.get("actuator") == extra)]
         if not match:
             got = ", ".join(f"{e['effect']} on {e['joint']}" for e in top) or "nothing"
             why.append(f"{kind} {extra} on {joint} not among the first {len(case.truth)} (got {got})")
@@ -356,6 +490,8 @@ def score(case: Case, report: dict) -> dict:
                 why.append(f"{kind} {key}: {e['params'].get(key)} vs true {v}")
     # a delay of a fraction of a sample moves predictions little (at most the force step over tau): 20 % there
     need = 1.25 if case.category == "delay" else 2.0
+    if case.category == "columns" and report.get("columns", {}).get("ignored") != ["t_other_clock", "tau_measured"]:
+        why.append(f"extra columns not listed as ignored: {report.get('columns')}")
     if report["fit"]["before"] < need * report["fit"]["after"]:
         why.append(f"held-out error {report['fit']['before']:.3f} -> {report['fit']['after']:.3f}, "
                    f"less than {need:g}-fold")

@@ -81,19 +81,29 @@ def load(path: str, state_names: tuple[str, ...], controls: tuple[str, ...] = ("
     """One recording, validated against the approximate model's state and control columns
     (``u``, or ``u_ACTUATOR`` per actuator of a model with several). Columns the model does not
     use (a measured torque, another clock) are ignored and listed in ``extra``; ``optional``:
-    state columns that may be absent, with the value each then holds (a joint that never
-    moves: its position at rest, velocity 0), listed in ``missing``."""
+    groups of state columns that may be absent together, ``{(position, velocity): (value,
+    value)}``, with the values they then hold (a joint that never moves: at rest, velocity 0),
+    listed in ``missing``."""
     cols, is_csv = _read_csv(path) if path.endswith(".csv") else _read_npz(path)
-    optional = optional or {}
-    missing = [c for c in ("t", *state_names, *controls) if c not in cols and c not in optional]
+    groups = optional or {}
+    for group in groups:
+        have = [c for c in group if c in cols]
+        if have and len(have) < len(group):
+            raise UserError(f"{path}: has {', '.join(have)} but not {', '.join(c for c in group if c not in cols)}; "
+                            f"record all of {', '.join(group)} or none (a joint that never moves)")
+    filled = {c: v for group, values in groups.items() if not any(c in cols for c in group)
+              for c, v in zip(group, values)}
+    missing = [c for c in ("t", *state_names, *controls) if c not in cols and c not in filled]
     if missing:
-        raise UserError(f"{path}: columns {', '.join(missing)} missing; a recording for this model has "
+        extra = [c for c in cols if c not in ("t", *state_names, *controls)]
+        what = f"missing {', '.join(missing)}" + (f"; extra {', '.join(extra)}" if extra else "")
+        raise UserError(f"{path}: columns do not match the model ({what}); a recording for this model has "
                         f"{', '.join(('t', *state_names, *controls))}"
-                        + (f" ({', '.join(optional)} may be left out where a joint never moves)" if optional else ""))
-    absent = tuple(c for c in state_names if c not in cols)
+                        + (" (a joint's columns may all be left out where it never moves)" if groups else ""))
+    absent = tuple(c for c in state_names if c in filled)
     extra = tuple(c for c in cols if c not in ("t", *state_names, *controls))
     for c in absent:
-        cols[c] = np.full(len(cols["t"]), float(optional[c]))
+        cols[c] = np.full(len(cols["t"]), float(filled[c]))
     need = ("t", *state_names, *controls)
     n = len(cols["t"])
     if any(len(cols[c]) != n for c in need):

@@ -282,4 +282,5 @@ def test_an_out_of_vocabulary_mismatch_is_flagged_not_named(tmp_path):
     assert case.approx == "pendulum"
     rep = _diagnose_draw(case, tmp_path, 1)
     assert rep["effects"] == []
-    assert [u["coordinate"] for u in rep["unexplained"] if "von_neumann_ratio" in u] == ["theta"], rep["unexplained"]
+    assert [u["coordinate"] for u in rep["unexplained"] if "von_neumann_ratio" in u or u.get("test") == "ljung_box"] \
+        == ["theta"], rep["unexplained"]

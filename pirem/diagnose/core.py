@@ -116,13 +116,7 @@ def diagnose(prob: Problem, train, test, seed: int = 0, log=print, with_gp: bool
         log(f"  left out: {specs[k].label} ({why['why']})")
         return diagnose(prob, train, test, seed, log, with_gp, exclude | {entry_key(effects_out[k])},
                         (*rejected, why), t0)
-    if effs:   # equivalent explanations (pirem.diagnose.equivalent), beside each effect
-        after = segment_errors(prob, test, effs)
-        for k, entry in enumerate(effects_out):
-            alts = equivalent.alternatives(design, specs, effs, test, after, k)
-            if alts:
-                entry["alternatives"] = alts
-                log(f"  equivalent to {specs[k].label}: " + ", ".join(f"{a['effect']} on {a['joint']}" for a in alts))
+    _add_alternatives(design, specs, effs, test, effects_out, log)
     if with_gp:
         fit = _heldout_fit(prob, tr, effs, test, with_gp)
     fit["improvement"] = fit["before"] / max(fit["after"], 1e-12)
@@ -151,6 +145,18 @@ def diagnose(prob: Problem, train, test, seed: int = 0, log=print, with_gp: bool
         "seconds": {"fit": t_fit, "total": time.perf_counter() - t0},
     }
     return Diagnosis(report, tr, design, effs, sigma, resid_vel)
+
+
+def _add_alternatives(design: Design, specs, effs, test, entries, log) -> None:
+    """Equivalent explanations (:mod:`pirem.diagnose.equivalent`) under each effect's entry."""
+    if not effs:
+        return
+    after = segment_errors(design.prob, test, effs)
+    for k, entry in enumerate(entries):
+        alts = equivalent.alternatives(design, specs, effs, test, after, k)
+        if alts:
+            entry["alternatives"] = alts
+            log(f"  equivalent to {specs[k].label}: " + ", ".join(f"{a['effect']} on {a['joint']}" for a in alts))
 
 
 def _columns(train, test) -> dict:

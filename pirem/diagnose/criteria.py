@@ -17,4 +17,5 @@ MAX_DELAY_SAMPLES = 4   # the longest control delay searched, in sample periods
 DELAY_HISTORY = MAX_DELAY_SAMPLES + 1   # earlier controls the transitions carry
 SMOOTH_RATIO_MAX = 1.5  # von Neumann ratio below which a residual counts as structured (noise: >= 2)
 MIN_SAMPLES = 25        # per recording: the windows average 5, the spring search takes the 20 most extreme
-HELDOUT_GAIN_MIN = 0.05  # effects that improve the held-out error by less, with structure left, stand in
+HELDOUT_GAIN_MIN = 0.2   # effects that improve the held-out error by less, with structure left, stand in
+DELAY_MIN_SAMPLES = 0.05  # a delay shorter than this fraction of the sample period is not named

@@ -58,7 +58,8 @@ def alternatives(design: Design, specs: list[Spec], effs, test, after_segments: 
             cand = cand._replace(nl=best_nl(design, others, cand))
         trial = others[:k] + [cand] + others[k:]
         coefs, rss_c = design.fit(trial)
-        if not plausible(cand, coefs[k]) or not np.any(coefs[k]) and fx.n_coef(cand.kind):
+        empty = fx.n_coef(cand.kind) and not np.any(coefs[k])   # fitted to nothing: no explanation
+        if empty or not plausible(cand, coefs[k], float(np.median(design.tr.dt))):
             continue
         gap = design.bic(rss_c, n_params(trial)) - bic0
         if gap <= BIC_CLOSE:

@@ -20,6 +20,8 @@ import mujoco.rollout
 import numpy as np
 
 from pirem import effects as fx
+from pirem.diagnose.command import commanded
+from pirem.diagnose.criteria import DELAY_HISTORY
 
 _SPEC = int(mujoco.mjtState.mjSTATE_FULLPHYSICS)
 _CONTROL = int(mujoco.mjtState.mjSTATE_CTRL) | int(mujoco.mjtState.mjSTATE_QFRC_APPLIED)
@@ -103,8 +105,6 @@ class MujocoSteps:
         (n,) s: the command-path effects change the ctrl (:func:`commanded`; ``u_hist`` the
         earlier commands, default u held), the joint effects' forces and an extra constant
         generalized force Q (n, n_joints) act as qfrc_applied."""
-        from pirem.diagnose.problem import DELAY_HISTORY, commanded
-
         x0, u, dt = np.asarray(x0, float), np.asarray(u, float), np.asarray(dt, float)
         constants = [e for e in effs if fx.kind(e.kind).constant]
         if constants:   # a wrong constant: the model with it changed, the other effects as forces
@@ -142,8 +142,6 @@ class MujocoSteps:
     def input_sensitivity(self, x0, u, dt, h: float = 1e-4) -> np.ndarray:
         """d x_{k+1} / d c (n, d, n_actuators): the step's sensitivity to each actuator's input c
         (its clamped ctrl), by central differences of h times the ctrl's scale."""
-        from pirem.diagnose.problem import commanded
-
         x0, dt = np.asarray(x0, float), np.asarray(dt, float)
         u = np.asarray(u, float)
         ctrl = commanded(self.prob, (), u, None, dt)

@@ -13,6 +13,7 @@ import mujoco
 import numpy as np
 
 from pirem import actuators, approx, derived, effects as fx, plant as plants
+from pirem.diagnose.command import commanded, delayed_input, delayed_weights  # noqa: F401 (re-exported)
 from pirem.diagnose.criteria import DELAY_HISTORY, SUBSTEP_S
 from pirem.effects import Effect, effect_forces, mjmodel_params
 from pirem.errors import UserError
@@ -148,14 +149,15 @@ class Problem:
 
     @property
     def still_values(self) -> dict:
-        """The state columns a recording may leave out, with the value each then holds: a joint
-        that never moves rests at its model position (an MJCF model's qpos0; 0) with velocity 0."""
+        """The state columns a recording may leave out, a joint's together, with the values they
+        then hold (:func:`pirem.recordings.load`'s ``optional``): a joint that never moves rests at
+        its model position (an MJCF model's qpos0; else 0) with velocity 0."""
         out = {}
         for j in self.joints:
             q0 = 0.0
             if self.mj is not None:
                 q0 = float(self.mj.qpos0[self.steps.qpos_adr[self.joints.index(j)]])
-            out[self.model.position_of(j)], out[self.model.velocity_of(j)] = q0, 0.0
+            out[(self.model.position_of(j), self.model.velocity_of(j))] = (q0, 0.0)
         return out
 
     @property
@@ -268,29 +270,6 @@ def control_history(u: np.ndarray, n: int = DELAY_HISTORY) -> np.ndarray:
     return np.stack([pad[n - i:n - i + len(u)] for i in range(1, n + 1)], axis=1)
 
 
-def delayed_weights(tau, dt, n: int = DELAY_HISTORY, xp=np):
-    """(len(dt), n + 1) weights of u_k, u_{k-1}, ..., u_{k-n} in the mean over the sample period of
-    a zero-order-held control delayed by tau: hat functions of tau / dt - i, i.e. a delay between
-    two whole samples interpolates linearly between them (tau = 0.3 dt: 0.7 u_k + 0.3 u_{k-1})."""
-    s = xp.asarray(tau) / xp.asarray(dt)
-    i = xp.arange(n + 1) * 1.0
-    return xp.maximum(0.0, 1.0 - xp.abs(s[:, None] - i[None, :]))
-
-
-def delayed_input(prob: Problem, e: Effect, u, u_hist, dt, xp=np):
-    """(n,) how much a control delay tau (``e.nl``) changes what the actuator's law receives on
-    average over the sample: sum_i w_i(tau) c_{k-i} - c_k (:func:`delayed_weights`; c: the
-    actuator's input, :meth:`Problem.actuator_input`). ``u_hist``: (n, DELAY_HISTORY[, n_act])
-    the earlier controls, most recent first; ``xp``: jax.numpy inside a traced refinement."""
-    if prob.mj is None:   # an analytic model's u is its force, not clamped
-        now, past = xp.asarray(u), xp.asarray(u_hist)
-    else:
-        now = prob.actuator_input(u, e.actuator)
-        past = np.stack([prob.actuator_input(u_hist[:, i], e.actuator) for i in range(u_hist.shape[1])], axis=1)
-    w = delayed_weights(e.nl, dt, past.shape[1], xp=xp)
-    return w[:, 0] * now + (w[:, 1:] * past).sum(axis=1) - now
-
-
 def delay_forces(prob: Problem, effs, u, u_hist, dt, xp=np):
     """Q (n, n_joints) of an analytic model's ``actuator_delay`` effects: its u is the force on
     the actuated joint, so the delay's extra force is :func:`delayed_input`. (An MJCF model's
@@ -301,25 +280,6 @@ def delay_forces(prob: Problem, effs, u, u_hist, dt, xp=np):
             j = prob.joints.index(e.joint)
             Q[j] = Q[j] + delayed_input(prob, e, u, u_hist, dt, xp=xp)
     return xp.stack(Q, axis=1)
-
-
-def commanded(prob: Problem, effs, u, u_hist, dt) -> np.ndarray:
-    """(n, n_actuators) the ctrl an MJCF model's actuators receive when the command path has the
-    effects: each actuator's input (:meth:`Problem.actuator_input`, clamped to its ctrlrange),
-    delayed first (a late command), then changed by its gain and dead-band effects
-    (c + Q(c), the kinds' force laws in the control's units). MuJoCo then applies the actuator's
-    own transmission, gain, bias and force limits to it."""
-    n = len(dt)
-    ctrl = np.stack([prob.actuator_input(u, a) for a in prob.actuators], axis=1).reshape(n, -1)
-    zero = np.zeros(n)
-    acts = [e for e in effs if fx.kind(e.kind).actuator]
-    for e in sorted(acts, key=lambda e: not fx.kind(e.kind).delayed):
-        a = prob.actuator_index(e.actuator)
-        if fx.kind(e.kind).delayed:
-            ctrl[:, a] += delayed_input(prob, e, u, u_hist, dt)
-        else:
-            ctrl[:, a] += np.asarray(fx.force(e, zero, zero, ctrl[:, a], xp=np))
-    return ctrl
 
 
 def with_constants(params: dict, effs) -> dict:

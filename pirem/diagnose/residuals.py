@@ -10,13 +10,14 @@ leaves measurement noise only; with noise n on both ends of a transition the res
 e_k ~ n_{k+1} - A n_k, white beyond lag 1 (rho_e(1) ~ -0.5), so the portmanteau statistic
 (Ljung-Box) over lags 2..L,
 
-    Q = N (N + 2) sum_{l=2}^{L} rho_e(l)^2 / (N - l)    ~ chi^2(L - 1),
+    Q = N (N + 2) sum_{l=2}^{L} rho_e(l)^2 / (N - l) / (1 + 2 rho_e(1)^2)    ~ chi^2(L - 1),
 
-and its cross-correlation analogue over lags 0..L (~ chi^2(L + 1); conservative for a smooth
-input) test it, with N the number of residual samples. A coordinate whose p-value is below
-``P_MIN`` (Bonferroni over coordinates and tests) has structure left: a periodic disturbance,
-a force of the state the vocabulary has no law for. The dominant lag and the periodogram's
-peak frequency say what it looks like.
+divided by Bartlett's factor 1 + 2 rho_e(1)^2 (the variance of an MA(1) series' sample
+autocorrelations), and its cross-correlation analogue over lags 0..L, divided by
+1 + 2 rho_e(1) rho_c(1) (~ chi^2(L + 1)), test it, with N the number of residual samples.
+A coordinate whose p-value is below ``P_MIN`` (Bonferroni over coordinates and tests) has
+structure left: a periodic disturbance, a force of the state the vocabulary has no law for.
+The dominant lag and the periodogram's peak frequency say what it looks like.
 """
 from __future__ import annotations
 
@@ -71,14 +72,18 @@ def analysis(prob, tr, resid_vel: np.ndarray) -> list[dict]:
         e = resid_vel[:, j]
         n = len(e)
         rho = _pooled(e, tr.traj, None, MAX_LAG)
-        q = ljung_box(rho, n, range(2, MAX_LAG + 1))
+        # Bartlett: an MA(1) residual's sample autocorrelations beyond lag 1 have variance
+        # (1 + 2 rho_1^2) / N, not 1 / N (1.5 / N for the noise's rho_1 = -0.5)
+        q = ljung_box(rho, n, range(2, MAX_LAG + 1)) / (1.0 + 2.0 * rho[1] ** 2)
         p = float(chi2.sf(q, MAX_LAG - 1))
         cross = {}
         for name, c in inputs.items():
             if np.ptp(c) == 0:
                 continue
             r = _pooled(e, tr.traj, c, MAX_LAG)   # e_{k+l} c_k: res shifted against the input
-            qc = ljung_box(r, n, range(0, MAX_LAG + 1))
+            # Bartlett: var r_ec(l) = (1 + 2 rho_e(1) rho_c(1)) / N for an MA(1) residual
+            rho_c = _pooled(c, tr.traj, None, 1)[1]
+            qc = ljung_box(r, n, range(0, MAX_LAG + 1)) / max(1.0 + 2.0 * rho[1] * rho_c, 0.05)
             cross[name] = {"ccf": [float(v) for v in r], "q": qc, "p_value": float(chi2.sf(qc, MAX_LAG + 1)),
                            "predictable_share": float(np.sum(r ** 2))}
         # the predictable share: what the autocorrelations beyond lag 1 explain of the variance

@@ -8,7 +8,14 @@ import numpy as np
 from scipy.optimize import lsq_linear, minimize_scalar
 
 from pirem import effects as fx
-from pirem.diagnose.criteria import BIC_MIN, GRID, MAX_DELAY_SAMPLES, MAX_EFFECTS, SHARE_MIN
+from pirem.diagnose.criteria import (
+    BIC_MIN,
+    DELAY_MIN_SAMPLES,
+    GRID,
+    MAX_DELAY_SAMPLES,
+    MAX_EFFECTS,
+    SHARE_MIN,
+)
 from pirem.diagnose.problem import Problem, Transitions, delayed_input, param_sensitivity, robust_sigma
 from pirem.effects import Effect
 
@@ -143,9 +150,13 @@ class Design:
         return self.N * np.log(max(rss, 1e-300) / self.N) + n_params * np.log(self.N)
 
 
-def plausible(spec: Spec, coef) -> bool:
+def plausible(spec: Spec, coef, dt: float | None = None) -> bool:
     """Whether a fitted candidate is the physics it names: a dead band's fraction is near 1 (a
-    band as wide as the commands with a fraction f is an actuator gain of 1 - f, not a dead band)."""
+    band as wide as the commands with a fraction f is an actuator gain of 1 - f, not a dead band);
+    a delay at least DELAY_MIN_SAMPLES of the sample period ``dt`` (a shorter one stands in for the
+    small difference between an implicit joint damping and the same force applied explicitly)."""
+    if fx.kind(spec.kind).delayed and dt is not None and (spec.nl or 0.0) < DELAY_MIN_SAMPLES * dt:
+        return False
     return fx.kind(spec.kind).plausible(coef)
 
 
@@ -249,13 +260,14 @@ def select(design: Design, log=None):
             gain = bic_cur - design.bic(rss, n_params(chosen + [cand]))
             share = (rss_cur - rss) / rss0
             e = cand.effect(coefs[-1])
-            ok = plausible(cand, coefs[-1])
+            ok = plausible(cand, coefs[-1], float(np.median(design.tr.dt)))
             if ok:
                 results.append((gain, share, cand, e, rss))
             tried.append({"round": rnd + 1, "hypothesis": cand.label, "effect": cand.kind, "joint": cand.joint,
                           "coordinate": prob.model.position_of(cand.joint), "params": fx.params(e),
                           "bic_gain": float(gain), "share_explained": float(share),
-                          **({} if ok else {"implausible": "a dead band's fraction outside 0.5-1.5"})})
+                          **({} if ok else {"implausible": "a dead band's fraction outside 0.5-1.5, or a delay "
+                                                           "under 5 % of a sample"})})
         if not results:
             break
         gain, share, cand, e, rss = max(results, key=lambda r: r[0])
@@ -290,7 +302,7 @@ def _swaps(design: Design, chosen, evidence, bic_cur, rss_cur, rss0, log):
                     cand = cand._replace(nl=best_nl(design, others, cand))
                 trial = others[:i] + [cand] + others[i:]
                 coefs, rss = design.fit(trial)
-                if not plausible(cand, coefs[i]):
+                if not plausible(cand, coefs[i], float(np.median(design.tr.dt))):
                     continue
                 b = design.bic(rss, n_params(trial))
                 if b < bic_cur - 1e-9 and (best is None or b < best[0]):

@@ -121,8 +121,8 @@ GOOD = [[0.0, 0.1, 0.0, 0.0], [0.02, 0.1, 0.01, 0.5], [0.04, 0.1, 0.02, 0.5]]
 
 
 @pytest.mark.parametrize("case,expect", [
-    ("missing_column", "missing theta_dot"),
-    ("extra_column", "extra torque"),
+    ("missing_column", "has theta but not theta_dot"),
+    ("missing_control", "missing u; extra torque"),
     ("time", "does not increase"),
     ("nan", "row 3, column 'theta'"),
     ("inf", "not finite"),
@@ -140,8 +140,8 @@ def test_bad_recordings_are_one_line_exit_2_and_nothing_written(tmp_path, case, 
         write_csv(train / "a.csv", ["t", "theta", "u"], [r[:2] + r[3:] for r in GOOD])
     elif case == "huge":
         write_csv(train / "a.csv", ["t", "theta", "theta_dot", "u"], [GOOD[0], [0.02, 1e308, 0.0, 0.5], GOOD[2]])
-    elif case == "extra_column":
-        write_csv(train / "a.csv", ["t", "theta", "theta_dot", "u", "torque"], [r + [0.0] for r in GOOD])
+    elif case == "missing_control":   # an extra column alone is ignored; one in place of u is not u
+        write_csv(train / "a.csv", ["t", "theta", "theta_dot", "torque"], GOOD)
     elif case == "time":
         write_csv(train / "a.csv", ["t", "theta", "theta_dot", "u"], [GOOD[0], GOOD[2], GOOD[1]])
     elif case == "nan":

@@ -27,6 +27,17 @@ _SPEC = int(mujoco.mjtState.mjSTATE_FULLPHYSICS)
 _CONTROL = int(mujoco.mjtState.mjSTATE_CTRL) | int(mujoco.mjtState.mjSTATE_QFRC_APPLIED)
 
 
+_POOLS: dict[int, mujoco.rollout.Rollout] = {}
+
+
+def _pool(nthread: int) -> mujoco.rollout.Rollout:
+    """One thread pool per size for the process (mujoco.rollout.rollout starts and joins one per
+    call: 1.5 s of a 35 s diagnosis of a six-joint arm)."""
+    if nthread not in _POOLS:
+        _POOLS[nthread] = mujoco.rollout.Rollout(nthread=nthread)
+    return _POOLS[nthread]
+
+
 def batch_forces(prob, effs, x: np.ndarray, smooth=None) -> np.ndarray:
     """Q (n, n_joints) of the joint effects at states x (n, d), in NumPy. (The command-path
     effects, an actuator's, act on ctrl: :func:`pirem.diagnose.problem.commanded`.)"""
@@ -112,10 +123,17 @@ class MujocoSteps:
                 x0, u, dt, [e for e in effs if not fx.kind(e.kind).constant], Q, smooth, u_hist)
         if u_hist is None:
             u_hist = np.repeat(u[:, None], DELAY_HISTORY, axis=1)
-        return self.advance(x0, commanded(self.prob, effs, u, u_hist, dt), dt, effs, Q, smooth)
+        if not any(fx.kind(e.kind).delayed for e in effs):
+            return self.advance(x0, commanded(self.prob, effs, u, u_hist, dt), dt, effs, Q, smooth)
+        # a late command arrives within the sample: the ctrl of every physics step
+        n_sub = int(np.max(np.ceil(dt / self.mj.opt.timestep - 1e-6)))
+        ctrl = np.stack([commanded(self.prob, effs, u, u_hist, dt, at=(i / n_sub, (i + 1) / n_sub))
+                         for i in range(n_sub)], axis=1)
+        return self.advance(x0, ctrl, dt, effs, Q, smooth)
 
     def advance(self, x0, ctrl, dt, effs=(), Q=None, smooth=None) -> np.ndarray:
-        """x_{k+1} from x0 with ctrl (n, n_actuators) as the actuators' input (not clamped again)."""
+        """x_{k+1} from x0 with ctrl (n, n_actuators) as the actuators' input (not clamped again),
+        or (n, n_physics_steps, n_actuators) one per physics step of the sample."""
         out = np.empty_like(x0)
         base = self.mj.opt.timestep
         n_sub = np.maximum(1, np.ceil(dt / base - 1e-6)).astype(int)
@@ -125,7 +143,7 @@ class MujocoSteps:
             s = self._states(x0[rows])
             h = float(dt[rows[0]]) / int(key[0])
             prev = None
-            for _ in range(int(key[0])):
+            for i in range(int(key[0])):
                 x = self._read(s)
                 qfrc = np.zeros((len(rows), self.mj.nv))
                 forces = batch_forces(self.prob, effs, self._midpoint(x, prev, h), smooth)
@@ -133,8 +151,10 @@ class MujocoSteps:
                 if Q is not None:
                     forces = forces + Q[rows]
                 qfrc[:, self.dofs] = forces
-                control = np.concatenate([ctrl[rows].reshape(len(rows), self.mj.nu), qfrc], axis=1)[:, None, :]
-                state, _ = mujoco.rollout.rollout(m, self._data, s, control, control_spec=_CONTROL, nstep=1)
+                c = ctrl[rows] if ctrl.ndim == 2 else ctrl[rows, min(i * ctrl.shape[1] // int(key[0]),
+                                                                     ctrl.shape[1] - 1)]
+                control = np.concatenate([c.reshape(len(rows), self.mj.nu), qfrc], axis=1)[:, None, :]
+                state, _ = _pool(len(self._data)).rollout(m, self._data, s, control, control_spec=_CONTROL, nstep=1)
                 s = state[:, 0, :]
             out[rows] = self._read(s)
         return out

@@ -40,7 +40,7 @@ class Problem:
             return cls(derived.state_model(plant.derived, plant.path), {}, plant.path, plant.derived)
         return cls(plant.approx, plant.approx_params, plant.path)
 
-    @property
+    @cached_property
     def actuators(self) -> tuple[str, ...]:
         """The actuators' names in model order ("" for an analytic model's or an MJCF model's only,
         unnamed one); u has one column per actuator."""

@@ -146,6 +146,8 @@ def _refine_sysid(prob: Problem, tr: Transitions, effs, vec0, lb, x1, keep, w, s
     params = sysid.ParameterDict({n: sysid.Parameter(n, nominal=v, min_value=lo if np.isfinite(lo) else v - d,
                                                      max_value=v + d)
                                   for n, v, lo, d in zip(names, vec0, lb, span)})
+    # The regularizer grows tenfold per rejected step (MuJoCo's default, 10^0.1, spent ~100 residual
+    # evaluations climbing from 1e-6 when the linear estimate was already the optimum: 17 now).
     # At most 10 Levenberg-Marquardt iterations from the linear estimates (a dry friction's level
     # and scale trade off along a flat valley where MuJoCo's optimizer would creep on for 20 more
     # at a change of the objective below 1e-6 of itself), steps below 1e-4 of the scale stop it.
@@ -157,7 +159,7 @@ def _refine_sysid(prob: Problem, tr: Transitions, effs, vec0, lb, x1, keep, w, s
     level = absl_log.level
     absl_log.setLevel(logging.ERROR)
     try:
-        best, _ = sysid.optimize(params, residual, optimizer="mujoco", verbose=False, max_iters=10,
+        best, _ = sysid.optimize(params, residual, optimizer="mujoco", verbose=False, max_iters=10, mu_factor=10.0,
                                  x_scale=scale, eps=1e-6, xtol=1e-4, output=io.StringIO())
     finally:
         absl_log.setLevel(level)

@@ -86,6 +86,19 @@ class Design:
             self.hold[joint] = -(tr.pred[self.rows, v] - tr.x0[self.rows, v]) / np.where(np.abs(g) > 1e-12, g, 1e-12)
 
     def columns(self, spec: Spec) -> np.ndarray:
+        """(N, n_coef) the whitened velocity change per unit of each coefficient (cached per spec:
+        the searches refit the same hypotheses many times)."""
+        return self._cached(("columns", spec), lambda: self._columns(spec))
+
+    def _cached(self, key, make):
+        cache = self.__dict__.setdefault("_cache", {})
+        if key not in cache:
+            if len(cache) > 512:   # the grid searches' one-off points
+                cache.clear()
+            cache[key] = make()
+        return cache[key]
+
+    def _columns(self, spec: Spec) -> np.ndarray:
         tr, prob, rows, kind = self.tr, self.prob, self.rows, fx.kind(spec.kind)
         if kind.constant:   # d x_{k+1} / d constant, whitened: the column of its change
             S = param_sensitivity(prob, tr, spec.param)
@@ -117,6 +130,9 @@ class Design:
         control delay's (its delay is its nonlinear parameter); zero for every other kind."""
         if not fx.kind(spec.kind).delayed:
             return np.zeros(self.N)
+        return self._cached(("offset", spec), lambda: self._offset(spec))
+
+    def _offset(self, spec: Spec) -> np.ndarray:
         tr, rows = self.tr, self.rows
         dc = delayed_input(self.prob, spec.effect(()), tr.u[rows], tr.u_hist[rows], tr.dt[rows])
         return (self.sensitivity(spec) * dc[:, None]).ravel()

@@ -166,7 +166,12 @@ def test_ljung_box_is_chi2_for_the_noise_of_a_perfect_model_and_flags_a_sine():
         qc.append(entry["cross"]["u"]["q"])
         flagged += "structure" in entry
     assert abs(np.mean(qs) - 19.0) < 1.5 and flagged == 0, (np.mean(qs), flagged)
-    assert abs(np.mean(qc) - 21.0) < 2.0, np.mean(qc)
+    assert 5.0 < np.mean(qc) < 21.0 + 2.0, np.mean(qc)
+    white = []   # against a white input the factor is 1: the chi^2(21) mean
+    for _ in range(100):
+        e = np.diff(rng.standard_normal(4001))[:4000]
+        white.append(residuals.analysis(prob, _fake(prob, e, rng.standard_normal(4000)), e[:, None])[0]["cross"]["u"]["q"])
+    assert abs(np.mean(white) - 21.0) < 2.0, np.mean(white)
     t = np.arange(4000) * 0.02
     e = np.diff(rng.standard_normal(4001)) + 0.3 * np.sqrt(2) * np.sin(2 * np.pi * 0.4 * t)
     entry = residuals.analysis(prob, _fake(prob, e), e[:, None])[0]

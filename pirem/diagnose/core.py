@@ -37,7 +37,7 @@ from pirem.diagnose.refine import (
     standard_intervals,
     union_intervals,
 )
-from pirem.diagnose.selection import Design, Spec, fitted, n_params, select
+from pirem.diagnose.selection import Design, Spec, fitted, n_params, plausible, select
 from pirem.diagnose.uncertainty import (
     bootstrap,
     excited_trajectories,
@@ -108,7 +108,7 @@ def diagnose(prob: Problem, train, test, seed: int = 0, log=print, with_gp: bool
     effects_out = _entries(prob, design, specs, effs, intervals, evidence, rss_final, len(train))
     t_fit = time.perf_counter() - t0
     fit = _heldout_fit(prob, tr, effs, test, False)
-    resid = residuals.analysis(prob, tr, resid_vel)
+    resid = residuals.analysis(prob, tr, resid_vel, screen.saturated_after(prob, tr, effs))
     structured = residuals.unexplained(prob, resid)
     out = _one_to_leave_out(prob, test, effs, effects_out, fit, {u["coordinate"] for u in structured})
     if out is not None:
@@ -225,6 +225,12 @@ def _one_to_leave_out(prob: Problem, test, effs, entries, fit, structured=frozen
     stand in for a mismatch outside the vocabulary) -- the effect whose removal helps them
     most. (Equal errors with a white residual keep the effects: the held-out recordings do not
     excite them, e.g. a spring they never reach.)"""
+    dt = float(np.median(np.concatenate([np.diff(r.t) for r in test])))
+    for k, e in enumerate(effs):   # refined to what is not the physics it names (a delay of no time)
+        if not plausible(Spec.of(e), e.coef, dt):
+            return k, {"effect": entries[k]["effect"], "joint": entries[k]["joint"],
+                       "why": "its refined estimate is implausible (a delay under 5 % of a sample, or a dead "
+                              "band's fraction outside 0.5-1.5)"}
     drops = [e["evidence"]["bic_gain_drop_one"] for e in entries]
     if drops and min(drops) <= 0:
         k = int(np.argmin(drops))

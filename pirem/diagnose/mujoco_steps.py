@@ -38,6 +38,12 @@ def _pool(nthread: int) -> mujoco.rollout.Rollout:
     return _POOLS[nthread]
 
 
+def _in_arrays(e) -> bool:
+    """A joint effect an MjModel's arrays hold (damping, friction loss, a spring), not a command's."""
+    k = fx.kind(e.kind)
+    return k.to_mjmodel is not None and not k.actuator and not k.constant
+
+
 def batch_forces(prob, effs, x: np.ndarray, smooth=None) -> np.ndarray:
     """Q (n, n_joints) of the joint effects at states x (n, d), in NumPy. (The command-path
     effects, an actuator's, act on ctrl: :func:`pirem.diagnose.problem.commanded`.)"""
@@ -89,6 +95,16 @@ class MujocoSteps:
             self._variants[key] = MujocoSteps(mj, self.model, self.prob)
         return self._variants[key]
 
+    def with_effects(self, effs) -> "MujocoSteps":
+        """The same model with joint effects in its arrays (:func:`pirem.effects.corrected_mjmodel`):
+        a damping MuJoCo integrates implicitly, a friction loss its solver holds, as the plant's."""
+        key = ("effects", tuple(effs))
+        if key not in self._variants:
+            if len(self._variants) > 64:
+                self._variants.clear()
+            self._variants[key] = MujocoSteps(fx.corrected_mjmodel(self.mj, list(effs)), self.model, self.prob)
+        return self._variants[key]
+
     def _model(self, n_sub: int, dt: float) -> mujoco.MjModel:
         """The model with its timestep set to dt / n_sub (one per distinct period)."""
         key = round(dt / n_sub * 1e12)
@@ -121,6 +137,9 @@ class MujocoSteps:
         if constants:   # a wrong constant: the model with it changed, the other effects as forces
             return self.with_constants({e.param: e.nominal + e.coef[0] for e in constants}).step(
                 x0, u, dt, [e for e in effs if not fx.kind(e.kind).constant], Q, smooth, u_hist)
+        held = [e for e in effs if _in_arrays(e)]
+        if held:        # damping, friction, a spring: in the model's arrays, integrated as MuJoCo does
+            return self.with_effects(held).step(x0, u, dt, [e for e in effs if not _in_arrays(e)], Q, smooth, u_hist)
         if u_hist is None:
             u_hist = np.repeat(u[:, None], DELAY_HISTORY, axis=1)
         if not any(fx.kind(e.kind).delayed for e in effs):

@@ -59,11 +59,19 @@ def dominant_frequency(res: np.ndarray, traj: np.ndarray, dt: float) -> float:
     return float(f[1 + int(np.argmax(power[1:]))]) if len(f) > 1 else 0.0
 
 
-def analysis(prob, tr, resid_vel: np.ndarray) -> list[dict]:
+def analysis(prob, tr, resid_vel: np.ndarray, aside: np.ndarray | None = None) -> list[dict]:
     """Per velocity coordinate of the corrected model's one-step residual (n, n_joints): the
     autocorrelation (lags 0..MAX_LAG), its Ljung-Box Q over lags 2..MAX_LAG and p-value, the
     cross-correlation with each actuator's input and its Q and p-value, the 95 % bound
-    1.96 / sqrt(N), and, where structure is left (:data:`P_MIN`), its dominant lag and frequency."""
+    1.96 / sqrt(N), and, where structure is left (:data:`P_MIN`), its dominant lag and frequency.
+    ``aside``: (n,) transitions whose residual is set to its recording's mean (a saturated
+    actuator's: the lags stay in time)."""
+    if aside is not None and aside.any():
+        resid_vel = resid_vel.copy()
+        for i in np.unique(tr.traj):
+            m = tr.traj == i
+            if (m & ~aside).any():
+                resid_vel[m & aside] = resid_vel[m & ~aside].mean(axis=0)
     dt = float(np.median(tr.dt))
     n_tests = 2 * len(prob.joints)
     out = []
@@ -83,7 +91,9 @@ def analysis(prob, tr, resid_vel: np.ndarray) -> list[dict]:
             r = _pooled(e, tr.traj, c, MAX_LAG)   # e_{k+l} c_k: res shifted against the input
             # Bartlett: var r_ec(l) = (1 + 2 rho_e(1) rho_c(1)) / N for an MA(1) residual
             rho_c = _pooled(c, tr.traj, None, 1)[1]
-            qc = ljung_box(r, n, range(0, MAX_LAG + 1)) / max(1.0 + 2.0 * rho[1] * rho_c, 0.05)
+            # (floored at 0.25: for a smooth input the factor is a small difference of estimates,
+            # 1 - 0.93 for a command held 0.1-0.6 s, and the test is left conservative there)
+            qc = ljung_box(r, n, range(0, MAX_LAG + 1)) / max(1.0 + 2.0 * rho[1] * rho_c, 0.25)
             cross[name] = {"ccf": [float(v) for v in r], "q": qc, "p_value": float(chi2.sf(qc, MAX_LAG + 1)),
                            "predictable_share": float(np.sum(r ** 2))}
         # the predictable share: what the autocorrelations beyond lag 1 explain of the variance

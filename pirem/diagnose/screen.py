@@ -21,10 +21,14 @@ _CONTACTS = tuple(int(c) for c in (mujoco.mjtConstraint.mjCNSTR_CONTACT_FRICTION
                                    mujoco.mjtConstraint.mjCNSTR_CONTACT_ELLIPTIC))
 
 
-def flags(prob: Problem, x: np.ndarray, u: np.ndarray) -> dict[str, np.ndarray]:
+def flags(prob: Problem, x: np.ndarray, u: np.ndarray, ctrl: np.ndarray | None = None,
+          margin: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """Per sample (n,) booleans: ``force_limit:ACTUATOR`` (the actuator's force, computed from the
     state and its ctrl, reaches its forcerange), ``joint_limit`` and ``contact`` (an active
-    constraint of that type at the state). Empty for an analytic model (no limits it models)."""
+    constraint of that type at the state). Empty for an analytic model (no limits it models).
+    ``ctrl``: (n, n_actuators) what the actuators receive instead of the clamped commands (the
+    command path of a corrected model, :func:`pirem.diagnose.command.commanded`); ``margin``:
+    (n_actuators,) a force within that of the limit counts as at it (:func:`force_margins`)."""
     if prob.mj is None:
         return {}
     mj, st = prob.mj, prob.steps
@@ -34,7 +38,8 @@ def flags(prob: Problem, x: np.ndarray, u: np.ndarray) -> dict[str, np.ndarray]:
     limited = np.flatnonzero(mj.actuator_forcelimited)
     out = {f"force_limit:{prob.actuators[a] or 'u'}": np.zeros(len(x), bool) for a in limited}
     out["joint_limit"], out["contact"] = np.zeros(len(x), bool), np.zeros(len(x), bool)
-    ctrl = np.stack([prob.actuator_input(u, a) for a in prob.actuators], axis=1).reshape(len(x), -1)
+    if ctrl is None:
+        ctrl = np.stack([prob.actuator_input(u, a) for a in prob.actuators], axis=1).reshape(len(x), -1)
     for i in range(len(x)):
         for d, m in ((data, mj), (data_free, free)):
             d.qpos[st.qpos_adr], d.qvel[st.dofs] = x[i, st.pos_idx], x[i, st.vel_idx]
@@ -45,7 +50,8 @@ def flags(prob: Problem, x: np.ndarray, u: np.ndarray) -> dict[str, np.ndarray]:
             mujoco.mj_forward(free, data_free)
             f = data_free.actuator_force[limited]
             lo, hi = mj.actuator_forcerange[limited, 0], mj.actuator_forcerange[limited, 1]
-            at = (f <= lo + 1e-9 * np.abs(lo)) | (f >= hi - 1e-9 * np.abs(hi))
+            pad = 1e-9 * np.maximum(np.abs(lo), np.abs(hi)) + (0.0 if margin is None else margin[limited])
+            at = (f <= lo + pad) | (f >= hi - pad)
             for a, hit in zip(limited, at):
                 out[f"force_limit:{prob.actuators[a] or 'u'}"][i] = hit
         types = data.efc_type[:data.nefc]
@@ -54,15 +60,40 @@ def flags(prob: Problem, x: np.ndarray, u: np.ndarray) -> dict[str, np.ndarray]:
     return out
 
 
+def force_margins(prob: Problem, tr: Transitions) -> np.ndarray:
+    """(n_actuators,) three standard deviations of the force noise a servo's feedback makes of
+    the measurement noise (|bias_1| sigma_q + |bias_2| sigma_q_dot, through its joint): near its
+    force limit a noisy measured state saturates it in the prediction but not in the plant (or
+    the reverse), a bias of the step no effect of the vocabulary has."""
+    from pirem.diagnose.problem import robust_sigma
+
+    out = np.zeros(len(prob.actuators))
+    if prob.mj is None:
+        return out
+    for a, name in enumerate(prob.actuators):
+        joint = prob.actuator_joint(name)
+        if joint is None:
+            continue
+        j = prob.joints.index(joint)
+        sq = float(robust_sigma(tr.r[:, prob.pos_idx[j]][:, None])[0]) / np.sqrt(2.0)
+        sv = float(robust_sigma(np.diff(tr.x0[:, prob.vel_idx[j]])[:, None])[0]) / np.sqrt(2.0)
+        gear = abs(float(prob.mj.actuator_gear[a, 0]))
+        bias = np.abs(prob.mj.actuator_biasprm[a, 1:3])
+        out[a] = 3.0 * gear * gear * (bias[0] * sq + bias[1] * sv)
+    return out
+
+
 def usable(prob: Problem, tr: Transitions, names: list[str]) -> tuple[Transitions, dict]:
-    """The transitions with neither end flagged (:func:`flags`), and the report's entry: per flag
+    """The transitions flagged (:func:`flags`) at neither end nor at the midpoint of the measured
+    states (a servo that saturates within the sample), and the report's entry: per flag
     the transitions left out and in which recordings. UserError (one line) when none is left."""
     x1 = 2.0 * tr.xm - tr.x0
-    f0, f1 = flags(prob, tr.x0, tr.u), flags(prob, x1, tr.u)
+    margin = force_margins(prob, tr)
+    f0, fm, f1 = (flags(prob, x, tr.u, margin=margin) for x in (tr.x0, tr.xm, x1))
     bad = np.zeros(len(tr.t), bool)
     report = {}
     for key in f0:
-        hit = f0[key] | f1[key]
+        hit = f0[key] | fm[key] | f1[key]
         if hit.any():
             report[key] = {"transitions": int(hit.sum()), "of": int(len(hit)),
                            "recordings": sorted({names[int(i)] for i in np.unique(tr.traj[hit])})}
@@ -70,7 +101,7 @@ def usable(prob: Problem, tr: Transitions, names: list[str]) -> tuple[Transition
     for key in (k for k in f0 if k.startswith("force_limit:")):
         for i in np.unique(tr.traj):
             m = tr.traj == i
-            if (f0[key][m] | f1[key][m]).all():
+            if (f0[key][m] | fm[key][m] | f1[key][m]).all():
                 raise UserError(f"{names[int(i)]}: actuator {key.partition(':')[2]} is at its force limit "
                                 f"(forcerange) throughout the recording, so it says nothing about the model; "
                                 f"record with a smaller excitation or leave it out")
@@ -82,3 +113,22 @@ def usable(prob: Problem, tr: Transitions, names: list[str]) -> tuple[Transition
         return tr, report
     keep = ~bad
     return Transitions(*(a[keep] if isinstance(a, np.ndarray) else a for a in tr)), report
+
+
+def saturated_after(prob: Problem, tr: Transitions, effs) -> np.ndarray:
+    """(n,) the transitions at which the corrected model's actuators (their command path
+    changed by the effects) reach a force limit at either end: the residual analysis sets them
+    aside, as the fit did the approximate model's."""
+    from pirem.diagnose.command import commanded
+
+    if prob.mj is None or not prob.mj.actuator_forcelimited.any():
+        return np.zeros(len(tr.t), bool)
+    ctrl = commanded(prob, effs, tr.u, tr.u_hist, tr.dt)
+    x1 = 2.0 * tr.xm - tr.x0
+    out = np.zeros(len(tr.t), bool)
+    margin = force_margins(prob, tr)
+    for f in (flags(prob, x, tr.u, ctrl, margin) for x in (tr.x0, tr.xm, x1)):
+        for key, hit in f.items():
+            if key.startswith("force_limit:"):
+                out |= hit
+    return out

@@ -72,7 +72,7 @@ def control_unit(act: Actuator, slide: bool) -> str:
     return "ctrl"
 
 
-_DYN_OK = (int(mujoco.mjtDyn.mjDYN_NONE),)
+_DYN_OK = (int(mujoco.mjtDyn.mjDYN_NONE), int(mujoco.mjtDyn.mjDYN_FILTER), int(mujoco.mjtDyn.mjDYN_FILTEREXACT))
 _GAIN_OK = (int(mujoco.mjtGain.mjGAIN_FIXED), int(mujoco.mjtGain.mjGAIN_AFFINE))
 _BIAS_OK = (int(mujoco.mjtBias.mjBIAS_NONE), int(mujoco.mjtBias.mjBIAS_AFFINE))
 
@@ -80,14 +80,17 @@ _BIAS_OK = (int(mujoco.mjtBias.mjBIAS_NONE), int(mujoco.mjtBias.mjBIAS_AFFINE))
 def check_representable(mj: mujoco.MjModel, path: str) -> None:
     """UserError (one line) naming the first actuator whose law the diagnosis cannot represent,
     and why: an activation state (a ``dyntype`` filter, integrator or muscle) the recordings do
-    not carry, a muscle's or a user-defined gain or bias."""
+    not carry and cannot be rebuilt from the commands (an integrator's, which depends on where it
+    started; a muscle's), a muscle's or a user-defined gain or bias. A first-order filter
+    (``dyntype`` filter or filterexact) is rebuilt from the recorded commands."""
     for a in range(mj.nu):
         name = mujoco.mj_id2name(mj, mujoco.mjtObj.mjOBJ_ACTUATOR, a) or f"#{a}"
         dyn, gain, bias = int(mj.actuator_dyntype[a]), int(mj.actuator_gaintype[a]), int(mj.actuator_biastype[a])
         if dyn not in _DYN_OK:
             raise UserError(f"--approx {path}: actuator '{name}' has dyntype {mujoco.mjtDyn(dyn).name[6:].lower()}, "
                             f"an activation state that the recordings do not carry and the diagnosis cannot "
-                            f"reconstruct; give it dyntype=\"none\" (direct: motor, position, velocity, general)")
+                            f"rebuild from the commands; give it dyntype=\"none\" or \"filter\" (motor, position, "
+                            f"velocity, general)")
         if gain not in _GAIN_OK or bias not in _BIAS_OK:
             what = mujoco.mjtGain(gain).name if gain not in _GAIN_OK else mujoco.mjtBias(bias).name
             raise UserError(f"--approx {path}: actuator '{name}' has a {what[7:].lower()} law (gaintype/biastype), "

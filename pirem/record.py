@@ -121,6 +121,8 @@ def record_model(path: str, out: str, n: int = 8, seconds: float = 10.0, dt: flo
             data.qpos[adr] += rng.uniform(-1, 1) * (0.2 if prob.is_slide(j) else 0.5)
             data.qvel[dof] = 0.5 * rng.standard_normal()
         u = np.stack([mid[a] + excitation(rng, steps + 1, dt, half[a]) for a in range(mj.nu)], axis=1)
+        for a in np.flatnonzero(mj.actuator_actadr >= 0):   # a filter starts settled on its first command
+            data.act[mj.actuator_actadr[a]] = np.clip(u[0, a], lo[a], hi[a]) if mj.actuator_ctrllimited[a] else u[0, a]
         xs = []
         for k in range(steps + 1):
             x = np.empty(len(prob.model.state_names))

@@ -87,13 +87,31 @@ def test_a_servos_gain_changes_its_gain_not_its_feedback(tmp_path):
 
 
 def test_actuators_the_recordings_cannot_drive_are_refused_by_name(tmp_path):
-    for act, why in (('<general name="f" joint="j" dyntype="filter" dynprm="0.05"/>', "dyntype filter"),
+    for act, why in (('<general name="f" joint="j" dyntype="integrator"/>', "dyntype integrator"),
                      ('<muscle name="f" joint="j" lengthrange="0.1 1"/>', "dyntype muscle")):
         path = tmp_path / "m.xml"
         path.write_text(f'<mujoco><worldbody><body><joint name="j" type="hinge" axis="0 1 0"/>'
                         f'<geom size="0.1" mass="1"/></body></worldbody><actuator>{act}</actuator></mujoco>')
         with pytest.raises(UserError, match=f"actuator 'f' has {why}"):
             diagnose.resolve_approx(str(path))
+
+
+def test_a_filtered_servos_activation_is_rebuilt_from_the_commands(tmp_path):
+    """Position servos with a first-order filter (``timeconst``: an activation state the recordings
+    do not carry): rebuilt from the commands, the model explains its own recordings (nothing named,
+    no residual structure) and finds 0.1 extra damping on the elbow (within 3 %)."""
+    path = tmp_path / "servo2f.xml"
+    path.write_text(SERVO2.format(force="").replace('ctrlrange="-1.5 1.5" />', 'ctrlrange="-1.5 1.5" timeconst="0.05"/>')
+                    .replace('kv="0.3" ctrlrange="-1.5 1.5"/>', 'kv="0.3" ctrlrange="-1.5 1.5" timeconst="0.03"/>'))
+    real = mujoco.MjModel.from_xml_path(str(path))
+    assert real.na == 2
+    prob, rep = _diagnose(str(path), tmp_path / "null", mj=real)
+    assert rep["effects"] == [] and not [u for u in rep["unexplained"] if u.get("test")], rep["unexplained"]
+    assert rep["excluded"]["activation_settling"]["transitions"] > 0
+    real.dof_damping[1] += 0.1
+    prob, rep = _diagnose(str(path), tmp_path / "damped", mj=real)
+    top = rep["effects"][0]
+    assert (top["effect"], top["joint"]) == ("viscous_damping", "elbow") and abs(top["params"]["coefficient"] - 0.1) < 0.003
 
 
 def test_force_limited_samples_are_left_out_and_a_recording_at_the_limit_throughout_is_refused(tmp_path):
@@ -188,3 +206,37 @@ def test_an_included_model_loads_from_any_directory(tmp_path, monkeypatch):
                                     '<actuator><motor name="m" joint="j"/></actuator></mujoco>')
     monkeypatch.chdir(os.path.dirname(__file__))
     assert diagnose.resolve_approx(str(tmp_path / "m.xml")).model.state_names == ("j", "j_dot")
+
+
+def test_explanations_the_recordings_cannot_separate_are_reported_together():
+    """Under a pure velocity feedback u = -0.6 q_dot (measured), extra damping of 0.15 on the
+    pendulum and a motor gain of 1.25 move the recordings the same way: the report names one and
+    lists the other beside it as equivalent on the held-out data (within 2 %), with how to
+    separate them; each recovers the truth (damping 0.15 +- 5 %, or 0.6 (g - 1) = 0.15 +- 5 %)."""
+    from pirem import plant as plants
+
+    pl = plants.load(os.path.join(os.path.dirname(__file__), "..", "models", "pendulum_wall.xml"))
+    mj = plants.without_unmodeled(pl)
+    mj.dof_damping[mj.jnt_dofadr[mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_JOINT, pl.approx.actuated)]] += 0.15
+    v = pl.state_names.index(pl.approx.velocity_of(pl.approx.actuated))
+
+    def recs(seed, n):
+        rng, out = np.random.default_rng(seed), []
+        for i in range(n):
+            x0 = np.array([rng.uniform(1.5, 2.5) * rng.choice([-1, 1]), rng.normal()])
+            t, _, xm, u = record.simulate(pl, x0, lambda x: -0.6 * x[v], 200, 0.02, mj=mj,
+                                          noise_std=pl.task.noise_std, rng=rng)
+            out.append(recordings.Recording(f"r{i}", t, xm, u))
+        return out
+
+    rep = diagnose.diagnose(diagnose.resolve_approx("pendulum"), recs(1, 4), recs(2, 2), log=lambda *a: None,
+                            with_gp=False).report
+    assert len(rep["effects"]) == 1, rep["effects"]
+    e = rep["effects"][0]
+    both = [(e["effect"], e["params"]), *((a["effect"], a["params"]) for a in e.get("alternatives", []))]
+    kinds = {k for k, _ in both}
+    assert kinds == {"viscous_damping", "actuator_gain"}, both
+    for k, p in both:
+        extra = p["coefficient"] if k == "viscous_damping" else 0.6 * (p["gain"] - 1.0)
+        assert abs(extra - 0.15) < 0.0075, (k, p)
+    assert "velocity" in e["alternatives"][0]["separate_by"] or "command" in e["alternatives"][0]["separate_by"]

@@ -33,14 +33,15 @@ def delayed_input(prob, e: Effect, u, u_hist, dt, xp=np, at: tuple | None = None
         now = prob.actuator_input(u, e.actuator)
         past = np.stack([prob.actuator_input(u_hist[:, i], e.actuator) for i in range(u_hist.shape[1])], axis=1)
     if at is not None:   # the mean over [t0, t1) of c_{k-m}, m = ceil((tau - t) / dt) (0 once t >= tau)
-        dt = np.asarray(dt, float)
+        dt = xp.asarray(dt)
         t0, t1 = at[0] * dt, at[1] * dt
-        both = np.concatenate([np.asarray(now)[:, None], past], axis=1)
-        total = np.zeros(len(dt))
-        for m in range(both.shape[1]):
-            lo = e.nl - m * dt if m < both.shape[1] - 1 else np.full(len(dt), -np.inf)
-            hi = np.full(len(dt), np.inf) if m == 0 else e.nl - (m - 1) * dt
-            total += np.clip(np.minimum(hi, t1) - np.maximum(lo, t0), 0.0, None) * both[:, m]
+        both = xp.concatenate([xp.asarray(now)[:, None], past], axis=1)
+        total = xp.zeros(dt.shape)
+        last = both.shape[1] - 1
+        for m in range(last + 1):
+            lo = e.nl - m * dt if m < last else t0 - 1.0
+            hi = t1 + 1.0 if m == 0 else e.nl - (m - 1) * dt
+            total = total + xp.clip(xp.minimum(hi, t1) - xp.maximum(lo, t0), 0.0, None) * both[:, m]
         return total / (t1 - t0) - now
     w = delayed_weights(e.nl, dt, past.shape[1], xp=xp)
     return w[:, 0] * now + (w[:, 1:] * past).sum(axis=1) - now

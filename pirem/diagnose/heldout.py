@@ -24,20 +24,24 @@ def segments(recs, horizon_s: float):
     return out
 
 
-def open_loop(prob: Problem, x0, us, dts, effs=(), add=None, u_hist0=None) -> np.ndarray:
+def open_loop(prob: Problem, x0, us, dts, effs=(), add=None, u_hist0=None, act0=None) -> np.ndarray:
     """Open-loop predictions (m, H, d) of the model with the effects from x0 (m, d) under us
     (m, H[, n_act]) over dts (m, H); ``add(x, u) -> dx`` (batched, JAX-traceable) is added after
     every step (a residual GP's mean); ``u_hist0`` (m, DELAY_HISTORY[, n_act]): the controls before
     the first, most recent first (a delay's; default the first held). The analytic model runs as
-    one compiled scan, an MJCF one step by step in MuJoCo."""
+    one compiled scan, an MJCF one step by step in MuJoCo (``act0``: (m, na) its actuators'
+    activations at x0, carried along)."""
     us = np.asarray(us, float)
     if u_hist0 is None:
         u_hist0 = np.repeat(us[:, :1], DELAY_HISTORY, axis=1)
     if prob.mj is not None:
-        x, out, hist = np.asarray(x0, float), [], np.asarray(u_hist0, float)
+        x, out, hist, act = np.asarray(x0, float), [], np.asarray(u_hist0, float), act0
         for h in range(us.shape[1]):
-            x = predict(prob, x, us[:, h], dts[:, h], effs, u_hist=hist) + (
-                0.0 if add is None else np.asarray(add(x, us[:, h])))
+            if act is None:
+                xn = predict(prob, x, us[:, h], dts[:, h], effs, u_hist=hist)
+            else:
+                xn, act = prob.steps.step(x, us[:, h], dts[:, h], tuple(effs), u_hist=hist, act=act, return_act=True)
+            x = xn + (0.0 if add is None else np.asarray(add(x, us[:, h])))
             hist = np.concatenate([us[:, h:h + 1], hist[:, :-1]], axis=1)
             out.append(x)
         return np.stack(out, axis=1)
@@ -73,11 +77,15 @@ def segment_errors(prob: Problem, recs, effs=(), add=None, horizon_s=HORIZON_S) 
     us = np.stack([recs[i].u[s:s + H] for i, s, _ in segs])
     u_hist0 = np.stack([control_history(recs[i].u)[s] for i, s, _ in segs])
     dts = np.stack([np.diff(recs[i].t[s:s + H + 1]) for i, s, _ in segs])
+    act0 = None
+    if prob.mj is not None and prob.mj.na:
+        acts = [prob.steps.activations(r.x, r.u, r.t) for r in recs]
+        act0 = np.stack([acts[i][s] for i, s, _ in segs])
     meas = np.stack([recs[i].x[s + 1:s + H + 1] for i, s, _ in segs])
     std = np.maximum(np.concatenate([r.x for r in recs]).std(axis=0), 1e-9)
     idx = prob.moving_idx   # a joint that never moves has no spread to normalize by: left out
     with np.errstate(over="ignore", invalid="ignore"):
-        err = ((open_loop(prob, x0, us, dts, effs, add, u_hist0) - meas) / std)[..., idx]
+        err = ((open_loop(prob, x0, us, dts, effs, add, u_hist0, act0) - meas) / std)[..., idx]
     err = np.where(np.isfinite(err), err, 1e3)
     return np.minimum(err ** 2, 1e6).reshape(len(segs), -1).mean(axis=1)
 

@@ -79,6 +79,7 @@ class MujocoSteps:
         t = int(mujoco.mjtState.mjSTATE_TIME)
         self.qpos0 = mujoco.mj_stateSize(mj, t)
         self.qvel0 = mujoco.mj_stateSize(mj, t | int(mujoco.mjtState.mjSTATE_QPOS))
+        self.act0 = mujoco.mj_stateSize(mj, t | int(mujoco.mjtState.mjSTATE_QPOS) | int(mujoco.mjtState.mjSTATE_QVEL))
         self._models: dict[int, mujoco.MjModel] = {}
         self._data = [mujoco.MjData(mj) for _ in range(2)]
         self._variants: dict[tuple, "MujocoSteps"] = {}
@@ -115,11 +116,29 @@ class MujocoSteps:
             self._models[key] = m
         return self._models[key]
 
-    def _states(self, x: np.ndarray) -> np.ndarray:
+    def _states(self, x: np.ndarray, act: np.ndarray | None = None) -> np.ndarray:
         s = np.tile(self.template, (len(x), 1))
         s[:, self.qpos0 + self.qpos_adr] = x[:, self.pos_idx]
         s[:, self.qvel0 + self.dofs] = x[:, self.vel_idx]
+        if act is not None and self.mj.na:
+            s[:, self.act0:self.act0 + self.mj.na] = act
         return s
+
+    def activations(self, x: np.ndarray, u: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """(T, na) one recording's actuator activations at its samples, which it does not carry:
+        from the first command's steady state (a filter's activation equals its held input),
+        MuJoCo's own update over each sample from the measured state under the recorded command
+        (a filter's activation does not depend on the state)."""
+        if not self.mj.na:
+            return np.zeros((len(t), 0))
+        ctrl = commanded(self.prob, (), np.asarray(u, float), None, np.r_[np.diff(t), 0.0][:len(t)])
+        act = np.zeros((len(t), self.mj.na))
+        for a in np.flatnonzero(self.mj.actuator_actadr >= 0):
+            act[0, self.mj.actuator_actadr[a]] = ctrl[0, a]
+        dt = np.diff(t)
+        for k in range(len(t) - 1):
+            _, act[k + 1] = self.advance(x[k:k + 1], ctrl[k:k + 1], dt[k:k + 1], act=act[k:k + 1], return_act=True)
+        return act
 
     def _read(self, s: np.ndarray) -> np.ndarray:
         x = np.empty((len(s), len(self.model.state_names)))
@@ -127,39 +146,42 @@ class MujocoSteps:
         x[:, self.vel_idx] = s[:, self.qvel0 + self.dofs]
         return x
 
-    def step(self, x0, u, dt, effs=(), Q=None, smooth=None, u_hist=None) -> np.ndarray:
+    def step(self, x0, u, dt, effs=(), Q=None, smooth=None, u_hist=None, act=None, return_act=False):
         """x_{k+1} (n, d) from x0 (n, d) under the command u ((n,) or (n, n_actuators)) over dt
         (n,) s: the command-path effects change the ctrl (:func:`commanded`; ``u_hist`` the
         earlier commands, default u held), the joint effects' forces and an extra constant
-        generalized force Q (n, n_joints) act as qfrc_applied."""
+        generalized force Q (n, n_joints) act as qfrc_applied. ``act``: (n, na) the actuators'
+        activations at x0 (a filter's); ``return_act``: also return them at x_{k+1}."""
         x0, u, dt = np.asarray(x0, float), np.asarray(u, float), np.asarray(dt, float)
         constants = [e for e in effs if fx.kind(e.kind).constant]
         if constants:   # a wrong constant: the model with it changed, the other effects as forces
             return self.with_constants({e.param: e.nominal + e.coef[0] for e in constants}).step(
-                x0, u, dt, [e for e in effs if not fx.kind(e.kind).constant], Q, smooth, u_hist)
+                x0, u, dt, [e for e in effs if not fx.kind(e.kind).constant], Q, smooth, u_hist, act, return_act)
         held = [e for e in effs if _in_arrays(e)]
         if held:        # damping, friction, a spring: in the model's arrays, integrated as MuJoCo does
-            return self.with_effects(held).step(x0, u, dt, [e for e in effs if not _in_arrays(e)], Q, smooth, u_hist)
+            return self.with_effects(held).step(x0, u, dt, [e for e in effs if not _in_arrays(e)], Q, smooth, u_hist,
+                                                act, return_act)
         if u_hist is None:
             u_hist = np.repeat(u[:, None], DELAY_HISTORY, axis=1)
         if not any(fx.kind(e.kind).delayed for e in effs):
-            return self.advance(x0, commanded(self.prob, effs, u, u_hist, dt), dt, effs, Q, smooth)
+            return self.advance(x0, commanded(self.prob, effs, u, u_hist, dt), dt, effs, Q, smooth, act, return_act)
         # a late command arrives within the sample: the ctrl of every physics step
         n_sub = int(np.max(np.ceil(dt / self.mj.opt.timestep - 1e-6)))
         ctrl = np.stack([commanded(self.prob, effs, u, u_hist, dt, at=(i / n_sub, (i + 1) / n_sub))
                          for i in range(n_sub)], axis=1)
-        return self.advance(x0, ctrl, dt, effs, Q, smooth)
+        return self.advance(x0, ctrl, dt, effs, Q, smooth, act, return_act)
 
-    def advance(self, x0, ctrl, dt, effs=(), Q=None, smooth=None) -> np.ndarray:
+    def advance(self, x0, ctrl, dt, effs=(), Q=None, smooth=None, act=None, return_act=False):
         """x_{k+1} from x0 with ctrl (n, n_actuators) as the actuators' input (not clamped again),
         or (n, n_physics_steps, n_actuators) one per physics step of the sample."""
         out = np.empty_like(x0)
+        act_out = np.zeros((len(x0), self.mj.na))
         base = self.mj.opt.timestep
         n_sub = np.maximum(1, np.ceil(dt / base - 1e-6)).astype(int)
         for key in np.unique(np.stack([n_sub, np.round(dt * 1e9)], axis=1), axis=0):
             rows = np.flatnonzero((n_sub == key[0]) & (np.round(dt * 1e9) == key[1]))
             m = self._model(int(key[0]), float(dt[rows[0]]))
-            s = self._states(x0[rows])
+            s = self._states(x0[rows], None if act is None else act[rows])
             h = float(dt[rows[0]]) / int(key[0])
             prev = None
             for i in range(int(key[0])):
@@ -176,9 +198,10 @@ class MujocoSteps:
                 state, _ = _pool(len(self._data)).rollout(m, self._data, s, control, control_spec=_CONTROL, nstep=1)
                 s = state[:, 0, :]
             out[rows] = self._read(s)
-        return out
+            act_out[rows] = s[:, self.act0:self.act0 + self.mj.na]
+        return (out, act_out) if return_act else out
 
-    def input_sensitivity(self, x0, u, dt, h: float = 1e-4) -> np.ndarray:
+    def input_sensitivity(self, x0, u, dt, h: float = 1e-4, act=None) -> np.ndarray:
         """d x_{k+1} / d c (n, d, n_actuators): the step's sensitivity to each actuator's input c
         (its clamped ctrl), by central differences of h times the ctrl's scale."""
         x0, dt = np.asarray(x0, float), np.asarray(dt, float)
@@ -190,7 +213,8 @@ class MujocoSteps:
         for a in range(self.mj.nu):
             d = np.zeros(self.mj.nu)
             d[a] = h * scale[a]
-            G[:, :, a] = (self.advance(x0, ctrl + d, dt) - self.advance(x0, ctrl - d, dt)) / (2 * d[a])
+            plus, minus = self.advance(x0, ctrl + d, dt, act=act), self.advance(x0, ctrl - d, dt, act=act)
+            G[:, :, a] = (plus - minus) / (2 * d[a])
         return G
 
     def _midpoint(self, x: np.ndarray, prev: np.ndarray | None, h: float) -> np.ndarray:
@@ -204,12 +228,12 @@ class MujocoSteps:
         mid[:, self.pos_idx] += 0.5 * h * x[:, self.vel_idx]
         return mid
 
-    def sensitivity(self, x0, u, dt, h: float = 1e-4) -> np.ndarray:
+    def sensitivity(self, x0, u, dt, h: float = 1e-4, act=None) -> np.ndarray:
         """d x_{k+1} / d Q (n, d, n_joints) by central differences (h in N m or N)."""
         n, nj = len(x0), len(self.model.joints)
         G = np.empty((n, len(self.model.state_names), nj))
         for j in range(nj):
             Q = np.zeros((n, nj))
             Q[:, j] = h
-            G[:, :, j] = (self.step(x0, u, dt, Q=Q) - self.step(x0, u, dt, Q=-Q)) / (2 * h)
+            G[:, :, j] = (self.step(x0, u, dt, Q=Q, act=act) - self.step(x0, u, dt, Q=-Q, act=act)) / (2 * h)
         return G

@@ -124,9 +124,11 @@ def heldout_prediction(dg: Diagnosis, prob: Problem, test, out: str) -> str:
     dt = np.median(np.diff(r.t))
     k_local = int(np.searchsorted(r.t, tt.t[k]))
     s0 = max(0, k_local - int(round(HORIZON_S / dt)))
+    act0 = prob.steps.activations(r.x, r.u, r.t)[s0:s0 + 1] if prob.mj is not None and prob.mj.na else None
     r = recordings.Recording(r.name, r.t[s0:] - 0.0, r.x[s0:], r.u[s0:])
     H = min(len(r.t) - 1, max(2, int(round(2 * HORIZON_S / dt))))
-    sims = {label: np.concatenate([r.x[:1], open_loop(prob, r.x[:1], r.u[None, :H], np.diff(r.t[:H + 1])[None], e)[0]])
+    sims = {label: np.concatenate([r.x[:1], open_loop(prob, r.x[:1], r.u[None, :H], np.diff(r.t[:H + 1])[None], e,
+                                                      act0=act0)[0]])
             for label, e in (("approximate", ()), ("corrected", tuple(effs)))}
     d = len(prob.model.state_names)
     fig, axes = plt.subplots(1, d, figsize=(4 * d, 3.2), squeeze=False)

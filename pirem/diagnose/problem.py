@@ -94,6 +94,10 @@ class Problem:
         joint = self.actuator_joint(self.actuators[a])
         return actuators.control_unit(actuators.actuator_of(self.mj, a), joint is not None and self.is_slide(joint))
 
+    def filtered(self, actuator: str | None) -> bool:
+        """Whether an MJCF actuator has an activation state (a dyntype filter)."""
+        return self.mj is not None and int(self.mj.actuator_actadr[self.actuator_index(actuator)]) >= 0
+
     def actuator(self, actuator: str | None) -> actuators.Actuator | None:
         """An MJCF actuator's law (for its MJCF changes); None for an analytic model."""
         return None if self.mj is None else actuators.actuator_of(self.mj, self.actuator_index(actuator))
@@ -261,6 +265,8 @@ class Transitions(NamedTuple):
     #                    input (an analytic model's u is its actuated joint's force: G's column)
     u_hist: np.ndarray | None = None   # (n, DELAY_HISTORY[, n_act]) u_{k-1}, u_{k-2}, ... (the
     #                                    recording's u_0 before its start): for a control delay
+    act: np.ndarray | None = None      # (n, na) an MJCF model's actuator activations at x_k (a
+    #                                    filter's, reconstructed from the commands: MujocoSteps.activations)
 
 
 def control_history(u: np.ndarray, n: int = DELAY_HISTORY) -> np.ndarray:
@@ -300,7 +306,7 @@ def param_sensitivity(prob: Problem, tr: "Transitions", name: str) -> np.ndarray
     if prob.mj is not None:
         h = 1e-4 * max(abs(prob.constants[name]), 1e-2)
         plus, minus = (prob.steps.with_constants({name: prob.constants[name] + s * h}) for s in (1, -1))
-        S = (plus.step(tr.x0, tr.u, tr.dt) - minus.step(tr.x0, tr.u, tr.dt)) / (2 * h)
+        S = (plus.step(tr.x0, tr.u, tr.dt, act=tr.act) - minus.step(tr.x0, tr.u, tr.dt, act=tr.act)) / (2 * h)
     else:
         n_sub, zero = n_substeps(float(tr.dt.max())), jnp.zeros(len(prob.joints))
 
@@ -314,25 +320,27 @@ def param_sensitivity(prob: Problem, tr: "Transitions", name: str) -> np.ndarray
     return S
 
 
-def predict(prob: Problem, x0, u, dt, effs=(), smooth=None, u_hist=None) -> np.ndarray:
+def predict(prob: Problem, x0, u, dt, effs=(), smooth=None, u_hist=None, act=None) -> np.ndarray:
     """x_{k+1} (n, d) of the model with the effects from x0 (n, d) under u (n,) over dt (n,):
     RK4 of the analytic model, or MuJoCo for an MJCF one. ``u_hist``: the earlier controls
-    (:class:`Transitions`), for a delay (default: u held)."""
+    (:class:`Transitions`), for a delay (default: u held); ``act``: an MJCF model's actuator
+    activations at x0."""
     if u_hist is None:
         u = np.asarray(u)
         u_hist = np.repeat(u[:, None], DELAY_HISTORY, axis=1)
     if prob.mj is not None:
-        return prob.steps.step(x0, u, dt, tuple(effs), smooth=smooth, u_hist=u_hist)
+        return prob.steps.step(x0, u, dt, tuple(effs), smooth=smooth, u_hist=u_hist, act=act)
     Q = delay_forces(prob, effs, u, u_hist, np.asarray(dt, float))
     step = step_fn(prob, n_substeps(float(np.max(dt))), tuple(effs), smooth)
     return np.asarray(jax.jit(jax.vmap(step))(jnp.asarray(x0), jnp.asarray(u), jnp.asarray(Q), jnp.asarray(dt)))
 
 
-def predict_and_sensitivity(prob: Problem, x0, u, dt):
+def predict_and_sensitivity(prob: Problem, x0, u, dt, act=None):
     """(x_{k+1} (n, d), d x_{k+1} / d Q (n, d, n_joints), d x_{k+1} / d c (n, d, n_actuators)) of
     the model alone: autodiff through the analytic model, central differences through MuJoCo."""
     if prob.mj is not None:
-        return prob.steps.step(x0, u, dt), prob.steps.sensitivity(x0, u, dt), prob.steps.input_sensitivity(x0, u, dt)
+        st = prob.steps
+        return st.step(x0, u, dt, act=act), st.sensitivity(x0, u, dt, act=act), st.input_sensitivity(x0, u, dt, act=act)
     step = step_fn(prob, n_substeps(float(np.max(dt))))
     nj = len(prob.joints)
 
@@ -356,16 +364,19 @@ def transitions(prob: Problem, recs) -> Transitions:
     x1 = np.concatenate([r.x[1:] for r in recs])
     u = np.concatenate([r.u[:-1] for r in recs])
     dt = np.concatenate([np.diff(r.t) for r in recs])
-    pred, G, Gu = predict_and_sensitivity(prob, x0, u, dt)
+    act = None
+    if prob.mj is not None and prob.mj.na:   # a filter's activation, which the recordings do not carry
+        act = np.concatenate([prob.steps.activations(r.x, r.u, r.t)[:-1] for r in recs])
+    pred, G, Gu = predict_and_sensitivity(prob, x0, u, dt, act)
     traj = np.concatenate([np.full(len(r.t) - 1, i) for i, r in enumerate(recs)])
     t = np.concatenate([r.t[:-1] for r in recs])
     u_hist = np.concatenate([control_history(r.u)[:-1] for r in recs])
-    return Transitions(traj, t, dt, x0, 0.5 * (x0 + x1), u, x1 - pred, G, pred, Gu, u_hist)
+    return Transitions(traj, t, dt, x0, 0.5 * (x0 + x1), u, x1 - pred, G, pred, Gu, u_hist, act)
 
 
 def one_step_residual(prob: Problem, tr: Transitions, effs) -> np.ndarray:
     """x_{k+1} - f(x_k, u_k) of the approximate model with the effects (exact, not linearized)."""
-    return (2.0 * tr.xm - tr.x0) - predict(prob, tr.x0, tr.u, tr.dt, effs, u_hist=tr.u_hist)
+    return (2.0 * tr.xm - tr.x0) - predict(prob, tr.x0, tr.u, tr.dt, effs, u_hist=tr.u_hist, act=tr.act)
 
 
 def robust_sigma(a: np.ndarray) -> np.ndarray:

@@ -131,7 +131,7 @@ def _refine_sysid(prob: Problem, tr: Transitions, effs, vec0, lb, x1, keep, w, s
     vel, w, x1, keep = np.array(prob.vel_idx), np.asarray(w), np.asarray(x1), np.asarray(keep)
 
     def one(vec):
-        pred = predict(prob, tr.x0, tr.u, tr.dt, _unpack(effs, vec), smooth, u_hist=tr.u_hist)
+        pred = predict(prob, tr.x0, tr.u, tr.dt, _unpack(effs, vec), smooth, u_hist=tr.u_hist, act=tr.act)
         return ((x1 - pred)[:, vel] * w[None, :] * keep).ravel()
 
     def residual(x, _params):   # sysid's residual_fn: x (p,) or (p, k) for a batch of differences

@@ -17,8 +17,10 @@ def summary_text(rep: dict) -> str:
     else:
         lines.append("mismatch: none beyond the noise")
     for key, ex in rep.get("excluded", {}).items():
+        why = ("a filter's activation is rebuilt from the first command, held: unknown before five time constants"
+               if key == "activation_settling" else "the model's step is not smooth there")
         lines.append(f"left out of the fit: {ex['transitions']} of {ex['of']} transitions at {key.replace(':', ' ')} "
-                     f"(the model's step is not smooth there)")
+                     f"({why})")
     if rep.get("still_joints"):
         lines.append(f"still joints (never move; no effects sought, not in the held-out metric): "
                      f"{', '.join(rep['still_joints'])}")

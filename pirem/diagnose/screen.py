@@ -22,7 +22,7 @@ _CONTACTS = tuple(int(c) for c in (mujoco.mjtConstraint.mjCNSTR_CONTACT_FRICTION
 
 
 def flags(prob: Problem, x: np.ndarray, u: np.ndarray, ctrl: np.ndarray | None = None,
-          margin: np.ndarray | None = None) -> dict[str, np.ndarray]:
+          margin: np.ndarray | None = None, act: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """Per sample (n,) booleans: ``force_limit:ACTUATOR`` (the actuator's force, computed from the
     state and its ctrl, reaches its forcerange), ``joint_limit`` and ``contact`` (an active
     constraint of that type at the state). Empty for an analytic model (no limits it models).
@@ -45,6 +45,8 @@ def flags(prob: Problem, x: np.ndarray, u: np.ndarray, ctrl: np.ndarray | None =
             d.qpos[st.qpos_adr], d.qvel[st.dofs] = x[i, st.pos_idx], x[i, st.vel_idx]
             if m.nu:
                 d.ctrl[:] = ctrl[i]
+            if act is not None and m.na:
+                d.act[:] = act[i]
         mujoco.mj_forward(mj, data)
         if limited.size:
             mujoco.mj_forward(free, data_free)
@@ -58,6 +60,17 @@ def flags(prob: Problem, x: np.ndarray, u: np.ndarray, ctrl: np.ndarray | None =
         out["joint_limit"][i] = bool(np.isin(types, _LIMITS).any())
         out["contact"][i] = bool(np.isin(types, _CONTACTS).any())
     return out
+
+
+def _settling(prob: Problem, tr: Transitions) -> np.ndarray | None:
+    """(n,) the transitions within five time constants of a recording's start on a model with
+    filtered actuators: their activation is rebuilt from the first command held (steady state),
+    which the system may not have been in; None without filters."""
+    if prob.mj is None or not prob.mj.na:
+        return None
+    tau = float(np.max(prob.mj.actuator_dynprm[prob.mj.actuator_actadr >= 0, 0]))
+    start = {int(i): float(tr.t[tr.traj == i].min()) for i in np.unique(tr.traj)}
+    return np.array([t - start[int(i)] < 5.0 * tau for t, i in zip(tr.t, tr.traj)])
 
 
 def force_margins(prob: Problem, tr: Transitions) -> np.ndarray:
@@ -89,9 +102,12 @@ def usable(prob: Problem, tr: Transitions, names: list[str]) -> tuple[Transition
     the transitions left out and in which recordings. UserError (one line) when none is left."""
     x1 = 2.0 * tr.xm - tr.x0
     margin = force_margins(prob, tr)
-    f0, fm, f1 = (flags(prob, x, tr.u, margin=margin) for x in (tr.x0, tr.xm, x1))
+    f0, fm, f1 = (flags(prob, x, tr.u, margin=margin, act=tr.act) for x in (tr.x0, tr.xm, x1))
     bad = np.zeros(len(tr.t), bool)
     report = {}
+    settling = _settling(prob, tr)
+    if settling is not None:
+        f0["activation_settling"] = fm["activation_settling"] = f1["activation_settling"] = settling
     for key in f0:
         hit = f0[key] | fm[key] | f1[key]
         if hit.any():
@@ -127,7 +143,7 @@ def saturated_after(prob: Problem, tr: Transitions, effs) -> np.ndarray:
     x1 = 2.0 * tr.xm - tr.x0
     out = np.zeros(len(tr.t), bool)
     margin = force_margins(prob, tr)
-    for f in (flags(prob, x, tr.u, ctrl, margin) for x in (tr.x0, tr.xm, x1)):
+    for f in (flags(prob, x, tr.u, ctrl, margin, tr.act) for x in (tr.x0, tr.xm, x1)):
         for key, hit in f.items():
             if key.startswith("force_limit:"):
                 out |= hit

@@ -237,7 +237,9 @@ def best_position(design: Design, fixed: list[Spec], kind: str, joint: str, side
 
 
 def candidates(prob: Problem) -> list[Spec]:
-    """Every hypothesis: each force law on each joint, each actuator's gain, each model constant."""
+    """Every hypothesis: each force law on each joint, each actuator's gain, each model constant.
+    (A filtered actuator's command-path effects are not sought: its activation carries earlier
+    commands, which a one-step linearization does not see.)"""
     out = []
     for j in (j for j in prob.joints if j not in prob.still):   # a joint that never moves shows nothing
         for kind in fx.KINDS.values():
@@ -245,7 +247,7 @@ def candidates(prob: Problem) -> list[Spec]:
                 continue
             if kind.actuator:
                 out += [Spec(kind.name, j, kind.nl_start, actuator=a) for a in prob.actuators
-                        if prob.actuator_joint(a) == j]
+                        if prob.actuator_joint(a) == j and not prob.filtered(a)]
             else:
                 out += [Spec(kind.name, j, kind.nl_start, side) for side in kind.sides]
     for name, value in prob.constants.items():

@@ -30,6 +30,12 @@ how its recordings are made. Categories:
                 residual analysis must flag the joint
 ``columns``     ``mjcf``'s arm2 draws with two extra columns in every recording (a measured torque, a second
                 clock): ignored and listed, the hidden effect still found
+``equivalent``  an analytic plant's actuated joint with extra damping, recorded under a pure velocity
+                feedback u = -K q_dot (K 0.3-0.8 u_max s/rad): damping and the motor's gain move the
+                data alike; the damping must be the finding or listed beside it as equivalent
+``still``       arm6_servo with its last wrist servo held at 0 (its command constant, the joint barely
+                moving), one hidden joint effect on j1-j3: found, and the held-out metric not swamped
+                by the still joint's tiny spread
 ==============  =================================================================================
 """
 from __future__ import annotations
@@ -49,7 +55,7 @@ ARM2 = os.path.join(ROOT, "models", "robots", "arm2.xml")
 ARM_FRICTION = os.path.join(ROOT, "models", "arm_friction.xml")
 ARM6 = os.path.join(ROOT, "models", "robots", "arm6_servo.xml")
 CATEGORIES = ("mjcf", "multi", "parameter", "deadzone", "delay", "single", "null", "oov",
-              "servo", "servo_two", "periodic", "columns")
+              "servo", "servo_two", "periodic", "columns", "equivalent", "still")
 
 
 class Case(NamedTuple):
@@ -347,6 +353,13 @@ def _arm6_case(category: str, truth) -> Case:
         elif kind == "actuator_gain":   # the command path's gain: gainprm only, the servo's feedback kept
             mj.actuator_gainprm[mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_ACTUATOR, extra), 0] *= p["gain"]
     make = _delayed(truth)
+    if category == "still":
+        def make():
+            def command(t, u):
+                c = u.copy()
+                c[5] = 0.0
+                return c
+            return command
 
     def write(work, seed):
         tr, te = os.path.join(work, "train"), os.path.join(work, "test")
@@ -405,7 +418,65 @@ def _with_columns(case: Case) -> Case:
     return case._replace(category="columns", write=write)
 
 
+def _equivalent_case(rng) -> Case:
+    """Extra damping on the pendulum under a velocity feedback: the recordings cannot tell it
+    from a motor gain. From large swings (1.5-2.5 rad), 5 s each, u = -K q_dot, K 0.4-0.8 N m s/rad."""
+    pl = hidden.base_plant("pendulum")
+    joint = pl.approx.actuated
+    c = float(rng.uniform(0.08, 0.3))
+    gain = float(rng.uniform(0.4, 0.8))
+    d = hidden.Draw("pendulum", (hidden.Hidden("viscous_damping", joint, {"coefficient": c}),))
+    mj, applied = hidden.apply(pl, d.effects)
+    v = pl.state_names.index(pl.approx.velocity_of(joint))
+    q = pl.state_names.index(pl.approx.position_of(joint))
+
+    def one(out, seed, n):
+        rng_ = np.random.default_rng(seed)
+        os.makedirs(out, exist_ok=True)
+        for i in range(n):
+            x0 = np.zeros(len(pl.state_names))
+            x0[q], x0[v] = rng_.uniform(1.5, 2.5) * rng_.choice([-1, 1]), rng_.normal()
+            t, _, xm, u = record.simulate(pl, x0, lambda x: -gain * x[v], 250, 0.02, mj=mj, applied=applied,
+                                          noise_std=pl.task.noise_std, rng=rng_)
+            recordings.write_csv(os.path.join(out, f"r{i}.csv"), t, xm, u, pl.state_names)
+
+    def write(work, seed):
+        tr, te = os.path.join(work, "train"), os.path.join(work, "test")
+        one(tr, seed, 4)
+        one(te, seed + 1_000_003, 2)
+        return tr, te
+
+    return Case("equivalent", "pendulum", (("viscous_damping", joint, {"coefficient": c}, ""),), write)
+
+
+def _still_case(rng) -> Case:
+    """arm6_servo with the j6 servo held at 0, one joint effect on j1-j3."""
+    joint = str(rng.choice(ARM6_JOINTS[:3]))
+    truth = [_arm6_effect(rng, joint, str(rng.choice(["viscous_damping", "coulomb_friction"])))]
+    case = _arm6_case("still", truth)
+
+    def write(work, seed):   # the wrist's servo held at 0, its command column 0 too
+        dirs = case.write(work, seed)
+        for d in dirs:
+            for f in sorted(os.listdir(d)):
+                path = os.path.join(d, f)
+                with open(path) as fh:
+                    lines = fh.read().splitlines()
+                a6 = lines[0].split(",").index("u_a6")
+                rows = [lines[0]] + [",".join("0" if k == a6 else v for k, v in enumerate(r.split(",")))
+                                     for r in lines[1:]]
+                with open(path, "w") as fh:
+                    fh.write("\n".join(rows) + "\n")
+        return dirs
+
+    return case._replace(write=write)
+
+
 def draw(category: str, rng: np.random.Generator) -> Case:
+    if category == "equivalent":
+        return _equivalent_case(rng)
+    if category == "still":
+        return _still_case(rng)
     if category == "servo":
         return _servo_case(rng, 1)
     if category == "servo_two":

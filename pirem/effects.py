@@ -153,6 +153,8 @@ def _mj_spring(mj, e: Effect, p: dict) -> None:
     jid = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_JOINT, e.joint)
     k0, r0 = float(mj.jnt_stiffness[jid]), float(mj.qpos_spring[mj.jnt_qposadr[jid]])
     k = k0 + p["stiffness"]
+    if k <= 0.0:   # no spring at all (a candidate fitted to zero stiffness): nothing to change
+        return
     mj.qpos_spring[mj.jnt_qposadr[jid]] = (k0 * r0 + e.coef[1]) / k
     mj.jnt_stiffness[jid] = k
 

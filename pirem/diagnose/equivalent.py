@@ -2,11 +2,12 @@
 held-out data as well as an accepted one, reported beside it with what would tell them apart.
 
 For each accepted effect, every other hypothesis is fitted in its place (the rest kept); those
-within ``BIC_CLOSE`` of the accepted set's information criterion on the training data are
-scored on the held-out recordings. One whose held-out error differs from the corrected model's
-by less than the held-out noise -- twice the standard error of the paired difference over
-segments, or 2 % -- is an equivalent explanation: the recordings cannot separate them, so the
-report names both instead of picking one by a small BIC margin.
+within ``BIC_CLOSE`` of the accepted set's information criterion on the training data, or
+within ``BIC_SHARE`` of what the effect itself gains, are scored on the held-out recordings.
+One whose held-out error differs from the corrected model's by less than the held-out noise --
+twice the standard error of the paired difference over segments, or 2 % -- is an equivalent
+explanation: the recordings cannot separate them, so the report names both instead of picking
+one by a small BIC margin.
 """
 from __future__ import annotations
 
@@ -16,7 +17,8 @@ from pirem import effects as fx
 from pirem.diagnose.heldout import segment_errors
 from pirem.diagnose.selection import Design, Spec, best_nl, candidates, n_params, plausible
 
-BIC_CLOSE = 10.0     # a replacement this close on the training data is scored on the held-out data
+BIC_CLOSE = 10.0     # a replacement this close on the training data (or within BIC_SHARE of the
+BIC_SHARE = 0.05     # effect's own gain) is scored on the held-out data, which decides
 MAX_SCORED = 3       # at most this many replacements per effect are scored
 REL_CLOSE = 0.02     # held-out errors within 2 % (or two standard errors) are the same
 
@@ -49,6 +51,7 @@ def alternatives(design: Design, specs: list[Spec], effs, test, after_segments: 
     others = specs[:k] + specs[k + 1:]
     _, rss = design.fit(specs)
     bic0 = design.bic(rss, n_params(specs))
+    own = design.bic(design.fit(others)[1], n_params(others)) - bic0   # what effect k itself gains
     taken = {s.key for s in specs}
     close = []
     for cand in candidates(prob):
@@ -62,7 +65,7 @@ def alternatives(design: Design, specs: list[Spec], effs, test, after_segments: 
         if empty or not plausible(cand, coefs[k], float(np.median(design.tr.dt))):
             continue
         gap = design.bic(rss_c, n_params(trial)) - bic0
-        if gap <= BIC_CLOSE:
+        if gap <= max(BIC_CLOSE, BIC_SHARE * own):
             close.append((gap, cand, cand.effect(coefs[k])))
     out = []
     for gap, cand, e in sorted(close, key=lambda c: c[0])[:MAX_SCORED]:

@@ -7,7 +7,10 @@ within ``BIC_SHARE`` of what the effect itself gains, are scored on the held-out
 One whose held-out error differs from the corrected model's by less than the held-out noise --
 twice the standard error of the paired difference over segments, or 2 % -- is an equivalent
 explanation: the recordings cannot separate them, so the report names both instead of picking
-one by a small BIC margin.
+one by a small BIC margin. One that predicts the held-out data better by more than that is
+listed too (``heldout_better``): close on the training data, preferred by the data it was not
+fitted to (a closed-loop command carries the measurement noise of the state it was computed
+from, which can favour an actuator's gain over the joint's damping by a few BIC).
 """
 from __future__ import annotations
 
@@ -73,9 +76,11 @@ def alternatives(design: Design, specs: list[Spec], effs, test, after_segments: 
         d = alt - after_segments
         se = float(d.std(ddof=1) / np.sqrt(len(d))) if len(d) > 1 else 0.0
         err, err_alt = float(np.sqrt(after_segments.mean())), float(np.sqrt(alt.mean()))
-        if abs(err_alt - err) <= max(REL_CLOSE * err, 2.0 * se / max(2.0 * err, 1e-12)):
+        noise = max(REL_CLOSE * err, 2.0 * se / max(2.0 * err, 1e-12))
+        if abs(err_alt - err) <= noise or err_alt < err - noise:
             out.append({"effect": cand.kind, "joint": cand.joint, "coordinate": prob.model.position_of(cand.joint),
                         **({"actuator": cand.actuator} if fx.kind(cand.kind).actuator else {}),
                         "params": fx.params(e), "bic_gap": float(gap), "heldout_after": err_alt,
+                        "heldout_better": bool(err_alt < err - noise),
                         "separate_by": separate_by(specs[k], cand)})
     return out

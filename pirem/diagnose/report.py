@@ -48,7 +48,9 @@ def summary_text(rep: dict) -> str:
         if e.get("at_bound"):
             lines.append(f"  at its physical bound: {', '.join(e['at_bound'])} (the data push past it)")
         for a in e.get("alternatives", []):
-            lines.append(f"  equally well explained by {a['effect']} on {a['coordinate']} "
+            how = "explained almost as well, and the held-out data better," if a.get("heldout_better") \
+                else "equally well explained"
+            lines.append(f"  {how} by {a['effect']} on {a['coordinate']} "
                          f"({', '.join(f'{k} {v:.4g}' for k, v in a['params'].items() if not isinstance(v, str))}; "
                          f"held-out {a['heldout_after']:.4g}): {a['separate_by']}")
     for u in rep["unexplained"]:

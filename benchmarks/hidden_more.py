@@ -320,26 +320,9 @@ def _arm6_effect(rng, joint: str, kind: str):
 
 
 def _delayed(truth):
-    """record_model's command path of the servo arm's hidden latencies: at time t each late
-    actuator receives the command that was current at t - tau (the first held before)."""
-    late = [(int(x[1:]) - 1, p["delay_s"]) for k, j, p, x in truth if k == "actuator_delay"]
-    if not late:
-        return lambda: None
-    def make():
-        s = {"changes": [], "last": -1.0}
-
-        def command(t, u):
-            if t < s["last"] or not s["changes"]:
-                s["changes"] = [(-np.inf, u.copy())]
-            if not np.array_equal(u, s["changes"][-1][1]):
-                s["changes"].append((t, u.copy()))
-            s["last"] = t
-            c = u.copy()
-            for a, tau in late:
-                c[a] = [v for tt, v in s["changes"] if tt <= t - tau + 1e-12][-1][a]
-            return c
-        return command
-    return make
+    """record_model's command path of the servo arm's hidden latencies (record.late_commands)."""
+    late = {int(x[1:]) - 1: p["delay_s"] for k, j, p, x in truth if k == "actuator_delay"}
+    return (lambda: record.late_commands(late)) if late else (lambda: None)
 
 
 def _arm6_case(category: str, truth) -> Case:
@@ -400,21 +383,28 @@ def _periodic_case(rng) -> Case:
     return _analytic_case("periodic", base, real, [])
 
 
+def _rewrite(dirs, edit) -> None:
+    """Every recording in the directories, its lines passed through ``edit(lines, file name)``."""
+    for d in dirs:
+        for f in sorted(os.listdir(d)):
+            path = os.path.join(d, f)
+            with open(path) as fh:
+                lines = fh.read().splitlines()
+            with open(path, "w") as fh:
+                fh.write("\n".join(edit(lines, f)) + "\n")
+
+
 def _with_columns(case: Case) -> Case:
     """The case's recordings with a measured torque and a second clock added to every file."""
     def write(work, seed):
+        def edit(lines, f):
+            rng = np.random.default_rng(seed + len(f))
+            return [lines[0] + ",tau_measured,t_other_clock"] + [
+                f"{row},{rng.normal():.6f},{1e9 + 0.5 * k:.3f}" for k, row in enumerate(lines[1:])]
         dirs = case.write(work, seed)
-        for d in dirs:
-            for f in sorted(os.listdir(d)):
-                path = os.path.join(d, f)
-                with open(path) as fh:
-                    lines = fh.read().splitlines()
-                rng = np.random.default_rng(seed + len(f))
-                out = [lines[0] + ",tau_measured,t_other_clock"]
-                out += [f"{row},{rng.normal():.6f},{1e9 + 0.5 * k:.3f}" for k, row in enumerate(lines[1:])]
-                with open(path, "w") as fh:
-                    fh.write("\n".join(out) + "\n")
+        _rewrite(dirs, edit)
         return dirs
+
     return case._replace(category="columns", write=write)
 
 
@@ -456,17 +446,12 @@ def _still_case(rng) -> Case:
     case = _arm6_case("still", truth)
 
     def write(work, seed):   # the wrist's servo held at 0, its command column 0 too
+        def edit(lines, f):
+            a6 = lines[0].split(",").index("u_a6")
+            return [lines[0]] + [",".join("0" if k == a6 else v for k, v in enumerate(r.split(",")))
+                                 for r in lines[1:]]
         dirs = case.write(work, seed)
-        for d in dirs:
-            for f in sorted(os.listdir(d)):
-                path = os.path.join(d, f)
-                with open(path) as fh:
-                    lines = fh.read().splitlines()
-                a6 = lines[0].split(",").index("u_a6")
-                rows = [lines[0]] + [",".join("0" if k == a6 else v for k, v in enumerate(r.split(",")))
-                                     for r in lines[1:]]
-                with open(path, "w") as fh:
-                    fh.write("\n".join(rows) + "\n")
+        _rewrite(dirs, edit)
         return dirs
 
     return case._replace(write=write)

@@ -88,6 +88,25 @@ def simulate(plant: plants.Plant, x0, controls: np.ndarray | Callable, n: int, d
     return np.arange(n + 1) * dt, np.array(xs), np.array(xm), np.array(us)
 
 
+def late_commands(delays: dict) -> Callable:
+    """A ``command`` for :func:`record_model`: actuator a receives, at time t, the command that
+    was current at t - delays[a] s (the first command held before a recording began; a new
+    recording is seen by its time starting over)."""
+    s = {"changes": [], "last": -1.0}
+
+    def command(t, u):
+        if t < s["last"] or not s["changes"]:
+            s["changes"] = [(-np.inf, u.copy())]
+        if not np.array_equal(u, s["changes"][-1][1]):
+            s["changes"].append((t, u.copy()))
+        s["last"] = t
+        c = u.copy()
+        for a, tau in delays.items():
+            c[a] = [v for tt, v in s["changes"] if tt <= t - tau + 1e-12][-1][a]
+        return c
+    return command
+
+
 def record_model(path: str, out: str, n: int = 8, seconds: float = 10.0, dt: float = 0.02, noise=None,
                  seed: int = 0, amplitude=AMPLITUDE, mj: mujoco.MjModel | None = None,
                  prefix: str = "traj", command: Callable | None = None) -> list[str]:

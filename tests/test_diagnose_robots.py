@@ -30,18 +30,7 @@ def _servo2(tmp_path, force=""):
 
 def _late(tau: float, a: int):
     """A command path that hands actuator a the command current tau s ago."""
-    s = {"changes": [], "last": -1.0}
-
-    def command(t, u):
-        if t < s["last"] or not s["changes"]:
-            s["changes"] = [(-np.inf, u.copy())]
-        if not np.array_equal(u, s["changes"][-1][1]):
-            s["changes"].append((t, u.copy()))
-        s["last"] = t
-        c = u.copy()
-        c[a] = [v for tt, v in s["changes"] if tt <= t - tau + 1e-12][-1][a]
-        return c
-    return command
+    return record.late_commands({a: tau})
 
 
 def _diagnose(path, tmp_path, mj=None, command=None, n=3):

@@ -4,8 +4,10 @@ Each draw hides physics in a MuJoCo plant (``benchmarks/hidden.py``: kind, joint
 magnitude, location at random), writes 8 training and 4 held-out recordings of
 10 s at 50 Hz from it, runs ``python -m pirem.diagnose`` on them in a fresh
 process that is told nothing about the draw, and then scores its report.json:
-the right effect and coordinate first, parameters within 25 %, and a held-out
-error drop of at least 2x (``hidden.score``). The draws mix one effect
+the right effect and coordinate first, parameters within 25 %, and at least half
+of the held-out error above the truth's removed (``hidden.score``, ``hidden.heldout_ok``:
+the truth's error is the approximate model's with the hidden effects as the vocabulary
+writes them, the floor that the recordings' noise leaves). The draws mix one effect
 (most), no effect, two effects at once, and an effect barely excited in the
 training data. Prints each draw, the accuracy per category and overall, the
 coverage of the 95 % intervals, and the diagnosis times (median, max);
@@ -62,12 +64,14 @@ def run_one(i: int, d: hidden.Draw, seed: int, root: str) -> dict:
                 "category": "error", "draw": d, "wall_s": wall}
     with open(os.path.join(out, "report.json")) as f:
         rep = json.load(f)
-    s = hidden.score(d, rep)
+    floor = hidden.truth_error(d.base, test, [(h.kind, h.joint, h.params, "") for h in d.effects]) \
+        if d.effects else None
+    s = hidden.score(d, rep, floor)
     cov = hidden.coverage(d, rep)
     return {"i": i, **s, "coverage": cov, "draw": d, "wall_s": wall, "record_s": t1 - t0,
             "diagnose_s": rep["seconds"]["total"],
             "found": [(e["effect"], e["coordinate"], e["params"]) for e in rep["effects"]],
-            "fit": rep["fit"]}
+            "fit": rep["fit"], "truth_error": floor}
 
 
 def run_more(i: int, case: hidden_more.Case, seed: int, root: str) -> dict:
@@ -84,8 +88,9 @@ def run_more(i: int, case: hidden_more.Case, seed: int, root: str) -> dict:
                 "category": case.category, "draw": case, "wall_s": wall}
     with open(os.path.join(out, "report.json")) as f:
         rep = json.load(f)
-    return {"i": i, **hidden_more.score(case, rep), "coverage": hidden_more.coverage(case, rep), "draw": case,
-            "wall_s": wall, "diagnose_s": rep["seconds"]["total"],
+    floor = hidden.truth_error(case.approx, test, case.truth) if case.truth else None
+    return {"i": i, **hidden_more.score(case, rep, floor), "coverage": hidden_more.coverage(case, rep), "draw": case,
+            "wall_s": wall, "diagnose_s": rep["seconds"]["total"], "truth_error": floor,
             "found": [(e["effect"], e["joint"] + (f" [{e.get('actuator') or e['params'].get('name')}]"
                                                   if e["effect"] in ("actuator_gain", "parameter") else ""),
                        e["params"]) for e in rep["effects"]], "fit": rep["fit"]}
@@ -98,8 +103,10 @@ def rescore_more(i: int, case, seed: int, root: str) -> dict:
         return {"i": i, "ok": False, "why": ["no report saved"], "category": case.category, "draw": case, "wall_s": 0.0}
     with open(f) as fh:
         rep = json.load(fh)
-    return {"i": i, **hidden_more.score(case, rep), "coverage": hidden_more.coverage(case, rep), "draw": case,
-            "wall_s": rep["seconds"]["total"], "diagnose_s": rep["seconds"]["total"], "fit": rep["fit"],
+    test = os.path.join(root, f"more{i:02d}", "test")
+    floor = hidden.truth_error(case.approx, test, case.truth) if case.truth and os.path.isdir(test) else None
+    return {"i": i, **hidden_more.score(case, rep, floor), "coverage": hidden_more.coverage(case, rep), "draw": case,
+            "truth_error": floor, "wall_s": rep["seconds"]["total"], "diagnose_s": rep["seconds"]["total"], "fit": rep["fit"],
             "found": [(e["effect"], e["joint"], e["params"]) for e in rep["effects"]]}
 
 
@@ -151,7 +158,8 @@ def main(argv=None):
             print(f"{mark} draw {r['i']:2d} [{r['category']}] {describe(r['draw'])}", flush=True)
             if r.get("found") is not None:
                 found = "; ".join(f"{k} on {c} {json.dumps(pp)}" for k, c, pp in r["found"]) or "nothing"
-                print(f"       found: {found}; held-out {r['fit']['before']:.3f} -> {r['fit']['after']:.3f}; "
+                print(f"       found: {found}; held-out {r['fit']['before']:.3f} -> {r['fit']['after']:.3f}"
+                      + (f" (the truth's {r['truth_error']:.3f})" if r.get("truth_error") is not None else "") + "; "
                       f"diagnosis {r['diagnose_s']:.1f} s (command {r['wall_s']:.1f} s)")
             for w in r["why"]:
                 print(f"       why: {w}")

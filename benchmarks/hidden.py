@@ -24,6 +24,7 @@ CLI on them, and only then compares its report with the truth.
 from __future__ import annotations
 
 import os
+import threading
 from typing import Callable, NamedTuple
 
 import mujoco
@@ -260,8 +261,9 @@ def _param_ok(kind: str, key: str, true, est) -> bool:
     return abs(est - true) <= REL_TOL * abs(true)
 
 
-def score(d: Draw, report: dict) -> dict:
-    """Did the blind diagnosis find the draw? Returns ok and the reasons when not."""
+def score(d: Draw, report: dict, floor: float | None = None) -> dict:
+    """Did the blind diagnosis find the draw? Returns ok and the reasons when not (``floor``: the
+    truth's held-out error, :func:`heldout_ok`)."""
     from pirem import approx
 
     model = approx.get(d.base)
@@ -292,9 +294,9 @@ def score(d: Draw, report: dict) -> dict:
                     why.append(f"{kind} {key}: interval {iv} misses {v}")
             if e["excited_trajectories"] > 3:
                 why.append(f"excited in {e['excited_trajectories']} trajectories, but barely excited")
-    fit = report["fit"]
-    if fit["before"] < 2.0 * fit["after"]:
-        why.append(f"held-out error {fit['before']:.3f} -> {fit['after']:.3f}, less than twofold")
+    ok, msg = heldout_ok(report["fit"], floor)
+    if not ok:
+        why.append(msg)
     cat = "barely" if d.barely else ("two" if len(truth) > 1 else "one")
     return {"ok": not why, "why": why, "category": cat}
 
@@ -315,3 +317,44 @@ def coverage(d: Draw, report: dict) -> tuple[int, int]:
                         hit += int(iv[0] <= v <= iv[1])
                 break
     return hit, tot
+
+
+def truth_error(approx_name: str, test_dir: str, truth) -> float | None:
+    """The held-out error (the diagnosis's own metric, ``fit.after``) of the approximate model
+    with the hidden effects themselves, as the vocabulary writes them: the noise floor that a
+    perfect diagnosis reaches. ``truth``: (kind, joint, params, actuator or a constant's name).
+    None when a hidden effect has no form in the vocabulary. One at a time (MuJoCo's rollout
+    pool is not for concurrent callers)."""
+    with _TRUTH_LOCK:
+        return _truth_error(approx_name, test_dir, truth)
+
+
+_TRUTH_LOCK = threading.Lock()
+
+
+def _truth_error(approx_name: str, test_dir: str, truth) -> float | None:
+    from pirem import effects, recordings
+    from pirem.diagnose.heldout import corrected_error
+    from pirem.diagnose.problem import resolve_approx
+
+    prob = resolve_approx(approx_name)
+    try:
+        effs = [effects.from_params(k, j, {**p, "name": x} if k == "parameter" else p,
+                                    x if k in ("actuator_gain", "actuator_delay") and x else None)
+                for k, j, p, x in truth]
+    except (KeyError, ValueError, TypeError):
+        return None
+    test = recordings.load_dir(test_dir, prob.model.state_names, "--test", prob.controls, prob.still_values)
+    return corrected_error(prob, test, effs)
+
+
+def heldout_ok(fit: dict, floor: float | None, need: float = 2.0) -> tuple[bool, str]:
+    """The held-out check of a draw with hidden effects: the corrected model removes at least
+    1/need of the error the approximate model has above the truth's (``floor``: the noise floor,
+    :func:`truth_error`; 0 when unknown, so plain ``need``-fold). A small or barely excited effect
+    moves the held-out error little; requiring it halved against zero would fail a perfect
+    diagnosis."""
+    f = max(floor or 0.0, 0.0)
+    ok = fit["before"] - f >= need * (fit["after"] - f)
+    return ok, (f"held-out error {fit['before']:.3f} -> {fit['after']:.3f} (the truth's {f:.3f}): "
+                f"less than 1/{need:g} of the excess over the truth's removed")

@@ -512,10 +512,10 @@ def _close(key: str, true: float, est, nominal: float | None = None) -> bool:
     return abs(est - true) <= 0.25 * abs(true)
 
 
-def score(case: Case, report: dict) -> dict:
+def score(case: Case, report: dict, floor: float | None = None) -> dict:
     """ok: every hidden effect found among the first len(truth) on its joint (and actuator), a
     constant by its name (its ``joint`` is only the joint it moves most), its parameters within 25 % (of the deviation, for a gain or a constant), the
-    held-out error at least halved; for null and oov cases, nothing named."""
+    held-out error above the truth's (``floor``, hidden.heldout_ok) at least halved; for null and oov cases, nothing named."""
     found, why = report["effects"], []
     if not case.truth:
         if found:
@@ -548,9 +548,9 @@ def score(case: Case, report: dict) -> dict:
     need = 1.25 if case.category == "delay" else 2.0
     if case.category == "columns" and report.get("columns", {}).get("ignored") != ["t_other_clock", "tau_measured"]:
         why.append(f"extra columns not listed as ignored: {report.get('columns')}")
-    if report["fit"]["before"] < need * report["fit"]["after"]:
-        why.append(f"held-out error {report['fit']['before']:.3f} -> {report['fit']['after']:.3f}, "
-                   f"less than {need:g}-fold")
+    ok, msg = hidden.heldout_ok(report["fit"], floor, need)
+    if not ok:
+        why.append(msg)
     return {"ok": not why, "why": why, "category": case.category}
 
 

@@ -229,3 +229,20 @@ def test_explanations_the_recordings_cannot_separate_are_reported_together():
         extra = p["coefficient"] if k == "viscous_damping" else 0.6 * (p["gain"] - 1.0)
         assert abs(extra - 0.15) < 0.0075, (k, p)
     assert "velocity" in e["alternatives"][0]["separate_by"] or "command" in e["alternatives"][0]["separate_by"]
+
+
+def test_a_coarsely_sampled_swing_is_not_still_and_a_noisy_still_joint_is(tmp_path):
+    """The still-joint test: a joint swinging at 1.2 Hz sampled at 10 Hz (successive differences
+    as large as its spread, so the spread alone reads as noise) moves, because its recorded
+    velocity integrates to its steps; a recorded joint that is only measurement noise
+    (0.002 rad, velocity too) is still."""
+    prob = diagnose.resolve_approx(_servo2(tmp_path))
+    rng = np.random.default_rng(3)
+    t = np.arange(80) * 0.1
+    w = 2 * np.pi * 1.2
+    x = np.stack([0.6 * np.sin(w * t), 0.6 * w * np.cos(w * t), np.zeros_like(t), np.zeros_like(t)], axis=1)
+    x += 0.002 * rng.standard_normal(x.shape)
+    rec = recordings.Recording("swing", t, x, np.zeros((80, 2)))
+    q, dq = x[:, 0], np.diff(x[:, 0])
+    assert q.std() <= 3.0 * np.median(np.abs(dq - np.median(dq))) * 1.4826 / np.sqrt(2)   # the spread alone reads as noise
+    assert diagnose.problem.still_joints(prob, [rec]) == frozenset({"elbow"})

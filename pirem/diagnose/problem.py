@@ -223,13 +223,22 @@ def resolve_approx(name: str) -> Problem:
 
 def still_joints(prob: Problem, recs) -> frozenset:
     """The joints that never move in the recordings: the position's spread within noise (std at
-    most 3 times the measurement noise, estimated from its successive differences, or 1e-6)."""
+    most 3 times the measurement noise, estimated from its successive differences, or 1e-6) and
+    the recorded velocity not explaining the position's steps (their correlation with the
+    trapezoidal integral of the velocity below 0.5; a moving joint's is near 1 at any usable
+    sample rate, while coarse samples of a swinging joint can make its successive differences
+    as large as its spread)."""
     out = set()
-    for j, i in zip(prob.joints, prob.pos_idx):
+    for j, i, v in zip(prob.joints, prob.pos_idx, prob.vel_idx):
         q = np.concatenate([r.x[:, i] - r.x[:, i].mean() for r in recs])
-        noise = float(robust_sigma(np.concatenate([np.diff(r.x[:, i]) for r in recs])[:, None])[0]) / np.sqrt(2.0)
-        if q.std() <= max(1e-6, 3.0 * noise):
-            out.add(j)
+        dq = np.concatenate([np.diff(r.x[:, i]) for r in recs])
+        noise = float(robust_sigma(dq[:, None])[0]) / np.sqrt(2.0)
+        if q.std() > max(1e-6, 3.0 * noise):
+            continue
+        step = np.concatenate([0.5 * (r.x[1:, v] + r.x[:-1, v]) * np.diff(r.t) for r in recs])
+        if dq.std() > 1e-12 and step.std() > 1e-12 and np.corrcoef(dq, step)[0, 1] >= 0.5:
+            continue
+        out.add(j)
     return frozenset(out)
 
 

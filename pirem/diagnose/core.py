@@ -13,6 +13,7 @@ from pirem import effects as fx, gp
 from pirem.diagnose import equivalent, residuals, screen
 from pirem.diagnose.criteria import (
     BIC_MIN,
+    EXCITED_CHI2,
     HELDOUT_GAIN_MIN,
     HORIZON_S,
     MIN_SAMPLES,
@@ -231,6 +232,11 @@ def _one_to_leave_out(prob: Problem, test, effs, entries, fit, structured=frozen
             return k, {"effect": entries[k]["effect"], "joint": entries[k]["joint"],
                        "why": "its refined estimate is implausible (a delay under 5 % of a sample, or a dead "
                               "band's fraction outside 0.5-1.5)"}
+    for k, en in enumerate(entries):   # refined to almost nothing: no recording tells it from its absence
+        if en["excited_trajectories"] == 0:
+            return k, {"effect": en["effect"], "joint": en["joint"],
+                       "why": f"its refined estimate improves no training recording's fit by more than "
+                              f"chi^2 {EXCITED_CHI2:g}"}
     drops = [e["evidence"]["bic_gain_drop_one"] for e in entries]
     if drops and min(drops) <= 0:
         k = int(np.argmin(drops))

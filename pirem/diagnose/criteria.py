@@ -1,7 +1,7 @@
 """The thresholds of the diagnosis (see :mod:`pirem.diagnose` for where each acts)."""
 
 BIC_MIN = 30.0          # accept an effect only above this information-criterion gain ...
-SHARE_MIN = 0.005       # ... and if it explains at least this share of the residual
+SHARE_MIN = 0.005       # ... and if it explains at least this share of the residual the effects before it left
 MAX_EFFECTS = 3
 GRID = 60               # grid points for the unilateral spring's position
 HORIZON_S = 1.0         # held-out multi-step prediction horizon

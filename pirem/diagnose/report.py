@@ -42,7 +42,7 @@ def summary_text(rep: dict) -> str:
                 ps.append(f"{key} {v:.4g} {unit}" + (f" [{iv[0]:.4g}, {iv[1]:.4g}]" if iv else ""))
         lines.append(f"effect {k}: {e['effect']} on {e['coordinate']}: {', '.join(ps)}; excited in "
                      f"{e['excited_trajectories']}/{e['of_trajectories']} trajectories; BIC gain "
-                     f"{e['evidence']['bic_gain']:.0f}, explains {e['evidence']['share_explained']:.0%} "
+                     f"{e['evidence']['bic_gain']:.0f}, explains {_share(e['evidence']['share_explained'])} "
                      f"of the residual")
         lines.append(f"  MJCF: {e['mjcf']}")
         if e.get("at_bound"):
@@ -66,3 +66,8 @@ def summary_text(rep: dict) -> str:
     return "\n".join(lines)
 
 
+
+
+def _share(f: float) -> str:
+    """A share as a percentage, with a decimal below 10 % (a second effect's 0.4 % is not 0 %)."""
+    return f"{f:.0%}" if f >= 0.1 else f"{f:.1%}"

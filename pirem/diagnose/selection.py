@@ -280,7 +280,7 @@ def select(design: Design, log=None):
             e = cand.effect(coefs[-1])
             ok = plausible(cand, coefs[-1], float(np.median(design.tr.dt)))
             if ok:
-                results.append((gain, share, cand, e, rss))
+                results.append((gain, share, cand, e, rss, (rss_cur - rss) / rss_cur))
             tried.append({"round": rnd + 1, "hypothesis": cand.label, "effect": cand.kind, "joint": cand.joint,
                           "coordinate": prob.model.position_of(cand.joint), "params": fx.params(e),
                           "bic_gain": float(gain), "share_explained": float(share),
@@ -288,10 +288,11 @@ def select(design: Design, log=None):
                                                            "under 5 % of a sample"})})
         if not results:
             break
-        gain, share, cand, e, rss = max(results, key=lambda r: r[0])
+        gain, share, cand, e, rss, of_left = max(results, key=lambda r: r[0])
         if log:
-            log(f"  round {rnd + 1}: best {cand.label}: BIC gain {gain:.1f}, explains {share:.1%}")
-        if gain < BIC_MIN or share < SHARE_MIN:
+            log(f"  round {rnd + 1}: best {cand.label}: BIC gain {gain:.1f}, explains {share:.1%} "
+                f"({of_left:.1%} of what the effects before it left)")
+        if gain < BIC_MIN or of_left < SHARE_MIN:   # a second effect beside a large first one is small in rss0
             break
         chosen.append(cand)
         evidence.append({"bic_gain": float(gain), "share_explained": float(share)})

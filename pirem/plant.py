@@ -39,6 +39,7 @@ import mujoco
 import numpy as np
 
 from pirem import approx, derived as derived_models
+from pirem.approx import check as approx_check
 from pirem.errors import UserError
 
 REQUIRED_NUMERIC = ("start", "goal", "ctrl_dt", "horizon_s", "cost_width", "noise_std")
@@ -200,6 +201,9 @@ def load(path: str) -> Plant:
         params = model.read_params(mj)
     except KeyError as err:
         raise UserError(f"{path}: approximate model '{name}' needs element {err}") from None
+    if derived_mj is None:   # an analytic model: its conventions and constants against the file's
+        inert = derived_models.without(mj, derived_models.parse_marks(mj, custom.get("pirem.unmodeled", ""), path))
+        approx_check.check(inert, (pos_idx, pos_adr, vel_idx, vel_adr), model, params, u_max, path)
     task = Task(name, vals["start"], vals["goal"], ctrl_dt, horizon_s,
                 vals["cost_width"].reshape(()) if vals["cost_width"].size == 1 else vals["cost_width"],
                 vals["noise_std"], success, u_max, pia_bounds)
@@ -424,18 +428,22 @@ def rollout(plant: Plant, policy: Callable[[np.ndarray], float], rng: np.random.
 
 
 def succeeded(plant: Plant, traj: Trajectory) -> bool:
-    """The success rule: over the last 1 s (0.5 s for horizons of 2 s or less)
-    every coordinate named in pirem.success stays within its tolerance of the
-    goal (angles compared modulo 2 pi, so theta_g = pi and -pi are the same)."""
-    if traj.status != "ok":
-        return False
+    """The success rule (:func:`goal_miss`) on a rollout that ran to its end."""
+    return traj.status == "ok" and goal_miss(plant, traj.t, traj.x_true) is None
+
+
+def goal_miss(plant: Plant, t: np.ndarray, x: np.ndarray) -> str | None:
+    """None when the states x (at times t) meet the success rule: over the last 1 s (0.5 s for
+    horizons of 2 s or less) every coordinate named in pirem.success stays within its tolerance
+    of the goal (angles compared modulo 2 pi, so theta_g = pi and -pi are the same); else how
+    the first such coordinate misses."""
     window = 0.5 if plant.task.horizon_s <= 2.0 + 1e-9 else 1.0
-    last = traj.t >= traj.t[-1] - window - 1e-9
+    last = t >= t[-1] - window - 1e-9
     for coord, tol in plant.task.success_tol.items():
         i = plant.state_names.index(coord)
-        err = traj.x_true[last, i] - plant.task.goal[i]
+        err = x[last, i] - plant.task.goal[i]
         if i in plant.angle_idx:
             err = (err + np.pi) % (2 * np.pi) - np.pi
         if np.any(np.abs(err) > tol):
-            return False
-    return True
+            return f"{coord} strays {np.max(np.abs(err)):.3g} from the goal in the last {window:g} s (within {tol:g})"
+    return None

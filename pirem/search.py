@@ -272,3 +272,15 @@ def find_pia(plant: plants.Plant, cfg: Config, sim, task: TaskArrays, run_path: 
         return initial_policy(plant, cfg, sim, task, jax.random.PRNGKey(cfg.seed), search).params
     return pilco_in_simulation(plant, cfg, run_path, runner)
 
+
+
+def pia_verdict(plant: plants.Plant, nominal: Nominal, seconds: float) -> str:
+    """The log line for pi^a: whether its own trajectory on the approximate model meets the
+    task's success rule (when every restart failed, the loop still starts from the best)."""
+    t = np.arange(len(nominal.xa)) * plant.task.ctrl_dt
+    miss = plants.goal_miss(plant, t, np.asarray(nominal.xa))
+    found = f"pi^a found on the approximate model '{plant.approx.name}' in {seconds:.1f} s"
+    if miss is None:
+        return f"{found}; its own trajectory there meets the success rule"
+    return (f"{found}, but it does NOT solve the approximate task: its own trajectory there {miss}; the real "
+            f"rollouts start from this best policy found")

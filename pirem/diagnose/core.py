@@ -38,10 +38,10 @@ from pirem.diagnose.refine import (
     standard_intervals,
     union_intervals,
 )
-from pirem.diagnose.selection import Design, Spec, fitted, n_params, plausible, select
+from pirem.diagnose.selection import Design, Spec, fitted, plausible, select
 from pirem.diagnose.uncertainty import (
     bootstrap,
-    excited_trajectories,
+    exact_evidence,
     mismatch_windows,
     smooth_mismatch,
 )
@@ -105,8 +105,7 @@ def diagnose(prob: Problem, train, test, seed: int = 0, log=print, with_gp: bool
     boot = bootstrap(prob, tr, sigma0, [Spec.of(e) for e in effs_linear],
                      len(train), np.random.default_rng(seed))
     intervals = _intervals(design, specs, effs_linear, effs, boot, standard_intervals(effs, cov), kappa)
-    _, rss_final = design.fit(specs)
-    effects_out = _entries(prob, design, specs, effs, intervals, evidence, rss_final, len(train))
+    effects_out = _entries(prob, design, specs, effs, intervals, evidence, len(train))
     t_fit = time.perf_counter() - t0
     fit = _heldout_fit(prob, tr, effs, test, False)
     resid = residuals.analysis(prob, tr, resid_vel, screen.saturated_after(prob, tr, effs))
@@ -179,12 +178,11 @@ def check_lengths(train, test) -> None:
                                 f"most extreme): record longer")
 
 
-def _entries(prob: Problem, design: Design, specs, effs, intervals, evidence, rss_final, n_train) -> list[dict]:
+def _entries(prob: Problem, design: Design, specs, effs, intervals, evidence, n_train) -> list[dict]:
     """report.json's effect entries, each with its drop-one BIC gain against the others."""
     effects_out = []
+    drops, excited = exact_evidence(design, effs, n_train)
     for k, (s, e) in enumerate(zip(specs, effs)):
-        others = specs[:k] + specs[k + 1:]
-        drop = design.bic(design.fit(others)[1], n_params(others)) - design.bic(rss_final, n_params(specs))
         effects_out.append({
             "effect": e.kind, "coordinate": prob.model.position_of(e.joint), "joint": e.joint,
             **({"actuator": e.actuator} if fx.kind(e.kind).actuator else {}),
@@ -192,9 +190,9 @@ def _entries(prob: Problem, design: Design, specs, effs, intervals, evidence, rs
             "interval_95": {key: iv for key, iv in intervals[k].items() if key != "nominal"},
             **_at_bound(e),
             **(identifiable(design, s) if fx.kind(e.kind).constant else {}),
-            "excited_trajectories": excited_trajectories(design, effs, e, n_train),
+            "excited_trajectories": excited[k],
             "of_trajectories": n_train,
-            "evidence": {**evidence[k], "bic_gain_drop_one": float(drop)},
+            "evidence": {**evidence[k], "bic_gain_drop_one": drops[k]},
             "mjcf": fx.mjcf(e, prob.damping(e.joint), prob.actuator(e.actuator) if fx.kind(e.kind).actuator else None),
         })
     return effects_out

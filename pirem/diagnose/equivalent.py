@@ -51,6 +51,7 @@ def separate_by(a: Spec, b: Spec) -> str:
 def alternatives(design: Design, specs: list[Spec], effs, test, after_segments: np.ndarray, k: int) -> list[dict]:
     """The equivalent replacements of accepted effect k (:mod:`pirem.diagnose.equivalent`)."""
     prob = design.prob
+    specs = linear_best(design, specs)
     others = specs[:k] + specs[k + 1:]
     _, rss = design.fit(specs)
     bic0 = design.bic(rss, n_params(specs))
@@ -73,14 +74,31 @@ def alternatives(design: Design, specs: list[Spec], effs, test, after_segments: 
     out = []
     for gap, cand, e in sorted(close, key=lambda c: c[0])[:MAX_SCORED]:
         alt = segment_errors(prob, test, effs[:k] + [e] + effs[k + 1:])
+        # a paired comparison of the segments' mean squared errors: within two standard errors
+        # of their difference, or 2 % in RMSE (4 % in mean square), they are the same
         d = alt - after_segments
         se = float(d.std(ddof=1) / np.sqrt(len(d))) if len(d) > 1 else 0.0
         err, err_alt = float(np.sqrt(after_segments.mean())), float(np.sqrt(alt.mean()))
-        noise = max(REL_CLOSE * err, 2.0 * se / max(2.0 * err, 1e-12))
-        if abs(err_alt - err) <= noise or err_alt < err - noise:
+        noise = max(2.0 * REL_CLOSE * err ** 2, 2.0 * se)
+        if abs(float(d.mean())) <= noise or float(d.mean()) < -noise:
             out.append({"effect": cand.kind, "joint": cand.joint, "coordinate": prob.model.position_of(cand.joint),
                         **({"actuator": cand.actuator} if fx.kind(cand.kind).actuator else {}),
                         "params": fx.params(e), "bic_gap": float(gap), "heldout_after": err_alt,
-                        "heldout_better": bool(err_alt < err - noise),
+                        "heldout_better": bool(float(d.mean()) < -noise),
                         "separate_by": separate_by(specs[k], cand)})
+    return out
+
+
+def linear_best(design: Design, specs: list[Spec]) -> list[Spec]:
+    """The accepted specs with each nonlinear parameter (a delay, a spring's position) at its
+    best in the linear design when that fits it better than the refined value: the design is
+    linearized at the approximate model, and a refined 22 ms servo latency can fit it 10x worse
+    than its own optimum, which would make every replacement look close."""
+    out = list(specs)
+    for i, s in enumerate(specs):
+        if s.nl is None:
+            continue
+        trial = out[:i] + [s._replace(nl=best_nl(design, out[:i] + out[i + 1:], s))] + out[i + 1:]
+        if design.fit(trial)[1] < design.fit(out)[1]:
+            out = trial
     return out

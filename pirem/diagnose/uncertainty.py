@@ -7,8 +7,8 @@ from scipy.optimize import minimize_scalar
 
 from pirem import effects as fx
 from pirem.diagnose.criteria import BOOTSTRAP, EXCITED_CHI2, SMOOTH_RATIO_MAX, WINDOW, Z2_MIN
-from pirem.diagnose.problem import Problem, Transitions
-from pirem.diagnose.selection import Design, Spec, fitted
+from pirem.diagnose.problem import Problem, Transitions, one_step_residual
+from pirem.diagnose.selection import Design, Spec, fitted, n_params
 from pirem.effects import Effect
 
 # --- uncertainty, excitation, mismatch ---------------------------------------------------------
@@ -82,18 +82,43 @@ def contribution(design: Design, e: Effect) -> np.ndarray:
     return design.contribution(Spec.of(e), e.coef)
 
 
-def excited_trajectories(design: Design, effs: list[Effect], e: Effect, n_traj: int) -> int:
-    """Trajectories whose fit improves by more than EXCITED_CHI2 (noise units) with the effect."""
-    res = design.y - sum((contribution(design, f) for f in effs), np.zeros(design.N))
-    s2 = res @ res / design.N
-    c = contribution(design, e)
-    row_traj = np.repeat(design.tr.traj[design.rows], len(design.vel))
-    count = 0
-    for i in range(n_traj):
-        m = row_traj == i
-        gain = ((res[m] + c[m]) @ (res[m] + c[m]) - res[m] @ res[m]) / s2
-        count += int(gain > EXCITED_CHI2)
-    return count
+def exact_evidence(design: Design, effs: list[Effect], n_traj: int) -> tuple[list[float], list[int]]:
+    """Per refined effect: its drop-one BIC gain and the training trajectories it excites (fit
+    improved by more than EXCITED_CHI2 noise units with it), from the exact one-step residual
+    around the refined model. The linear design is linearized at the approximate model and
+    misjudges an effect that moves the model far from it (two 22 ms servo latencies: at the
+    refined delays its RSS is 10x the exact one). Dropping an effect refits the others'
+    coefficients to first order (a Gauss-Newton step on the design's columns); steps where a
+    joint with Coulomb friction is stuck are left out, as in the refinement."""
+    prob, tr, rows = design.prob, design.tr, design.rows
+    keep = np.ones(len(rows), bool)
+    for e in effs:
+        if fx.kind(e.kind).stiction:
+            keep &= ~design.stuck[e.joint]
+    if not keep.any():   # stuck throughout: every step counts
+        keep[:] = True
+
+    def resid(es) -> np.ndarray:
+        return (one_step_residual(prob, tr, es)[rows][:, design.vel] * design.w)[keep]
+
+    r_all = resid(effs)
+    N, rss_all = r_all.size, float(np.sum(r_all ** 2))
+    bic = lambda rss, specs: N * np.log(max(rss, 1e-300) / N) + n_params(specs) * np.log(N)  # noqa: E731
+    specs = [Spec.of(e) for e in effs]
+    traj = tr.traj[rows][keep]
+    drops, excited = [], []
+    for k in range(len(effs)):
+        r_wo = resid(effs[:k] + effs[k + 1:])
+        others = specs[:k] + specs[k + 1:]
+        cols = [design.columns(s).reshape(len(rows), len(design.vel), -1)[keep] for s in others]
+        C = np.concatenate([c.reshape(-1, c.shape[-1]) for c in cols], axis=1) if cols else np.zeros((r_wo.size, 0))
+        flat = r_wo.ravel()
+        if C.shape[1]:
+            flat = flat - C @ np.linalg.lstsq(C, flat, rcond=None)[0]
+        drops.append(float(bic(float(flat @ flat), others) - bic(rss_all, specs)))
+        gain = np.array([np.sum(r_wo[traj == i] ** 2) - np.sum(r_all[traj == i] ** 2) for i in range(n_traj)])
+        excited.append(int(np.sum(gain / (rss_all / N) > EXCITED_CHI2)))
+    return drops, excited
 
 
 def mismatch_windows(prob: Problem, tr: Transitions, resid_vel: np.ndarray, sigma: np.ndarray, names):

@@ -45,11 +45,15 @@ def policy_spread(plant: plants.Plant, task: TaskArrays):
     return jnp.where(jnp.array(plant.approx.is_velocity), jnp.maximum(spread, 4.0), spread)
 
 
-def solves_approximate_task(plant: plants.Plant, nominal: Nominal) -> bool:
-    """The plant's success rule applied to pi^a's trajectory on the approximate model."""
+def approximate_task_miss(plant: plants.Plant, nominal: Nominal) -> str | None:
+    """The plant's success rule applied to pi^a's trajectory on the approximate model: None when
+    it meets it, else how it misses (:func:`pirem.plant.goal_miss`)."""
     xa = np.asarray(nominal.xa)
-    t = np.arange(len(xa)) * plant.task.ctrl_dt
-    return plants.succeeded(plant, plants.Trajectory(t, xa, xa, np.asarray(nominal.ua), xa[:1], "ok"))
+    return plants.goal_miss(plant, np.arange(len(xa)) * plant.task.ctrl_dt, xa)
+
+
+def solves_approximate_task(plant: plants.Plant, nominal: Nominal) -> bool:
+    return approximate_task_miss(plant, nominal) is None
 
 
 class Search(NamedTuple):
@@ -277,8 +281,7 @@ def find_pia(plant: plants.Plant, cfg: Config, sim, task: TaskArrays, run_path: 
 def pia_verdict(plant: plants.Plant, nominal: Nominal, seconds: float) -> str:
     """The log line for pi^a: whether its own trajectory on the approximate model meets the
     task's success rule (when every restart failed, the loop still starts from the best)."""
-    t = np.arange(len(nominal.xa)) * plant.task.ctrl_dt
-    miss = plants.goal_miss(plant, t, np.asarray(nominal.xa))
+    miss = approximate_task_miss(plant, nominal)
     found = f"pi^a found on the approximate model '{plant.approx.name}' in {seconds:.1f} s"
     if miss is None:
         return f"{found}; its own trajectory there meets the success rule"

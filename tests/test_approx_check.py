@@ -95,3 +95,18 @@ def test_the_video_labels_the_control_in_the_actuators_units():
     servo = mujoco.MjModel.from_xml_string(xml.format(t="hinge", a='<position joint="j" kp="5"/>'))
     assert control_label(motor)(0.65) == "u =  +0.65 ->  +6.50 N"
     assert control_label(servo)(0.65) == "u =  +0.65 rad"
+
+
+def test_the_log_says_when_pia_does_not_solve_the_approximate_task():
+    """pi^a's log line applies the task's success rule to its own trajectory on the approximate
+    model: hanging at the start is a miss, named with how far; held at the goal is not."""
+    from pirem import search
+    from pirem.predict import Nominal
+
+    p = plant.load(os.path.join(ROOT, "pendulum_wall.xml"))
+    n = p.horizon + 1
+    hanging = Nominal(np.zeros((n, 2)), np.zeros(n - 1))
+    up = Nominal(np.tile([np.pi, 0.0], (n, 1)), np.zeros(n - 1))
+    assert "does NOT solve the approximate task" in search.pia_verdict(p, hanging, 1.0)
+    assert "theta strays 3.14 from the goal" in search.pia_verdict(p, hanging, 1.0)
+    assert "meets the success rule" in search.pia_verdict(p, up, 1.0)

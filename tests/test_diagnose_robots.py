@@ -44,6 +44,18 @@ def _diagnose(path, tmp_path, mj=None, command=None, n=3):
     return prob, diagnose.diagnose(prob, load("train"), load("test"), log=lambda *a: None, with_gp=False).report
 
 
+def test_two_late_servos_are_both_found(tmp_path):
+    """Two servo latencies (20 and 30 ms): each effect's drop-one evidence refits the other, a
+    delay with no coefficient (the exact residual around the refined model,
+    ``uncertainty.exact_evidence``), and both stay, each within 10 %."""
+    path = _servo2(tmp_path)
+    prob, rep = _diagnose(path, tmp_path, command=lambda: record.late_commands({0: 0.02, 1: 0.03}))
+    found = {e["actuator"]: e["params"]["delay_s"] for e in rep["effects"] if e["effect"] == "actuator_delay"}
+    assert set(found) == {"s1", "s2"}, rep["effects"]
+    assert abs(found["s1"] - 0.02) < 0.002 and abs(found["s2"] - 0.03) < 0.003, found
+    assert all(e["evidence"]["bic_gain_drop_one"] > 0 for e in rep["effects"])
+
+
 def test_a_servos_late_command_is_a_delay_not_damping(tmp_path):
     """A 20 ms latency on a position servo (force kp (c - q) - kv q_dot): the diagnosis hands the
     delayed ctrl to MuJoCo's own actuator law, so the latency is found as a delay of that

@@ -110,8 +110,10 @@ def exact_evidence(design: Design, effs: list[Effect], n_traj: int) -> tuple[lis
     for k in range(len(effs)):
         r_wo = resid(effs[:k] + effs[k + 1:])
         others = specs[:k] + specs[k + 1:]
-        cols = [design.columns(s).reshape(len(rows), len(design.vel), -1)[keep] for s in others]
-        C = np.concatenate([c.reshape(-1, c.shape[-1]) for c in cols], axis=1) if cols else np.zeros((r_wo.size, 0))
+        cols = [design.columns(s).reshape(len(rows), len(design.vel), -1)[keep] for s in others
+                if fx.n_coef(s.kind)]   # a delay has no coefficient to refit
+        C = np.concatenate([c.reshape(r_wo.size, c.shape[-1]) for c in cols], axis=1) if cols \
+            else np.zeros((r_wo.size, 0))
         flat = r_wo.ravel()
         if C.shape[1]:
             flat = flat - C @ np.linalg.lstsq(C, flat, rcond=None)[0]

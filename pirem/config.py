@@ -173,6 +173,9 @@ class Config:
     # the cost-width continuation of every policy search (pi^a, re-plan, a saturated improvement)
     width_schedule: tuple = WIDTH_SCHEDULE
     approx_max_substep_s: float = 0.02  # RK4 substep of the approximate model
+    # a derived (mjcf) approximate model: its differentiable JAX copy where the file allows it
+    # (the analytic route's search), or mujoco: MuJoCo itself (PILCO in simulation for pi^a)
+    derived: str = "jax"            # jax | mujoco
     pia: Pia = field(default_factory=Pia)
     replan: Replan = field(default_factory=Replan)
     gp: GP = field(default_factory=GP)
@@ -183,6 +186,8 @@ class Config:
         _at_least("", self, ("max_rollouts", "n_basis"), 1)
         if self.discover not in ("auto", "on", "off"):
             raise UserError(f"--set discover={self.discover}: expected auto, on or off")
+        if self.derived not in ("jax", "mujoco"):
+            raise UserError(f"--set derived={self.derived}: expected jax or mujoco")
         if not self.width_schedule or any(not w > 0 for w in self.width_schedule):
             raise UserError(f"--set width_schedule={self.width_schedule}: expected positive numbers, e.g. 4,2,1")
         n = len(self.width_schedule)

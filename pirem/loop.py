@@ -71,7 +71,7 @@ def prepare(plant, cfg, method: Method, rundir: runs.RunDir, done, label: str,
     """Lines 1-2 (for the methods that use pi^a): pi^a (``pia`` when given, else found), its
     nominal trajectory, the first controller. Returns the run's :class:`Setup` and the policy
     the search starts from."""
-    sim, task = system.for_plant(plant, cfg.approx_max_substep_s), search.task_arrays(plant)
+    sim, task = system.for_plant(plant, cfg.approx_max_substep_s, cfg.derived), search.task_arrays(plant)
     noise_cov = search.start_covariance(plant)
     d = len(plant.state_names)
     if method.uses_pia:

@@ -206,7 +206,8 @@ def ghost_states(run: Run, plant, k: int, r, kind: str):
     pol_file = os.path.join(run.path, "policies", f"policy_{k:02d}.npz")
     # the model rollout k's policy was planned on (with the effects discovery had added by then)
     planned = discovery.planned_model(plant, run.path, k)
-    sim = system.for_plant(planned, from_dict(run.config.get("config", {})).approx_max_substep_s)
+    cfg = from_dict(run.config.get("config", {}))
+    sim = system.for_plant(planned, cfg.approx_max_substep_s, cfg.derived)
     if method == "pilco" and k == 1 or not os.path.isfile(pol_file):
         # Random controls (PILCO's first rollout): the approximate model under the same controls.
         return np.asarray(sim.open_loop(x0, np.asarray(r["u"])))

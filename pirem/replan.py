@@ -53,7 +53,7 @@ def apply_finding(setup: Setup, state: LoopState, found: dict, n: int, replanned
     when it was not measured: resumed, or a derived model)."""
     new = discovery.accepted_effects(found["accepted"], n)
     plant = discovery.corrected_after(setup.plant, new, n)
-    sim = system.for_plant(plant, setup.cfg.approx_max_substep_s)
+    sim = system.for_plant(plant, setup.cfg.approx_max_substep_s, setup.cfg.derived)
     params, model_success = replanned, None
     if params is None and sim.differentiable:
         params, model_success = replan(setup.plant, plant, sim, found["accepted"], setup.cfg, setup.task,

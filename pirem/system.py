@@ -36,6 +36,7 @@ import mujoco
 import numpy as np
 
 from pirem import approx, plant as plants, policy
+from pirem.approx import rigid
 from pirem.errors import UserError
 from pirem.predict import Nominal
 from pirem.types import PolicyParams
@@ -218,10 +219,16 @@ class Simulated:
         return np.stack(cols, axis=1)
 
 
-def for_plant(plant: plants.Plant, max_substep_s: float):
-    """The plant's approximate model: :class:`Simulated` for a derived one (``mjcf``), else
-    :class:`Analytic` with RK4 substeps of at most ``max_substep_s``."""
+def for_plant(plant: plants.Plant, max_substep_s: float, derived: str = "jax"):
+    """The plant's approximate model: :class:`Analytic` with RK4 substeps of at most
+    ``max_substep_s``; for a derived one (``mjcf``), its differentiable copy
+    (:mod:`pirem.approx.rigid`) when ``derived`` is 'jax' and the file's dynamics allow it, else
+    :class:`Simulated` (MuJoCo itself)."""
     if plant.derived is not None:
+        if derived == "jax" and rigid.unsupported(plant.derived) is None:
+            model = rigid.copy(plant.derived, plant.approx)
+            return Analytic(model, {}, plant.task.ctrl_dt,
+                            rigid.substeps(model, plant.task.start, plant.task.ctrl_dt, max_substep_s))
         return Simulated(plant, plant.derived, plant.derived_marks)
     n_sub = max(1, int(np.ceil(plant.task.ctrl_dt / max_substep_s - 1e-9)))
     return Analytic(plant.approx, plant.approx_params, plant.task.ctrl_dt, n_sub)

@@ -141,12 +141,15 @@ def test_the_nominal_is_pi_a_simulated_on_the_derived_model():
 
     p = plants.load(ARM)
     params = policy.init_params(jax.random.PRNGKey(0), jnp.zeros(2), jnp.array([1.0, 4.0]), 10)
-    nom = system.for_plant(p, 0.02).nominal(params, p.task.start, p.horizon, p.task.u_max)
+    nom = system.for_plant(p, 0.02, "mujoco").nominal(params, p.task.start, p.horizon, p.task.u_max)
     assert nom.xa.shape == (p.horizon + 1, 2) and nom.ua.shape == (p.horizon,)
     act = policy.controller(params, p.task.u_max)
     by_hand = plants.rollout(p, act, np.random.default_rng(5), noise=False, model=p.derived)
     np.testing.assert_allclose(nom.xa, by_hand.x_true, atol=1e-12)
     assert np.abs(np.asarray(nom.xa) - plants.rollout(p, act, np.random.default_rng(5), noise=False).x_true).max() > 1e-3
+    # the default, the derived model's JAX copy (RK4 over 20 ms substeps), agrees to 1e-4
+    copy = system.for_plant(p, 0.02).nominal(params, p.task.start, p.horizon, p.task.u_max)
+    np.testing.assert_allclose(copy.xa, by_hand.x_true, atol=1e-4)
 
 
 SMALL_ARM = """<mujoco model="tiny_arm">
@@ -181,7 +184,8 @@ def test_a_new_plant_trains_by_route_b_through_the_cli(tmp_path):
     out = tmp_path / "run"
     r = subprocess.run([sys.executable, "-m", "pirem.train", str(path), "--max-rollouts", "2", "--out", str(out),
                         "--set", "pia_sim_rollouts=2", "--set", "policy_iters=20", "--set", "gp_steps=10",
-                        "--set", "eval_rollouts=1", "--set", "gp_max_points=8", "--quiet", "--no-plots"],
+                        "--set", "eval_rollouts=1", "--set", "gp_max_points=8", "--set", "derived=mujoco",
+                        "--quiet", "--no-plots"],
                        capture_output=True, text=True, cwd=ROOT, timeout=400)
     assert r.returncode == 0, r.stderr[-2000:]
     s = json.loads((out / "summary.json").read_text())
@@ -191,7 +195,8 @@ def test_a_new_plant_trains_by_route_b_through_the_cli(tmp_path):
     p = plants.load(str(path))
     pia = runs.load_policy_file(str(out / "pia_search" / "policies" / "final.npz"))
     r1 = np.load(out / "rollouts" / "rollout_01.npz")
-    np.testing.assert_allclose(r1["xa"], system.for_plant(p, 0.02).nominal(pia, p.task.start, p.horizon, p.task.u_max).xa, atol=1e-9)
+    np.testing.assert_allclose(r1["xa"], system.for_plant(p, 0.02, "mujoco").nominal(
+        pia, p.task.start, p.horizon, p.task.u_max).xa, atol=1e-9)
     assert list(r1["state_names"]) == ["joint0", "joint0_dot"]
     # 15 points per rollout > gp_max_points = 8: the learning before rollout 2 used the sparse GP
     rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]

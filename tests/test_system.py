@@ -20,7 +20,7 @@ def pair():
     p = plants.load(PLANT)
     analytic = system.for_plant(p, 0.004)
     free = dataclasses.replace(p, derived=plants.without_unmodeled(p), derived_marks="wall")
-    simulated = system.for_plant(free, 0.004)
+    simulated = system.for_plant(free, 0.004, "mujoco")
     assert isinstance(analytic, system.Analytic) and isinstance(simulated, system.Simulated)
     assert analytic.differentiable and not simulated.differentiable
     return p, analytic, simulated

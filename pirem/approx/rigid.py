@@ -1,0 +1,279 @@
+r"""A differentiable copy of a derived (``mjcf``) approximate model, in JAX.
+
+The derived model is the plant's own MJCF with its unmodeled parts inert; MuJoCo simulates it,
+but the re-planning search of the analytic route needs gradients through the model. For the
+plants people bring as control tasks — a kinematic tree of hinge and slide joints, motors or
+affine servos on those joints, passive springs, damping, armature, fixed tendons — the equations
+of motion follow from the MjModel's arrays by Lagrange's equations,
+
+.. math:: M(q)\,\ddot q = \tau(q, \dot q, u) - \Big(\frac{\partial^2 T}{\partial \dot q\,\partial q}\dot q
+          - \frac{\partial T}{\partial q} + \frac{\partial V}{\partial q}\Big),
+          \qquad M = \frac{\partial^2 T}{\partial \dot q^2},
+
+with the kinetic energy T of every body (its centre of mass's velocity and its angular velocity,
+from forward kinematics by JAX's forward-mode derivative) and the gravity potential V, all
+differentiated by JAX. :func:`copy` builds it, or says why the file has what it cannot hold
+(contacts, equality constraints, spatial tendons, fluid forces, activation dynamics); the result
+is checked against MuJoCo's ``mj_forward`` at load (``tests/test_rigid.py``: to 1e-9).
+
+Left out on purpose, and said in ``docs/plants.md``: joint limits (a constraint; the plans may
+cross a limit that the real rollouts then meet) and friction loss, which is a smoothed Coulomb
+force here (tanh over ``COULOMB_EPS``) where MuJoCo solves a constraint.
+"""
+from __future__ import annotations
+
+import hashlib
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from pirem.approx import ApproxModel
+from pirem.effects import COULOMB_EPS
+
+_HINGE, _SLIDE = int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE)
+
+
+def unsupported(mj: mujoco.MjModel) -> str | None:
+    """Why the MjModel's dynamics are beyond this copy, or None."""
+    if mj.neq:
+        return "equality constraints"
+    if any(int(t) not in (_HINGE, _SLIDE) for t in mj.jnt_type):
+        return "a free or ball joint"
+    for t in _acting_tendons(mj):
+        for w in range(mj.tendon_adr[t], mj.tendon_adr[t] + mj.tendon_num[t]):
+            if int(mj.wrap_type[w]) != int(mujoco.mjtWrap.mjWRAP_JOINT):
+                return "a spatial tendon that exerts a force"
+        if mj.tendon_frictionloss[t] or mj.tendon_limited[t]:
+            return "a tendon with friction loss or a length limit"
+    if np.any(mj.opt.wind) or mj.opt.density or mj.opt.viscosity:
+        return "fluid forces (wind, density, viscosity)"
+    if np.any(mj.body_gravcomp):
+        return "gravity compensation"
+    if mj.na or np.any(mj.actuator_dyntype != int(mujoco.mjtDyn.mjDYN_NONE)):
+        return "actuator dynamics (a filter, integrator or muscle)"
+    for a in range(mj.nu):
+        if int(mj.actuator_trntype[a]) != int(mujoco.mjtTrn.mjTRN_JOINT):
+            return "an actuator that does not drive a joint directly"
+        affine = (int(mujoco.mjtBias.mjBIAS_NONE), int(mujoco.mjtBias.mjBIAS_AFFINE))
+        fixed = int(mj.actuator_gaintype[a]) == int(mujoco.mjtGain.mjGAIN_FIXED)
+        if not fixed or int(mj.actuator_biastype[a]) not in affine:
+            return "an actuator whose gain or bias is not affine"
+    if _contacts_possible(mj):
+        return "contacts"
+    return None
+
+
+def _acting_tendons(mj) -> list[int]:
+    """The tendons that exert a force (an inert one, a derived model's unmodeled spring, does not)."""
+    return [t for t in range(mj.ntendon) if mj.tendon_stiffness[t] or mj.tendon_damping[t]
+            or mj.tendon_frictionloss[t] or mj.tendon_limited[t]]
+
+
+def _contacts_possible(mj) -> bool:
+    """Whether two geoms on different bodies (not parent and child) can collide."""
+    if mj.opt.disableflags & (int(mujoco.mjtDisableBit.mjDSBL_CONTACT) | int(mujoco.mjtDisableBit.mjDSBL_CONSTRAINT)):
+        return False
+    for a in range(mj.ngeom):
+        for b in range(a + 1, mj.ngeom):
+            ba, bb = int(mj.geom_bodyid[a]), int(mj.geom_bodyid[b])
+            if ba == bb or int(mj.body_parentid[ba]) == bb or int(mj.body_parentid[bb]) == ba:
+                continue
+            if ba == 0 and bb == 0:
+                continue
+            if (mj.geom_contype[a] & mj.geom_conaffinity[b]) or (mj.geom_contype[b] & mj.geom_conaffinity[a]):
+                if int(mj.body_weldid[ba]) != int(mj.body_weldid[bb]):
+                    return True
+    return False
+
+
+def _quat_mat(q) -> np.ndarray:
+    m = np.zeros(9)
+    mujoco.mju_quat2Mat(m, np.asarray(q, float))
+    return m.reshape(3, 3)
+
+
+def _axis_rotation(axis, angle):
+    """Rodrigues: the rotation by ``angle`` about the unit ``axis``."""
+    K = jnp.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    return jnp.eye(3) + jnp.sin(angle) * K + (1.0 - jnp.cos(angle)) * (K @ K)
+
+
+def _tree(mj):
+    """Per body (1 ..): parent, local position and rotation, its joints (dof index, type, axis,
+    anchor, reference), centre of mass, inertia about it (world-aligned in the body's frame)."""
+    out = []
+    for b in range(1, mj.nbody):
+        joints = [(int(mj.jnt_dofadr[j]), int(mj.jnt_type[j]), np.asarray(mj.jnt_axis[j], float),
+                   np.asarray(mj.jnt_pos[j], float), float(mj.qpos0[mj.jnt_qposadr[j]]))
+                  for j in range(mj.jnt_bodyid.size) if int(mj.jnt_bodyid[j]) == b]
+        R_i = _quat_mat(mj.body_iquat[b])
+        out.append((int(mj.body_parentid[b]), np.asarray(mj.body_pos[b], float), _quat_mat(mj.body_quat[b]),
+                    joints, np.asarray(mj.body_ipos[b], float), R_i @ np.diag(mj.body_inertia[b]) @ R_i.T))
+    return out
+
+
+def _spd_solve(M, b):
+    """M^-1 b for a small symmetric positive definite M, by a Cholesky factorization unrolled
+    into scalar operations (XLA fuses them; a LAPACK call per step costs more on a CPU)."""
+    n = M.shape[0]
+    L = [[None] * n for _ in range(n)]
+    for i in range(n):
+        for j in range(i + 1):
+            acc = M[i, j] - sum((L[i][k] * L[j][k] for k in range(j)), 0.0)
+            L[i][j] = jnp.sqrt(acc) if i == j else acc / L[j][j]
+    y = []
+    for i in range(n):
+        y.append((b[i] - sum((L[i][k] * y[k] for k in range(i)), 0.0)) / L[i][i])
+    x = [None] * n
+    for i in reversed(range(n)):
+        x[i] = (y[i] - sum((L[k][i] * x[k] for k in range(i + 1, n)), 0.0)) / L[i][i]
+    return jnp.stack(x)
+
+
+def _chains(tree, nbody: int) -> list[set]:
+    """Per body (1 ..): the dofs of its own joints and of all its ancestors'."""
+    own = [set()] + [{dof for dof, *_ in joints} for _, _, _, joints, _, _ in tree]
+    parent = [0] + [p for p, *_ in tree]
+    out = []
+    for b in range(1, nbody):
+        dofs, k = set(), b
+        while k:
+            dofs |= own[k]
+            k = parent[k]
+        out.append(dofs)
+    return out
+
+
+def copy(mj: mujoco.MjModel, base: ApproxModel) -> ApproxModel:
+    """The derived model ``mj`` as an analytic model with ``base``'s state (every joint's position
+    then velocity, :func:`pirem.derived.state_model`); its arrays are baked in (no params), and its
+    name carries their :func:`digest`."""
+    reason = unsupported(mj)
+    if reason:
+        raise ValueError(reason)
+    tree, nv = _tree(mj), mj.nv
+    kinds = [int(mj.jnt_type[mj.dof_jntid[d]]) for d in range(nv)]
+    off = lambda bit: bool(mj.opt.disableflags & int(bit))  # noqa: E731
+    D = mujoco.mjtDisableBit
+    spring_on = 0.0 if off(D.mjDSBL_SPRING) else 1.0
+    damper_on = 0.0 if off(D.mjDSBL_DAMPER) else 1.0
+    friction_on = 0.0 if off(D.mjDSBL_CONSTRAINT) or off(D.mjDSBL_FRICTIONLOSS) else 1.0
+    qadr = np.array([mj.jnt_dofadr[mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_JOINT, j)] for j in base.joints])
+    gravity = np.zeros(3) if off(D.mjDSBL_GRAVITY) else np.asarray(mj.opt.gravity, float)
+    armature, damping = np.asarray(mj.dof_armature, float), damper_on * np.asarray(mj.dof_damping, float)
+    friction = friction_on * np.asarray(mj.dof_frictionloss, float)
+    stiffness = spring_on * np.array([mj.jnt_stiffness[mj.dof_jntid[d]] for d in range(nv)])
+    spring_ref = np.array([mj.qpos_spring[mj.jnt_qposadr[mj.dof_jntid[d]]] for d in range(nv)])
+    wraps = lambda t: range(mj.tendon_adr[t], mj.tendon_adr[t] + mj.tendon_num[t])  # noqa: E731
+    tendons = [(np.array([mj.jnt_dofadr[mj.wrap_objid[w]] for w in wraps(t)]),
+                np.array([mj.wrap_prm[w] for w in wraps(t)]),
+                spring_on * float(mj.tendon_stiffness[t]), damper_on * float(mj.tendon_damping[t]),
+                np.asarray(mj.tendon_lengthspring[t])) for t in _acting_tendons(mj)]
+    clamp = not off(D.mjDSBL_CLAMPCTRL)
+    acts = [(int(mj.jnt_dofadr[mj.actuator_trnid[a, 0]]), float(mj.actuator_gear[a, 0]),
+             float(mj.actuator_gainprm[a, 0]), np.asarray(mj.actuator_biasprm[a, :3], float),
+             clamp and bool(mj.actuator_ctrllimited[a]), np.asarray(mj.actuator_ctrlrange[a], float),
+             bool(mj.actuator_forcelimited[a]), np.asarray(mj.actuator_forcerange[a], float)) for a in range(mj.nu)]
+    acts = [] if off(D.mjDSBL_ACTUATION) else acts
+    mass = np.asarray(mj.body_mass, float)
+
+    chain = _chains(tree, mj.nbody)   # per body: the dofs that move it (its joints and its ancestors')
+
+    def kinematics(qpos):
+        """Per body: world rotation and centre of mass; per dof: world axis and anchor."""
+        frames, rots, coms, axes, anchors = [(jnp.eye(3), jnp.zeros(3))], [], [], {}, {}
+        for parent, pos, rot, joints, ipos, _ in tree:
+            R_p, p_p = frames[parent]
+            R, p = R_p @ rot, p_p + R_p @ pos
+            for dof, kind, axis, anchor, ref in joints:
+                axes[dof], anchors[dof] = R @ axis, p + R @ anchor
+                if kind == _HINGE:
+                    J = _axis_rotation(axis, qpos[dof] - ref)
+                    p = p + R @ (anchor - J @ anchor)
+                    R = R @ J
+                else:
+                    p = p + R @ (axis * (qpos[dof] - ref))
+                    anchors[dof] = p + R @ anchor
+            frames.append((R, p))
+            rots.append(R)
+            coms.append(p + R @ ipos)
+        return rots, coms, axes, anchors
+
+    def jacobians(qpos):
+        """Per body: (3, nv) linear Jacobian of its centre of mass and (3, nv) angular one."""
+        rots, coms, axes, anchors = kinematics(qpos)
+        out = []
+        for b, (R, c) in enumerate(zip(rots, coms)):
+            zero = jnp.zeros(3)
+            jv = [(jnp.cross(axes[d], c - anchors[d]) if kinds[d] == _HINGE else axes[d]) if d in chain[b] else zero
+                  for d in range(nv)]
+            jw = [(axes[d] if kinds[d] == _HINGE else zero) if d in chain[b] else zero for d in range(nv)]
+            out.append((R, jnp.stack(jv, axis=1), jnp.stack(jw, axis=1)))
+        return out
+
+    def generalized_force(qpos, qvel, u):
+        tau = -damping * qvel - stiffness * (qpos - spring_ref) - friction * jnp.tanh(qvel / COULOMB_EPS)
+        for dofs, coef, k, d, (lo, hi) in tendons:
+            L, Ld = coef @ qpos[dofs], coef @ qvel[dofs]
+            stretch = L - jnp.clip(L, lo, hi) if hi > lo else L - lo
+            tau = tau.at[dofs].add(coef * (-k * stretch - d * Ld))
+        u = jnp.atleast_1d(u)
+        for a, (dof, gear, gain, bias, climited, crange, flimited, frange) in enumerate(acts):
+            c = jnp.clip(u[a] if a < u.shape[0] else 0.0, *crange) if climited else u[a]
+            force = gain * c + bias[0] + bias[1] * gear * qpos[dof] + bias[2] * gear * qvel[dof]
+            if flimited:
+                force = jnp.clip(force, *frange)
+            tau = tau.at[dof].add(gear * force)
+        return tau
+
+    def forced(p, x, u, Q):
+        """Kane's form of the Newton-Euler equations, projected on the joints by each body's
+        Jacobians J_v (centre of mass) and J_w: M q_dd = tau + sum_b J_v^T m g
+        - sum_b [J_v^T m J_v_dot q_d + J_w^T (I J_w_dot q_d + w x I w)], M = sum_b m J_v^T J_v +
+        J_w^T I J_w + armature; J_dot q_d by one forward-mode derivative along q_d."""
+        qpos = jnp.zeros(nv, dtype=x.dtype).at[qadr].set(x[0::2])
+        qvel = jnp.zeros(nv, dtype=x.dtype).at[qadr].set(x[1::2])
+        now, rate = jax.jvp(jacobians, (qpos,), (qvel,))
+        M = jnp.diag(jnp.asarray(armature, dtype=x.dtype))
+        rhs = generalized_force(qpos, qvel, u) + jnp.zeros(nv, dtype=x.dtype).at[qadr].add(Q)
+        for b, ((R, Jv, Jw), (_, dJv, dJw)) in enumerate(zip(now, rate)):
+            m, I = mass[b + 1], R @ tree[b][5] @ R.T
+            w = Jw @ qvel
+            M = M + m * Jv.T @ Jv + Jw.T @ I @ Jw
+            rhs = rhs + m * Jv.T @ (gravity - dJv @ qvel) - Jw.T @ (I @ (dJw @ qvel) + jnp.cross(w, I @ w))
+        qacc = _spd_solve(M, rhs)[qadr]
+        return jnp.stack([x[1::2], qacc], axis=1).ravel()
+
+    def dynamics(p, x, u):
+        return forced(p, x, u, jnp.zeros(len(base.joints), dtype=x.dtype))
+
+    return ApproxModel(f"{base.name}-jax-{digest(mj)}", base.state_names, base.coords, lambda _mj: {}, dynamics,
+                       forced, base.actuated, {}, base.slide_joints)
+
+
+def digest(mj: mujoco.MjModel) -> str:
+    """A short hash of every MjModel array the copy reads: it names the model, and compiled code
+    is cached by name (a model corrected by a discovery is another)."""
+    h = hashlib.sha1()
+    for name in _READ:
+        h.update(np.ascontiguousarray(getattr(mj, name)).tobytes())
+    h.update(np.ascontiguousarray(mj.opt.gravity).tobytes() + bytes([mj.opt.disableflags & 0xFF]))
+    return h.hexdigest()[:12]
+
+
+_READ = ("body_parentid", "body_pos", "body_quat", "body_ipos", "body_iquat", "body_inertia", "body_mass",
+         "jnt_bodyid", "jnt_type", "jnt_axis", "jnt_pos", "qpos0", "qpos_spring", "jnt_stiffness", "dof_armature",
+         "dof_damping", "dof_frictionloss", "tendon_stiffness", "tendon_damping", "tendon_lengthspring", "wrap_prm",
+         "actuator_gear", "actuator_gainprm", "actuator_biasprm", "actuator_ctrlrange", "actuator_forcerange",
+         "actuator_ctrllimited", "actuator_forcelimited")
+
+
+def substeps(model: ApproxModel, x0, ctrl_dt: float, max_substep_s: float) -> int:
+    """RK4 substeps per control period: at most ``max_substep_s`` each, and short enough for the
+    model's fastest mode at ``x0`` (|eigenvalue| x substep <= 1, inside RK4's stability region
+    of 2.8): a stiff servo needs more than a pendulum."""
+    A = jax.jacfwd(lambda x: model.dynamics({}, x, 0.0))(jnp.asarray(x0, jnp.float64))
+    fastest = float(np.max(np.abs(np.linalg.eigvals(np.asarray(A)))))
+    return max(1, int(np.ceil(ctrl_dt / max_substep_s - 1e-9)), int(np.ceil(ctrl_dt * fastest)))

@@ -173,9 +173,9 @@ class Config:
     # the cost-width continuation of every policy search (pi^a, re-plan, a saturated improvement)
     width_schedule: tuple = WIDTH_SCHEDULE
     approx_max_substep_s: float = 0.02  # RK4 substep of the approximate model
-    # a derived (mjcf) approximate model: its differentiable JAX copy where the file allows it
-    # (the analytic route's search), or mujoco: MuJoCo itself (PILCO in simulation for pi^a)
-    derived: str = "jax"            # jax | mujoco
+    # a derived (mjcf) approximate model: mujoco, MuJoCo itself (PILCO in simulation for pi^a);
+    # jax, its differentiable copy where the file allows it (the analytic route's search)
+    derived: str = "mujoco"         # mujoco | jax
     pia: Pia = field(default_factory=Pia)
     replan: Replan = field(default_factory=Replan)
     gp: GP = field(default_factory=GP)

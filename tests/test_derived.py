@@ -147,8 +147,8 @@ def test_the_nominal_is_pi_a_simulated_on_the_derived_model():
     by_hand = plants.rollout(p, act, np.random.default_rng(5), noise=False, model=p.derived)
     np.testing.assert_allclose(nom.xa, by_hand.x_true, atol=1e-12)
     assert np.abs(np.asarray(nom.xa) - plants.rollout(p, act, np.random.default_rng(5), noise=False).x_true).max() > 1e-3
-    # the default, the derived model's JAX copy (RK4 over 20 ms substeps), agrees to 1e-4
-    copy = system.for_plant(p, 0.02).nominal(params, p.task.start, p.horizon, p.task.u_max)
+    # the derived model's JAX copy (RK4 over 20 ms substeps) agrees to 1e-4
+    copy = system.for_plant(p, 0.02, "jax").nominal(params, p.task.start, p.horizon, p.task.u_max)
     np.testing.assert_allclose(copy.xa, by_hand.x_true, atol=1e-4)
 
 

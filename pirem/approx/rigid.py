@@ -95,9 +95,9 @@ def _quat_mat(q) -> np.ndarray:
 
 
 def _axis_rotation(axis, angle):
-    """Rodrigues: the rotation by ``angle`` about the unit ``axis``."""
-    K = jnp.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
-    return jnp.eye(3) + jnp.sin(angle) * K + (1.0 - jnp.cos(angle)) * (K @ K)
+    """Rodrigues: the rotation by ``angle`` about the unit ``axis`` (a constant: K, K^2 folded)."""
+    K = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    return np.eye(3) + jnp.sin(angle) * K + (1.0 - jnp.cos(angle)) * (K @ K)
 
 
 def _tree(mj):
@@ -112,6 +112,10 @@ def _tree(mj):
         out.append((int(mj.body_parentid[b]), np.asarray(mj.body_pos[b], float), _quat_mat(mj.body_quat[b]),
                     joints, np.asarray(mj.body_ipos[b], float), R_i @ np.diag(mj.body_inertia[b]) @ R_i.T))
     return out
+
+
+def _cross(a, b):
+    return jnp.stack([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
 def _spd_solve(M, b):
@@ -207,44 +211,52 @@ def copy(mj: mujoco.MjModel, base: ApproxModel) -> ApproxModel:
         out = []
         for b, (R, c) in enumerate(zip(rots, coms)):
             zero = jnp.zeros(3)
-            jv = [(jnp.cross(axes[d], c - anchors[d]) if kinds[d] == _HINGE else axes[d]) if d in chain[b] else zero
+            jv = [(_cross(axes[d], c - anchors[d]) if kinds[d] == _HINGE else axes[d]) if d in chain[b] else zero
                   for d in range(nv)]
             jw = [(axes[d] if kinds[d] == _HINGE else zero) if d in chain[b] else zero for d in range(nv)]
             out.append((R, jnp.stack(jv, axis=1), jnp.stack(jw, axis=1)))
         return out
 
     def generalized_force(qpos, qvel, u):
-        tau = -damping * qvel - stiffness * (qpos - spring_ref) - friction * jnp.tanh(qvel / COULOMB_EPS)
+        """The joints' passive, tendon and actuator forces: a list of nv scalars (no scatter)."""
+        tau = [-damping[d] * qvel[d] - stiffness[d] * (qpos[d] - spring_ref[d])
+               - friction[d] * jnp.tanh(qvel[d] / COULOMB_EPS) for d in range(nv)]
         for dofs, coef, k, d, (lo, hi) in tendons:
-            L, Ld = coef @ qpos[dofs], coef @ qvel[dofs]
+            L = sum(c * qpos[i] for c, i in zip(coef, dofs))
+            Ld = sum(c * qvel[i] for c, i in zip(coef, dofs))
             stretch = L - jnp.clip(L, lo, hi) if hi > lo else L - lo
-            tau = tau.at[dofs].add(coef * (-k * stretch - d * Ld))
+            for c, i in zip(coef, dofs):
+                tau[i] = tau[i] + c * (-k * stretch - d * Ld)
         u = jnp.atleast_1d(u)
         for a, (dof, gear, gain, bias, climited, crange, flimited, frange) in enumerate(acts):
-            c = jnp.clip(u[a] if a < u.shape[0] else 0.0, *crange) if climited else u[a]
+            c = u[a] if a < u.shape[0] else 0.0
+            c = jnp.clip(c, *crange) if climited else c
             force = gain * c + bias[0] + bias[1] * gear * qpos[dof] + bias[2] * gear * qvel[dof]
             if flimited:
                 force = jnp.clip(force, *frange)
-            tau = tau.at[dof].add(gear * force)
+            tau[dof] = tau[dof] + gear * force
         return tau
+
+    dof_of = [int(np.flatnonzero(qadr == d)[0]) for d in range(nv)]   # state joint of each dof
 
     def forced(p, x, u, Q):
         """Kane's form of the Newton-Euler equations, projected on the joints by each body's
         Jacobians J_v (centre of mass) and J_w: M q_dd = tau + sum_b J_v^T m g
         - sum_b [J_v^T m J_v_dot q_d + J_w^T (I J_w_dot q_d + w x I w)], M = sum_b m J_v^T J_v +
         J_w^T I J_w + armature; J_dot q_d by one forward-mode derivative along q_d."""
-        qpos = jnp.zeros(nv, dtype=x.dtype).at[qadr].set(x[0::2])
-        qvel = jnp.zeros(nv, dtype=x.dtype).at[qadr].set(x[1::2])
+        qpos = jnp.stack([x[2 * i] for i in dof_of])
+        qvel = jnp.stack([x[2 * i + 1] for i in dof_of])
         now, rate = jax.jvp(jacobians, (qpos,), (qvel,))
         M = jnp.diag(jnp.asarray(armature, dtype=x.dtype))
-        rhs = generalized_force(qpos, qvel, u) + jnp.zeros(nv, dtype=x.dtype).at[qadr].add(Q)
+        tau = generalized_force(qpos, qvel, u)
+        rhs = jnp.stack([tau[d] + Q[dof_of[d]] for d in range(nv)])
         for b, ((R, Jv, Jw), (_, dJv, dJw)) in enumerate(zip(now, rate)):
             m, I = mass[b + 1], R @ tree[b][5] @ R.T
             w = Jw @ qvel
             M = M + m * Jv.T @ Jv + Jw.T @ I @ Jw
-            rhs = rhs + m * Jv.T @ (gravity - dJv @ qvel) - Jw.T @ (I @ (dJw @ qvel) + jnp.cross(w, I @ w))
-        qacc = _spd_solve(M, rhs)[qadr]
-        return jnp.stack([x[1::2], qacc], axis=1).ravel()
+            rhs = rhs + m * Jv.T @ (gravity - dJv @ qvel) - Jw.T @ (I @ (dJw @ qvel) + _cross(w, I @ w))
+        qacc = _spd_solve(M, rhs)
+        return jnp.stack([v for i in range(len(qadr)) for v in (x[2 * i + 1], qacc[qadr[i]])])
 
     def dynamics(p, x, u):
         return forced(p, x, u, jnp.zeros(len(base.joints), dtype=x.dtype))

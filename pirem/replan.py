@@ -39,7 +39,8 @@ def discover_after(setup: Setup, state: LoopState, traj: plants.Trajectory, n: i
     record["replan_model_success_rate"] = model_success
     setup.rundir.write_npz(runs.pia_name(n), **state.params._asdict())
     setup.rundir.write_json(runs.discovery_name(n), record)
-    spread = "" if setup.cfg.replan.param_spread <= 0 else ", the effects drawn from their intervals"
+    drawn = setup.cfg.replan.param_spread > 0 and setup.plant.derived is None   # search_model's rule
+    spread = ", the effects drawn from their intervals" if drawn else ""
     rate = "" if model_success is None else \
         f"; it succeeds in {100 * model_success:.0f} % of {setup.cfg.replan.success_draws} simulated rollouts{spread}"
     print(f"  pi^a re-planned on '{setup.plant.approx.name}' in {record['replan_s']:.1f} s{rate}", flush=True)

@@ -69,10 +69,12 @@ def test_a_gear_of_ten_is_named(tmp_path):
         plant.load(path)
 
 
-def test_physics_the_model_lacks_is_named_as_such(tmp_path):
-    """Armature on the hinge (a rotor's inertia the analytic pendulum has no term for)."""
+def test_physics_the_model_lacks_is_a_warning_not_a_refusal(tmp_path):
+    """Armature on the hinge (a rotor's inertia the analytic pendulum has no term for), unmarked:
+    no change of convention fits, so the load warns and goes on (unmodeled physics is what PI-REM
+    learns)."""
     path = _variant(tmp_path, "pendulum_wall.xml", ('damping="0.01"/>', 'damping="0.01" armature="0.2"/>'))
-    with pytest.raises(UserError, match="no change of convention .* makes it fit"):
+    with pytest.warns(UserWarning, match="no change of convention .* makes it fit; if that is physics"):
         plant.load(path)
 
 

@@ -5,8 +5,10 @@ force in N or N m on the actuated joint) while a user's file fixes its own: dm_c
 stands its pole up at θ = 0 and drives the cart through a motor of gear 10. :func:`check` compares
 the accelerations of MuJoCo (the file with its unmodeled parts inert) and of the analytic model at
 a spread of states and controls; a disagreement is one line that names the likely cause — a hinge
-turned by π at 0, a joint's axis reversed, the actuator's scale (its gear), a constant — found by
-refitting the comparison under each change of convention.
+turned by π at 0, a joint's axis reversed, the actuator's scale (its gear) — found by refitting
+the comparison under each change of convention. A disagreement that no change of convention
+explains is a warning, not a refusal: it may be physics the model leaves out and the file does not
+mark (what PI-REM learns), or a constant read wrong.
 
 Accelerations, not one control period of integration: they isolate the equations from the
 integrators (RK4 substeps against MuJoCo's own), so the tolerance can be tight, and cost one
@@ -15,6 +17,7 @@ integrators (RK4 substeps against MuJoCo's own), so the tolerance can be tight, 
 from __future__ import annotations
 
 import itertools
+import warnings
 
 import jax
 import mujoco
@@ -97,8 +100,10 @@ def mismatch(a_model: np.ndarray, a_mj: np.ndarray) -> np.ndarray:
 
 
 def check(mj, plant_map, model, params, u_max: float, path: str, seed: int = 0) -> None:
-    """UserError (one line) when the analytic model's accelerations differ from MuJoCo's on the
-    file (``mj``: its unmodeled parts inert) by more than TOL, naming the likely cause."""
+    """When the analytic model's accelerations differ from MuJoCo's on the file (``mj``: its
+    unmodeled parts inert) by more than TOL: UserError (one line) naming the change of convention
+    that makes them agree; a warning when none does (physics the model leaves out, unmarked --
+    what PI-REM is for -- or a constant it reads wrong)."""
     drive_gain(mj, model.actuated, path)
     rng = np.random.default_rng(seed)
     x, u = _states(mj, plant_map, model, u_max, rng)
@@ -114,13 +119,20 @@ def check(mj, plant_map, model, params, u_max: float, path: str, seed: int = 0) 
     seen = (f"at {', '.join(f'{n} {v:+.2f}' for n, v in zip(model.state_names, x[k]))}, u {u[k]:+.2f}: "
             f"d/dt {name} is {a_mj[k, worst]:+.3g} in MuJoCo, {a_model[k, worst]:+.3g} in the model")
     cause = _likely_cause(mj, plant_map, model, params, x, u, a_mj)
-    raise UserError(f"{path}: the analytic model '{model.name}' does not describe this file "
-                    f"({err[worst]:.0%} off on {name}; {seen}): {cause}")
+    where = (f"{path}: the analytic model '{model.name}' does not describe this file "
+             f"({err[worst]:.0%} off on {name}; {seen})")
+    if cause is None:   # physics the model leaves out (PI-REM's premise) or a constant: said, not refused
+        warnings.warn(f"{where}: no change of convention (a hinge turned at 0, an axis reversed, the control "
+                      f"scaled) makes it fit; if that is physics the model leaves out, mark it in pirem.unmodeled "
+                      f"(then this check leaves it out); else check the constants the model reads (masses, "
+                      f"lengths, inertias, damping, gravity)", UserWarning, stacklevel=3)
+        return
+    raise UserError(f"{where}: {cause}")
 
 
-def _likely_cause(mj, plant_map, model, params, x, u, a_mj) -> str:
+def _likely_cause(mj, plant_map, model, params, x, u, a_mj) -> str | None:
     """The convention change that makes the model fit, with the fewest changes: hinges turned by
-    pi at 0, joints' axes reversed, the control scaled; else a constant. Changes that fit equally
+    pi at 0, joints' axes reversed, the control scaled; None when none does. Changes that fit equally
     (reversing a cart's rail or its pole's hinge flips the same coupling) are named together."""
     fits = []
     hinges = [j for j in model.joints if j not in model.slide_joints]
@@ -131,10 +143,7 @@ def _likely_cause(mj, plant_map, model, params, x, u, a_mj) -> str:
             fits.append((err, sum(turn) + sum(flip), turn, flip, scale))
     ok = [f for f in fits if f[0] <= TOL]
     if not ok:
-        return ("no change of convention (a hinge turned at 0, an axis reversed, the control scaled) makes it fit, so "
-                "a constant read from the file (a mass, a length, an inertia, the damping, gravity) or an element "
-                "the model lacks (an armature, a contact, a spring) is the likely cause; check the bodies the "
-                "model reads, or set pirem.approx to 'mjcf' (derived from this file)")
+        return None
     fewest = min(f[1] for f in ok)
     ways = [_fixes(mj, model, hinges, turn, flip, scale) for _, n, turn, flip, scale in ok if n == fewest]
     common = [f for f in ways[0] if all(f in w for w in ways)]

@@ -72,6 +72,20 @@ def control_unit(act: Actuator, slide: bool) -> str:
     return "ctrl"
 
 
+def control_label(model):
+    """u -> its label in the actuator's units: a motor's force (its ctrl times gear and gain, the
+    ctrl beside it when they differ), a servo's target, else the bare ctrl."""
+    act = actuator_of(model, 0)
+    joint = int(model.actuator_trnid[0, 0])
+    slide = int(model.jnt_type[joint]) == int(mujoco.mjtJoint.mjJNT_SLIDE)
+    if act.law == "motor" or (act.law == "general" and not any(act.biasprm)):
+        g = act.gear * act.gainprm[0]
+        unit = "N" if slide else "N m"
+        return (lambda u: f"u = {u:+6.2f} {unit}") if g == 1.0 else (lambda u: f"u = {u:+6.2f} -> {g * u:+6.2f} {unit}")
+    unit = control_unit(act, slide)
+    return lambda u: f"u = {u:+6.2f} {unit}"
+
+
 _DYN_OK = (int(mujoco.mjtDyn.mjDYN_NONE), int(mujoco.mjtDyn.mjDYN_FILTER), int(mujoco.mjtDyn.mjDYN_FILTEREXACT))
 _GAIN_OK = (int(mujoco.mjtGain.mjGAIN_FIXED), int(mujoco.mjtGain.mjGAIN_AFFINE))
 _BIAS_OK = (int(mujoco.mjtBias.mjBIAS_NONE), int(mujoco.mjtBias.mjBIAS_AFFINE))

@@ -30,24 +30,6 @@ import numpy as np
 
 from pirem.errors import ArgumentParser, UserError, exits_cleanly
 
-
-def control_label(model):
-    """u -> its label in the actuator's units: a motor's force (its ctrl times gear and gain, the
-    ctrl beside it when they differ), a servo's target, else the bare ctrl."""
-    import mujoco
-
-    from pirem import actuators
-
-    act = actuators.actuator_of(model, 0)
-    joint = int(model.actuator_trnid[0, 0])
-    slide = int(model.jnt_type[joint]) == int(mujoco.mjtJoint.mjJNT_SLIDE)
-    if act.law == "motor" or (act.law == "general" and not any(act.biasprm)):
-        g = act.gear * act.gainprm[0]
-        unit = "N" if slide else "N m"
-        return (lambda u: f"u = {u:+6.2f} {unit}") if g == 1.0 else (lambda u: f"u = {u:+6.2f} -> {g * u:+6.2f} {unit}")
-    unit = actuators.control_unit(act, slide)
-    return lambda u: f"u = {u:+6.2f} {unit}"
-
 GL_BACKENDS = ("egl", "osmesa")
 GL_INSTALL_HINT = ("install one: apt-get install libegl1 libgl1-mesa-dri (EGL) or libosmesa6 (OSMesa), "
                    "then retry, or force a backend with MUJOCO_GL=egl|osmesa|glfw")
@@ -289,6 +271,8 @@ class FrameRenderer:
         self.pert = mujoco.MjvPerturb()
         self.width, self.height = width, height
         self.font = _font(max(12, height // 30))
+        from pirem.actuators import control_label
+
         self.u_label = control_label(model)
 
     def close(self):

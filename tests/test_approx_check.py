@@ -89,7 +89,7 @@ def test_the_video_labels_the_control_in_the_actuators_units():
     """A motor of gear 10 delivers 10 x its ctrl: the label shows both; a servo's ctrl is a target."""
     import mujoco
 
-    from pirem.render import control_label
+    from pirem.actuators import control_label
 
     xml = ('<mujoco><worldbody><body><joint name="j" type="{t}"/><geom size=".1" mass="1"/></body></worldbody>'
            '<actuator>{a}</actuator></mujoco>')

@@ -23,6 +23,7 @@ force here (tanh over ``COULOMB_EPS``) where MuJoCo solves a constraint.
 from __future__ import annotations
 
 import hashlib
+from types import SimpleNamespace
 
 import jax
 import jax.numpy as jnp
@@ -150,10 +151,12 @@ def _chains(tree, nbody: int) -> list[set]:
     return out
 
 
-def copy(mj: mujoco.MjModel, base: ApproxModel) -> ApproxModel:
-    """The derived model ``mj`` as an analytic model with ``base``'s state (every joint's position
-    then velocity, :func:`pirem.derived.state_model`); its arrays are baked in (no params), and its
-    name carries their :func:`digest`."""
+_FIELDS = ("tree", "nv", "kinds", "chain", "armature", "damping", "friction", "stiffness", "spring_ref", "tendons",
+           "acts", "mass", "gravity", "qadr", "dof_of")
+
+
+def _read(mj: mujoco.MjModel, base: ApproxModel) -> SimpleNamespace:
+    """Every MjModel array the copy reads, with MuJoCo's disable flags applied."""
     reason = unsupported(mj)
     if reason:
         raise ValueError(reason)
@@ -183,80 +186,93 @@ def copy(mj: mujoco.MjModel, base: ApproxModel) -> ApproxModel:
     acts = [] if off(D.mjDSBL_ACTUATION) else acts
     mass = np.asarray(mj.body_mass, float)
 
-    chain = _chains(tree, mj.nbody)   # per body: the dofs that move it (its joints and its ancestors')
-
-    def kinematics(qpos):
-        """Per body: world rotation and centre of mass; per dof: world axis and anchor."""
-        frames, rots, coms, axes, anchors = [(jnp.eye(3), jnp.zeros(3))], [], [], {}, {}
-        for parent, pos, rot, joints, ipos, _ in tree:
-            R_p, p_p = frames[parent]
-            R, p = R_p @ rot, p_p + R_p @ pos
-            for dof, kind, axis, anchor, ref in joints:
-                axes[dof], anchors[dof] = R @ axis, p + R @ anchor
-                if kind == _HINGE:
-                    J = _axis_rotation(axis, qpos[dof] - ref)
-                    p = p + R @ (anchor - J @ anchor)
-                    R = R @ J
-                else:
-                    p = p + R @ (axis * (qpos[dof] - ref))
-                    anchors[dof] = p + R @ anchor
-            frames.append((R, p))
-            rots.append(R)
-            coms.append(p + R @ ipos)
-        return rots, coms, axes, anchors
-
-    def jacobians(qpos):
-        """Per body: (3, nv) linear Jacobian of its centre of mass and (3, nv) angular one."""
-        rots, coms, axes, anchors = kinematics(qpos)
-        out = []
-        for b, (R, c) in enumerate(zip(rots, coms)):
-            zero = jnp.zeros(3)
-            jv = [(_cross(axes[d], c - anchors[d]) if kinds[d] == _HINGE else axes[d]) if d in chain[b] else zero
-                  for d in range(nv)]
-            jw = [(axes[d] if kinds[d] == _HINGE else zero) if d in chain[b] else zero for d in range(nv)]
-            out.append((R, jnp.stack(jv, axis=1), jnp.stack(jw, axis=1)))
-        return out
-
-    def generalized_force(qpos, qvel, u):
-        """The joints' passive, tendon and actuator forces: a list of nv scalars (no scatter)."""
-        tau = [-damping[d] * qvel[d] - stiffness[d] * (qpos[d] - spring_ref[d])
-               - friction[d] * jnp.tanh(qvel[d] / COULOMB_EPS) for d in range(nv)]
-        for dofs, coef, k, d, (lo, hi) in tendons:
-            L = sum(c * qpos[i] for c, i in zip(coef, dofs))
-            Ld = sum(c * qvel[i] for c, i in zip(coef, dofs))
-            stretch = L - jnp.clip(L, lo, hi) if hi > lo else L - lo
-            for c, i in zip(coef, dofs):
-                tau[i] = tau[i] + c * (-k * stretch - d * Ld)
-        u = jnp.atleast_1d(u)
-        for a, (dof, gear, gain, bias, climited, crange, flimited, frange) in enumerate(acts):
-            c = u[a] if a < u.shape[0] else 0.0
-            c = jnp.clip(c, *crange) if climited else c
-            force = gain * c + bias[0] + bias[1] * gear * qpos[dof] + bias[2] * gear * qvel[dof]
-            if flimited:
-                force = jnp.clip(force, *frange)
-            tau[dof] = tau[dof] + gear * force
-        return tau
 
     dof_of = [int(np.flatnonzero(qadr == d)[0]) for d in range(nv)]   # state joint of each dof
+    chain = _chains(tree, mj.nbody)   # per body: the dofs that move it (its joints and its ancestors')
+    return SimpleNamespace(**{k: v for k, v in locals().items() if k in _FIELDS})
+
+
+def _kinematics(A, qpos):
+    """Per body: world rotation and centre of A.mass; per dof: world axis and anchor."""
+    frames, rots, coms, axes, anchors = [(jnp.eye(3), jnp.zeros(3))], [], [], {}, {}
+    for parent, pos, rot, joints, ipos, _ in A.tree:
+        R_p, p_p = frames[parent]
+        R, p = R_p @ rot, p_p + R_p @ pos
+        for dof, kind, axis, anchor, ref in joints:
+            axes[dof], anchors[dof] = R @ axis, p + R @ anchor
+            if kind == _HINGE:
+                J = _axis_rotation(axis, qpos[dof] - ref)
+                p = p + R @ (anchor - J @ anchor)
+                R = R @ J
+            else:
+                p = p + R @ (axis * (qpos[dof] - ref))
+                anchors[dof] = p + R @ anchor
+        frames.append((R, p))
+        rots.append(R)
+        coms.append(p + R @ ipos)
+    return rots, coms, axes, anchors
+
+def _jacobians(A, qpos):
+    """Per body: (3, A.nv) linear Jacobian of its centre of A.mass and (3, A.nv) angular one."""
+    rots, coms, axes, anchors = _kinematics(A, qpos)
+    out = []
+    for b, (R, c) in enumerate(zip(rots, coms)):
+        zero = jnp.zeros(3)
+        jv = [(_cross(axes[d], c - anchors[d]) if A.kinds[d] == _HINGE else axes[d]) if d in A.chain[b] else zero
+              for d in range(A.nv)]
+        jw = [(axes[d] if A.kinds[d] == _HINGE else zero) if d in A.chain[b] else zero for d in range(A.nv)]
+        out.append((R, jnp.stack(jv, axis=1), jnp.stack(jw, axis=1)))
+    return out
+
+def _generalized_force(A, qpos, qvel, u):
+    """The joints' passive, tendon and actuator forces: a list of A.nv scalars (no scatter)."""
+    tau = [-A.damping[d] * qvel[d] - A.stiffness[d] * (qpos[d] - A.spring_ref[d])
+           - A.friction[d] * jnp.tanh(qvel[d] / COULOMB_EPS) for d in range(A.nv)]
+    for dofs, coef, k, d, (lo, hi) in A.tendons:
+        L = sum(c * qpos[i] for c, i in zip(coef, dofs))
+        Ld = sum(c * qvel[i] for c, i in zip(coef, dofs))
+        stretch = L - jnp.clip(L, lo, hi) if hi > lo else L - lo
+        for c, i in zip(coef, dofs):
+            tau[i] = tau[i] + c * (-k * stretch - d * Ld)
+    u = jnp.atleast_1d(u)
+    for a, (dof, gear, gain, bias, climited, crange, flimited, frange) in enumerate(A.acts):
+        c = u[a] if a < u.shape[0] else 0.0
+        c = jnp.clip(c, *crange) if climited else c
+        force = gain * c + bias[0] + bias[1] * gear * qpos[dof] + bias[2] * gear * qvel[dof]
+        if flimited:
+            force = jnp.clip(force, *frange)
+        tau[dof] = tau[dof] + gear * force
+    return tau
+
+def _forced(A, x, u, Q):
+    """Kane's form of the Newton-Euler equations, projected on the joints by each body's
+    Jacobians J_v (centre of A.mass) and J_w: M q_dd = tau + sum_b J_v^T m g
+    - sum_b [J_v^T m J_v_dot q_d + J_w^T (I J_w_dot q_d + w x I w)], M = sum_b m J_v^T J_v +
+    J_w^T I J_w + A.armature; J_dot q_d by one forward-mode derivative along q_d."""
+    qpos = jnp.stack([x[2 * i] for i in A.dof_of])
+    qvel = jnp.stack([x[2 * i + 1] for i in A.dof_of])
+    now, rate = jax.jvp(lambda qp: _jacobians(A, qp), (qpos,), (qvel,))
+    M = jnp.diag(jnp.asarray(A.armature, dtype=x.dtype))
+    tau = _generalized_force(A, qpos, qvel, u)
+    rhs = jnp.stack([tau[d] + Q[A.dof_of[d]] for d in range(A.nv)])
+    for b, ((R, Jv, Jw), (_, dJv, dJw)) in enumerate(zip(now, rate)):
+        m, I = A.mass[b + 1], R @ A.tree[b][5] @ R.T
+        w = Jw @ qvel
+        M = M + m * Jv.T @ Jv + Jw.T @ I @ Jw
+        rhs = rhs + m * Jv.T @ (A.gravity - dJv @ qvel) - Jw.T @ (I @ (dJw @ qvel) + _cross(w, I @ w))
+    qacc = _spd_solve(M, rhs)
+    return jnp.stack([v for i in range(len(A.qadr)) for v in (x[2 * i + 1], qacc[A.qadr[i]])])
+
+
+
+def copy(mj: mujoco.MjModel, base: ApproxModel) -> ApproxModel:
+    """The derived model ``mj`` as an analytic model with ``base``'s state (every joint's position
+    then velocity, :func:`pirem.derived.state_model`); its arrays are baked in (no params), and its
+    name carries their :func:`digest`."""
+    A = _read(mj, base)
 
     def forced(p, x, u, Q):
-        """Kane's form of the Newton-Euler equations, projected on the joints by each body's
-        Jacobians J_v (centre of mass) and J_w: M q_dd = tau + sum_b J_v^T m g
-        - sum_b [J_v^T m J_v_dot q_d + J_w^T (I J_w_dot q_d + w x I w)], M = sum_b m J_v^T J_v +
-        J_w^T I J_w + armature; J_dot q_d by one forward-mode derivative along q_d."""
-        qpos = jnp.stack([x[2 * i] for i in dof_of])
-        qvel = jnp.stack([x[2 * i + 1] for i in dof_of])
-        now, rate = jax.jvp(jacobians, (qpos,), (qvel,))
-        M = jnp.diag(jnp.asarray(armature, dtype=x.dtype))
-        tau = generalized_force(qpos, qvel, u)
-        rhs = jnp.stack([tau[d] + Q[dof_of[d]] for d in range(nv)])
-        for b, ((R, Jv, Jw), (_, dJv, dJw)) in enumerate(zip(now, rate)):
-            m, I = mass[b + 1], R @ tree[b][5] @ R.T
-            w = Jw @ qvel
-            M = M + m * Jv.T @ Jv + Jw.T @ I @ Jw
-            rhs = rhs + m * Jv.T @ (gravity - dJv @ qvel) - Jw.T @ (I @ (dJw @ qvel) + _cross(w, I @ w))
-        qacc = _spd_solve(M, rhs)
-        return jnp.stack([v for i in range(len(qadr)) for v in (x[2 * i + 1], qacc[qadr[i]])])
+        return _forced(A, x, u, Q)
 
     def dynamics(p, x, u):
         return forced(p, x, u, jnp.zeros(len(base.joints), dtype=x.dtype))

@@ -225,8 +225,11 @@ def for_plant(plant: plants.Plant, max_substep_s: float, derived: str = "mujoco"
     (:mod:`pirem.approx.rigid`) when ``derived`` is 'jax' and the file's dynamics allow it, else
     :class:`Simulated` (MuJoCo itself)."""
     if plant.derived is not None:
-        if derived == "jax" and rigid.unsupported(plant.derived) is None:
-            model = rigid.copy(plant.derived, plant.approx)
+        if derived == "jax":
+            try:
+                model = rigid.copy(plant.derived, plant.approx)
+            except ValueError:   # what the copy cannot hold (rigid.unsupported): MuJoCo itself
+                return Simulated(plant, plant.derived, plant.derived_marks)
             return Analytic(model, {}, plant.task.ctrl_dt,
                             rigid.substeps(model, plant.task.start, plant.task.ctrl_dt, max_substep_s))
         return Simulated(plant, plant.derived, plant.derived_marks)

@@ -30,7 +30,7 @@ def test_the_shipped_plants_agree_with_their_models(path):
     p = plant.load(os.path.join(ROOT, path))
     inert = plant.without_unmodeled(p)
     pm = (p.pos_idx, p.pos_adr, p.vel_idx, p.vel_adr)
-    x, u = check._states(inert, pm, p.approx, p.task.u_max, np.random.default_rng(1))
+    x, u = check._states(inert, p.approx, p.task.u_max, np.random.default_rng(1))
     err = check.mismatch(check.model_accelerations(p.approx, p.approx_params, x, u, p.vel_idx),
                          check.mujoco_accelerations(inert, pm, x, u))
     assert np.all(err < 1e-9), err

@@ -53,7 +53,7 @@ def drive_gain(mj: mujoco.MjModel, joint: str, path: str) -> float:
                     f"<motor joint=\"{joint}\" ctrlrange=\"-5 5\"/>")
 
 
-def _states(mj, plant_map, model, u_max: float, rng) -> tuple[np.ndarray, np.ndarray]:
+def _states(mj, model, u_max: float, rng) -> tuple[np.ndarray, np.ndarray]:
     """(N_STATES, d) states and (N_STATES,) controls: hinges over a full turn, slides within their
     range (or SLIDE_SPAN of qpos0), velocities within +-SPEED, controls within +-u_max."""
     d = len(model.state_names)
@@ -104,21 +104,21 @@ def check(mj, plant_map, model, params, u_max: float, path: str, seed: int = 0) 
     unmodeled parts inert) by more than TOL: UserError (one line) naming the change of convention
     that makes them agree; a warning when none does (physics the model leaves out, unmarked --
     what PI-REM is for -- or a constant it reads wrong)."""
-    drive_gain(mj, model.actuated, path)
+    gain = drive_gain(mj, model.actuated, path)
     rng = np.random.default_rng(seed)
-    x, u = _states(mj, plant_map, model, u_max, rng)
+    x, u = _states(mj, model, u_max, rng)
     vel_idx = plant_map[2]
     a_mj = mujoco_accelerations(mj, plant_map, x, u)
-    err = mismatch(model_accelerations(model, params, x, u, vel_idx), a_mj)
+    a_model = model_accelerations(model, params, x, u, vel_idx)
+    err = mismatch(a_model, a_mj)
     if np.all(err <= TOL):
         return
     worst = int(np.argmax(err))
     k = int(np.argmax(np.abs(a_mj[:, worst])))
-    a_model = model_accelerations(model, params, x, u, vel_idx)
     name = model.state_names[vel_idx[worst]]
     seen = (f"at {', '.join(f'{n} {v:+.2f}' for n, v in zip(model.state_names, x[k]))}, u {u[k]:+.2f}: "
             f"d/dt {name} is {a_mj[k, worst]:+.3g} in MuJoCo, {a_model[k, worst]:+.3g} in the model")
-    cause = _likely_cause(mj, plant_map, model, params, x, u, a_mj)
+    cause = _likely_cause(gain, plant_map, model, params, x, u, a_mj)
     where = (f"{path}: the analytic model '{model.name}' does not describe this file "
              f"({err[worst]:.0%} off on {name}; {seen})")
     if cause is None:   # physics the model leaves out (PI-REM's premise) or a constant: said, not refused
@@ -130,7 +130,7 @@ def check(mj, plant_map, model, params, u_max: float, path: str, seed: int = 0) 
     raise UserError(f"{where}: {cause}")
 
 
-def _likely_cause(mj, plant_map, model, params, x, u, a_mj) -> str | None:
+def _likely_cause(gain: float, plant_map, model, params, x, u, a_mj) -> str | None:
     """The convention change that makes the model fit, with the fewest changes: hinges turned by
     pi at 0, joints' axes reversed, the control scaled; None when none does. Changes that fit equally
     (reversing a cart's rail or its pole's hinge flips the same coupling) are named together."""
@@ -145,7 +145,7 @@ def _likely_cause(mj, plant_map, model, params, x, u, a_mj) -> str | None:
     if not ok:
         return None
     fewest = min(f[1] for f in ok)
-    ways = [_fixes(mj, model, hinges, turn, flip, scale) for _, n, turn, flip, scale in ok if n == fewest]
+    ways = [_fixes(gain, model, hinges, turn, flip, scale) for _, n, turn, flip, scale in ok if n == fewest]
     common = [f for f in ways[0] if all(f in w for w in ways)]
     alts = list(dict.fromkeys(" and ".join(f for f in w if f not in common) for w in ways))
     parts = common + ([" — or, equally, ".join(alts)] if any(alts) else [])
@@ -173,7 +173,7 @@ def _fit(model, params, plant_map, x, u, a_mj, turn: dict, flip: dict) -> tuple[
     return float(np.max(mismatch(a0 + scale * a1, a_mj))), scale
 
 
-def _fixes(mj, model, hinges, turn, flip, scale) -> list[str]:
+def _fixes(gain: float, model, hinges, turn, flip, scale) -> list[str]:
     fixes = []
     for j, t in zip(hinges, turn):
         if t:
@@ -185,8 +185,7 @@ def _fixes(mj, model, hinges, turn, flip, scale) -> list[str]:
                          f"{'force moves the cart along +x' if j in model.slide_joints else 'torque raises the angle'}"
                          f"): negate it")
     if abs(scale - 1.0) > TOL:
-        g = drive_gain(mj, model.actuated, "")
-        why = f"gear x gain {g:.3g}" if abs(scale - g) <= TOL * abs(g) else "a gain the model does not see"
+        why = f"gear x gain {gain:.3g}" if abs(scale - gain) <= TOL * abs(gain) else "a gain the model does not see"
         fixes.append(f"the actuator delivers {scale:.3g} x its ctrl ({why}) where the model takes ctrl as the force "
                      f"on '{model.actuated}': set gear=\"1\" and scale the ctrlrange by {scale:.3g}")
     return fixes

@@ -151,10 +151,6 @@ def _chains(tree, nbody: int) -> list[set]:
     return out
 
 
-_FIELDS = ("tree", "nv", "kinds", "chain", "armature", "damping", "friction", "stiffness", "spring_ref", "tendons",
-           "acts", "mass", "gravity", "qadr", "dof_of")
-
-
 def _read(mj: mujoco.MjModel, base: ApproxModel) -> SimpleNamespace:
     """Every MjModel array the copy reads, with MuJoCo's disable flags applied."""
     reason = unsupported(mj)
@@ -183,17 +179,16 @@ def _read(mj: mujoco.MjModel, base: ApproxModel) -> SimpleNamespace:
              float(mj.actuator_gainprm[a, 0]), np.asarray(mj.actuator_biasprm[a, :3], float),
              clamp and bool(mj.actuator_ctrllimited[a]), np.asarray(mj.actuator_ctrlrange[a], float),
              bool(mj.actuator_forcelimited[a]), np.asarray(mj.actuator_forcerange[a], float)) for a in range(mj.nu)]
-    acts = [] if off(D.mjDSBL_ACTUATION) else acts
-    mass = np.asarray(mj.body_mass, float)
-
-
-    dof_of = [int(np.flatnonzero(qadr == d)[0]) for d in range(nv)]   # state joint of each dof
-    chain = _chains(tree, mj.nbody)   # per body: the dofs that move it (its joints and its ancestors')
-    return SimpleNamespace(**{k: v for k, v in locals().items() if k in _FIELDS})
+    return SimpleNamespace(
+        tree=tree, nv=nv, kinds=kinds, qadr=qadr, gravity=gravity, armature=armature, damping=damping,
+        friction=friction, stiffness=stiffness, spring_ref=spring_ref, tendons=tendons,
+        acts=[] if off(D.mjDSBL_ACTUATION) else acts, mass=np.asarray(mj.body_mass, float),
+        dof_of=[int(np.flatnonzero(qadr == d)[0]) for d in range(nv)],   # the state joint of each dof
+        chain=_chains(tree, mj.nbody))   # per body: the dofs that move it (its joints and its ancestors')
 
 
 def _kinematics(A, qpos):
-    """Per body: world rotation and centre of A.mass; per dof: world axis and anchor."""
+    """Per body: world rotation and centre of mass; per dof: world axis and anchor."""
     frames, rots, coms, axes, anchors = [(jnp.eye(3), jnp.zeros(3))], [], [], {}, {}
     for parent, pos, rot, joints, ipos, _ in A.tree:
         R_p, p_p = frames[parent]
@@ -212,8 +207,9 @@ def _kinematics(A, qpos):
         coms.append(p + R @ ipos)
     return rots, coms, axes, anchors
 
+
 def _jacobians(A, qpos):
-    """Per body: (3, A.nv) linear Jacobian of its centre of A.mass and (3, A.nv) angular one."""
+    """Per body: (3, nv) linear Jacobian of its centre of mass and (3, nv) angular one."""
     rots, coms, axes, anchors = _kinematics(A, qpos)
     out = []
     for b, (R, c) in enumerate(zip(rots, coms)):
@@ -224,8 +220,9 @@ def _jacobians(A, qpos):
         out.append((R, jnp.stack(jv, axis=1), jnp.stack(jw, axis=1)))
     return out
 
+
 def _generalized_force(A, qpos, qvel, u):
-    """The joints' passive, tendon and actuator forces: a list of A.nv scalars (no scatter)."""
+    """The joints' passive, tendon and actuator forces: a list of nv scalars (no scatter)."""
     tau = [-A.damping[d] * qvel[d] - A.stiffness[d] * (qpos[d] - A.spring_ref[d])
            - A.friction[d] * jnp.tanh(qvel[d] / COULOMB_EPS) for d in range(A.nv)]
     for dofs, coef, k, d, (lo, hi) in A.tendons:
@@ -244,11 +241,12 @@ def _generalized_force(A, qpos, qvel, u):
         tau[dof] = tau[dof] + gear * force
     return tau
 
+
 def _forced(A, x, u, Q):
     """Kane's form of the Newton-Euler equations, projected on the joints by each body's
-    Jacobians J_v (centre of A.mass) and J_w: M q_dd = tau + sum_b J_v^T m g
+    Jacobians J_v (centre of mass) and J_w: M q_dd = tau + sum_b J_v^T m g
     - sum_b [J_v^T m J_v_dot q_d + J_w^T (I J_w_dot q_d + w x I w)], M = sum_b m J_v^T J_v +
-    J_w^T I J_w + A.armature; J_dot q_d by one forward-mode derivative along q_d."""
+    J_w^T I J_w + armature; J_dot q_d by one forward-mode derivative along q_d."""
     qpos = jnp.stack([x[2 * i] for i in A.dof_of])
     qvel = jnp.stack([x[2 * i + 1] for i in A.dof_of])
     now, rate = jax.jvp(lambda qp: _jacobians(A, qp), (qpos,), (qvel,))
@@ -262,7 +260,6 @@ def _forced(A, x, u, Q):
         rhs = rhs + m * Jv.T @ (A.gravity - dJv @ qvel) - Jw.T @ (I @ (dJw @ qvel) + _cross(w, I @ w))
     qacc = _spd_solve(M, rhs)
     return jnp.stack([v for i in range(len(A.qadr)) for v in (x[2 * i + 1], qacc[A.qadr[i]])])
-
 
 
 def copy(mj: mujoco.MjModel, base: ApproxModel) -> ApproxModel:
@@ -287,7 +284,7 @@ def digest(mj: mujoco.MjModel) -> str:
     h = hashlib.sha1()
     for name in _READ:
         h.update(np.ascontiguousarray(getattr(mj, name)).tobytes())
-    h.update(np.ascontiguousarray(mj.opt.gravity).tobytes() + bytes([mj.opt.disableflags & 0xFF]))
+    h.update(np.ascontiguousarray(mj.opt.gravity).tobytes() + int(mj.opt.disableflags).to_bytes(8, "little"))
     return h.hexdigest()[:12]
 
 
@@ -295,7 +292,8 @@ _READ = ("body_parentid", "body_pos", "body_quat", "body_ipos", "body_iquat", "b
          "jnt_bodyid", "jnt_type", "jnt_axis", "jnt_pos", "qpos0", "qpos_spring", "jnt_stiffness", "dof_armature",
          "dof_damping", "dof_frictionloss", "tendon_stiffness", "tendon_damping", "tendon_lengthspring", "wrap_prm",
          "actuator_gear", "actuator_gainprm", "actuator_biasprm", "actuator_ctrlrange", "actuator_forcerange",
-         "actuator_ctrllimited", "actuator_forcelimited")
+         "actuator_ctrllimited", "actuator_forcelimited", "jnt_dofadr", "jnt_qposadr", "dof_jntid", "tendon_adr",
+         "tendon_num", "wrap_objid", "actuator_trnid")
 
 
 def substeps(model: ApproxModel, x0, ctrl_dt: float, max_substep_s: float) -> int:

@@ -152,8 +152,9 @@ def _add_alternatives(design: Design, specs, effs, test, entries, log) -> None:
     if not effs:
         return
     after = segment_errors(design.prob, test, effs)
+    best = equivalent.linear_best(design, specs)   # once: the same for every effect's replacements
     for k, entry in enumerate(entries):
-        alts = equivalent.alternatives(design, specs, effs, test, after, k)
+        alts = equivalent.alternatives(design, best, effs, test, after, k)
         if alts:
             entry["alternatives"] = alts
             log(f"  equivalent to {specs[k].label}: " + ", ".join(f"{a['effect']} on {a['joint']}" for a in alts))

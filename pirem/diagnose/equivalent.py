@@ -49,9 +49,9 @@ def separate_by(a: Spec, b: Spec) -> str:
 
 
 def alternatives(design: Design, specs: list[Spec], effs, test, after_segments: np.ndarray, k: int) -> list[dict]:
-    """The equivalent replacements of accepted effect k (:mod:`pirem.diagnose.equivalent`)."""
+    """The equivalent replacements of accepted effect k (:mod:`pirem.diagnose.equivalent`);
+    ``specs``: the accepted ones as :func:`linear_best` fits them."""
     prob = design.prob
-    specs = linear_best(design, specs)
     others = specs[:k] + specs[k + 1:]
     _, rss = design.fit(specs)
     bic0 = design.bic(rss, n_params(specs))

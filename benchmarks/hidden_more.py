@@ -186,9 +186,9 @@ def _closed_loop_recording(pl: plants.Plant, out: str, seed: int, mj, applied, s
     x0 = record.random_start(pl, rng)
     dt = pl.task.ctrl_dt
     n = int(round(seconds / dt))
-    dither = record.excitation(rng, n + 1, dt, 0.4 * pl.task.u_max)
+    dither = record.excitation(rng, n + 1, dt, 0.4 * float(pl.task.u_max[0]))
     k = iter(range(n + 1))
-    t, _, xm, u = record.simulate(pl, x0, lambda x: a * pl.task.u_max * np.sign(x[v] + 1e-3) + dither[next(k)],
+    t, _, xm, u = record.simulate(pl, x0, lambda x: a * float(pl.task.u_max[0]) * np.sign(x[v] + 1e-3) + dither[next(k)],
                                   n, dt, mj=mj, applied=applied, noise_std=pl.task.noise_std, rng=rng)
     os.makedirs(out, exist_ok=True)
     recordings.write_csv(os.path.join(out, "rollout.csv"), t, xm, u, pl.state_names)
@@ -233,7 +233,7 @@ def _single_case(rng) -> Case:
 def _deadzone_case(rng) -> Case:
     base = str(rng.choice(["pendulum", "cartpole"]))
     pl = hidden.base_plant(base)
-    width = float(rng.uniform(0.1, 0.25)) * pl.task.u_max
+    width = float(rng.uniform(0.1, 0.25)) * float(pl.task.u_max[0])
     act_dof = None
 
     def real(mj):
@@ -288,7 +288,7 @@ def _oov_case(rng) -> Case:
     pl = hidden.base_plant(base)
     slide = pl.approx.actuated in pl.approx.slide_joints
     period = float(rng.uniform(0.05, 0.1) if slide else rng.uniform(0.4, 0.8))
-    amp = float(rng.uniform(0.1, 0.2)) * pl.task.u_max
+    amp = float(rng.uniform(0.1, 0.2)) * float(pl.task.u_max[0])
 
     def real(mj):
         jid = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_JOINT, pl.approx.actuated)
@@ -368,7 +368,7 @@ def _periodic_case(rng) -> Case:
     """A disturbance torque periodic in time on the actuated joint: no effect of the vocabulary."""
     base = str(rng.choice(["pendulum", "cartpole"]))
     pl = hidden.base_plant(base)
-    amp = float(rng.uniform(0.08, 0.15)) * pl.task.u_max
+    amp = float(rng.uniform(0.08, 0.15)) * float(pl.task.u_max[0])
     freq, phase = float(rng.uniform(0.2, 0.8)), float(rng.uniform(0, 2 * np.pi))
 
     def real(mj):

@@ -73,17 +73,24 @@ def control_unit(act: Actuator, slide: bool) -> str:
 
 
 def control_label(model):
-    """u -> its label in the actuator's units: a motor's force (its ctrl times gear and gain, the
-    ctrl beside it when they differ), a servo's target, else the bare ctrl."""
-    act = actuator_of(model, 0)
-    joint = int(model.actuator_trnid[0, 0])
-    slide = int(model.jnt_type[joint]) == int(mujoco.mjtJoint.mjJNT_SLIDE)
-    if act.law == "motor" or (act.law == "general" and not any(act.biasprm)):
+    """u (a float or (n_u,)) -> its label in the actuators' units, ``u = ...`` with one entry per
+    actuator: a motor's force (its ctrl times gear and gain, the ctrl beside it when they differ),
+    a servo's target, else the bare ctrl."""
+    parts = [_actuator_label(model, a) for a in range(model.nu)]
+    return lambda u: "u = " + ", ".join(p(v) for p, v in zip(parts, np.ravel(u)))
+
+
+def _actuator_label(model, a: int):
+    act = actuator_of(model, a)
+    joint = int(model.actuator_trnid[a, 0])
+    on_joint = int(model.actuator_trntype[a]) == int(mujoco.mjtTrn.mjTRN_JOINT)
+    slide = on_joint and int(model.jnt_type[joint]) == int(mujoco.mjtJoint.mjJNT_SLIDE)
+    if on_joint and (act.law == "motor" or (act.law == "general" and not any(act.biasprm))):
         g = act.gear * act.gainprm[0]
         unit = "N" if slide else "N m"
-        return (lambda u: f"u = {u:+6.2f} {unit}") if g == 1.0 else (lambda u: f"u = {u:+6.2f} -> {g * u:+6.2f} {unit}")
-    unit = control_unit(act, slide)
-    return lambda u: f"u = {u:+6.2f} {unit}"
+        return (lambda u: f"{u:+6.2f} {unit}") if g == 1.0 else (lambda u: f"{u:+6.2f} -> {g * u:+6.2f} {unit}")
+    unit = control_unit(act, slide) if on_joint else "ctrl"
+    return lambda u: f"{u:+6.2f} {unit}"
 
 
 _DYN_OK = (int(mujoco.mjtDyn.mjDYN_NONE), int(mujoco.mjtDyn.mjDYN_FILTER), int(mujoco.mjtDyn.mjDYN_FILTEREXACT))

@@ -417,7 +417,7 @@ def effect_forces(model: approx.ApproxModel, effs, x, u, smooth=None):
         q = x[model.state_names.index(model.position_of(e.joint))]
         qd = x[model.state_names.index(model.velocity_of(e.joint))]
         s = (smooth or {}).get(e.joint) if k.smoothed else None
-        Q[j] = Q[j] + force(e, q[None], qd[None], jnp.asarray(u)[None], smooth=s)[0]
+        Q[j] = Q[j] + force(e, q[None], qd[None], jnp.ravel(u)[:1], smooth=s)[0]   # the model's one actuator
     return jnp.stack(Q)
 
 

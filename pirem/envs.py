@@ -9,9 +9,9 @@ runs it: the start state (optionally perturbed), ``ctrl_dt`` per step (MuJoCo su
 at the MJCF timestep, the action held), ``horizon_s / ctrl_dt`` steps, then
 ``truncated``. Observations are the approximate model's state columns read from
 MuJoCo's qpos/qvel plus the plant's measurement noise (``noise=False`` for the true
-state); the true state is in ``info["x_true"]``. The action is the actuator's control
-in its physical unit (N m or N), in ``[-u_max, u_max]``. The reward is minus the
-saturating cost of eq. (10) of the true state after the step, so the return is
+state); the true state is in ``info["x_true"]``. The action is the actuators' controls
+(one per actuator, each in its ``[-u_max, u_max]``, in its physical unit: N m or N for a
+motor). The reward is minus the saturating cost of eq. (10) of the true state after the step, so the return is
 -sum_{t=1..N} c(x_t) (eq. 1 without the start state's term, which no action changes).
 ``info["success"]`` at the last step applies the plant's success rule. A state that
 turns NaN or explodes terminates the episode (``info["status"]`` says why).
@@ -47,7 +47,8 @@ class PlantEnv(gymnasium.Env):
         task = self.plant.task
         d = len(self.plant.state_names)
         self.observation_space = spaces.Box(-np.inf, np.inf, (d,), np.float64)
-        self.action_space = spaces.Box(-task.u_max, task.u_max, (1,), np.float32)
+        self.action_space = spaces.Box(-task.u_max.astype(np.float32), task.u_max.astype(np.float32), (task.n_u,),
+                                       np.float32)
         self.noise, self.start_std = noise, float(start_std)
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode {render_mode!r}: only 'rgb_array' is supported")
@@ -85,7 +86,7 @@ class PlantEnv(gymnasium.Env):
         return self._observe(x), {"x_true": x, "t": 0.0}
 
     def step(self, action):
-        u = float(np.clip(np.asarray(action, float).reshape(-1)[0], -self.plant.task.u_max, self.plant.task.u_max))
+        u = plants.controls(action, self.plant.task.u_max)
         plants.advance(self.plant.model, self.data, u, self.plant.n_substeps)
         self._t += 1
         x = self.plant.state(self.data)

@@ -84,7 +84,7 @@ def prepare(plant, cfg, method: Method, rundir: runs.RunDir, done, label: str,
         first = policy.controller(params, plant.task.u_max)
     else:
         params = policy.init_params(jax.random.fold_in(jax.random.PRNGKey(cfg.seed), 1), task.start,
-                                    search.policy_spread(plant, task), cfg.n_basis)
+                                    search.policy_spread(plant, task), cfg.n_basis, plant.task.n_u)
         nominal, simulation_time = None, 0.0
         first = random_policy(np.random.default_rng([cfg.seed, 1]), plant.task.u_max)
     start = Gaussian(jnp.zeros(d), noise_cov) if method.residual else Gaussian(task.start, noise_cov)
@@ -103,9 +103,9 @@ def discovers(cfg: Config, method: Method) -> bool:
     return want
 
 
-def random_policy(rng: np.random.Generator, u_max: float):
-    """PILCO's first rollout: controls drawn uniformly from [-u_max, u_max] each step."""
-    return lambda x: float(rng.uniform(-u_max, u_max))
+def random_policy(rng: np.random.Generator, u_max: np.ndarray):
+    """PILCO's first rollout: controls drawn uniformly from [-u_max, u_max] (each actuator's) each step."""
+    return lambda x: rng.uniform(-u_max, u_max)
 
 
 # --- line 4: one real rollout, recorded -----------------------------------------------------------

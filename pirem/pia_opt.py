@@ -121,7 +121,7 @@ def find_initial_policy(sim: Analytic, task: TaskArrays, horizon: int, key, *, n
     rs, its = per_stage(restarts, n_stages, "restarts"), per_stage(iters, n_stages, "iters")
     k_init, k_x0 = jax.random.split(key)
     keys = jax.random.split(k_init, rs[0])
-    params = jax.vmap(lambda k: policy.init_params(k, task.start, spread, n_basis))(keys)
+    params = jax.vmap(lambda k: policy.init_params(k, task.start, spread, n_basis, int(np.size(task.u_max))))(keys)
     x0s, noise = start_draws(k_x0, jax.random.fold_in(k_x0, 1), task, n_starts, start_std, horizon, noise_std)
     x0s = x0s.at[0].set(task.start)
     theta = sim.draw_coefs(jax.random.fold_in(k_x0, 2), n_starts)

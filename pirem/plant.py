@@ -25,7 +25,8 @@ complete experiment:
                        tether the model leaves out, for instance)
 =====================  ======================================================
 
-u_max is the actuator's ``ctrlrange``; the simulation timestep is the MJCF's
+u_max is the actuators' ``ctrlrange``s, one per actuator (a derived model drives any number, an
+analytic one one); the simulation timestep is the MJCF's
 ``<option timestep>``; ``ctrl_dt`` must be a multiple of it.
 """
 from __future__ import annotations
@@ -38,24 +39,10 @@ from typing import Callable, NamedTuple
 import mujoco
 import numpy as np
 
-from pirem import approx, derived as derived_models
+from pirem import approx, derived as derived_models, task as tasks
 from pirem.approx import check as approx_check
 from pirem.errors import UserError
-
-REQUIRED_NUMERIC = ("start", "goal", "ctrl_dt", "horizon_s", "cost_width", "noise_std")
-
-
-class Task(NamedTuple):
-    approx: str
-    start: np.ndarray
-    goal: np.ndarray
-    ctrl_dt: float
-    horizon_s: float
-    cost_width: np.ndarray
-    noise_std: np.ndarray
-    success_tol: dict
-    u_max: float
-    pia_bounds: dict = {}      # coord -> |x| bound while searching pi^a (pirem.pia_bounds)
+from pirem.task import Task
 
 
 @dataclass(frozen=True)
@@ -117,32 +104,6 @@ def custom_fields(mj: mujoco.MjModel) -> dict:
     return out
 
 
-def _parse_coord_values(text, state_names, path, field, example):
-    """``coord:value ...`` (a text field of the task block) -> {coord: value}."""
-    out = {}
-    for item in text.split():
-        coord, _, value = item.partition(":")
-        if coord not in state_names:
-            raise UserError(f"{path}: custom text '{field}' names '{coord}', "
-                            f"which is not a state ({', '.join(state_names)})")
-        try:
-            out[coord] = float(value)
-        except ValueError:
-            raise UserError(f"{path}: custom text '{field}' item '{item}' is not "
-                            f"coord:value, e.g. {example}") from None
-        if not np.isfinite(out[coord]) or out[coord] <= 0:
-            raise UserError(f"{path}: custom text '{field}' item '{item}': the value must be a "
-                            f"positive number, e.g. {example}")
-    return out
-
-
-def _parse_success(text, state_names, path):
-    tol = _parse_coord_values(text, state_names, path, "pirem.success", "theta:0.2")
-    if not tol:
-        raise UserError(f"{path}: custom text 'pirem.success' is empty; add e.g. data=\"theta:0.2\"")
-    return tol
-
-
 def shipped() -> dict[str, str]:
     """The plants that ship with the package (``models/*.xml``, package data): name -> path."""
     root = importlib.resources.files("pirem") / "models"
@@ -189,13 +150,13 @@ def load(path: str) -> Plant:
     custom = custom_fields(mj)
     name, model, derived_mj, marks = _approx_model(mj, custom, path)
     _check_contract(mj, custom, model, name, path)
-    vals = _task_numbers(custom, model, name, path)
-    success = _parse_success(custom.get("pirem.success", ""), model.state_names, path)
-    pia_bounds = _parse_coord_values(custom.get("pirem.pia_bounds", ""), model.state_names, path,
-                                     "pirem.pia_bounds", "p:0.3")
-    u_max = _u_max(mj, path)
+    vals = tasks.numbers(custom, model, name, path)
+    success = tasks.parse_success(custom.get("pirem.success", ""), model.state_names, path)
+    pia_bounds = tasks.parse_coord_values(custom.get("pirem.pia_bounds", ""), model.state_names, path,
+                                          "pirem.pia_bounds", "p:0.3")
+    u_max = tasks.control_range(mj, path, analytic=derived_mj is None)
     ctrl_dt, horizon_s = float(vals["ctrl_dt"][0]), float(vals["horizon_s"][0])
-    _check_periods(mj, ctrl_dt, horizon_s, path)
+    tasks.check_periods(mj, ctrl_dt, horizon_s, path)
     pos_idx, pos_adr, vel_idx, vel_adr, angle_idx = _state_map(mj, model, name, path)
     try:
         params = model.read_params(mj)
@@ -203,7 +164,7 @@ def load(path: str) -> Plant:
         raise UserError(f"{path}: approximate model '{name}' needs element {err}") from None
     if derived_mj is None:   # an analytic model: its conventions and constants against the file's
         inert = derived_models.without(mj, derived_models.parse_marks(mj, custom.get("pirem.unmodeled", ""), path))
-        approx_check.check(inert, (pos_idx, pos_adr, vel_idx, vel_adr), model, params, u_max, path)
+        approx_check.check(inert, (pos_idx, pos_adr, vel_idx, vel_adr), model, params, float(u_max[0]), path)
     task = Task(name, vals["start"], vals["goal"], ctrl_dt, horizon_s,
                 vals["cost_width"].reshape(()) if vals["cost_width"].size == 1 else vals["cost_width"],
                 vals["noise_std"], success, u_max, pia_bounds)
@@ -235,90 +196,23 @@ def _approx_model(mj, custom: dict, path: str):
 def _check_contract(mj, custom: dict, model, name: str, path: str) -> None:
     """Everything the contract needs that is simply absent, one line per item, all at once."""
     missing = [f"{path}: task field <numeric name=\"pirem.{k}\"> is missing; add it to <custom>"
-               for k in REQUIRED_NUMERIC if f"pirem.{k}" not in custom]
+               for k in tasks.REQUIRED_NUMERIC if f"pirem.{k}" not in custom]
     if "pirem.success" not in custom:
         missing.append(f"{path}: task field <text name=\"pirem.success\"> is missing; add it to <custom>, "
                        f"e.g. data=\"{model.state_names[0]}:0.2\"")
     if mj.ncam < 1:
         missing.append(f"{path}: the model has no camera (videos and pirem.envs render through one); "
                        f"add e.g. <camera name=\"side\" pos=\"0 -4 1\" xyaxes=\"1 0 0 0 0 1\"/> to <worldbody>")
-    if mj.nu == 1 and not mj.actuator_ctrllimited[0]:
-        aname = mujoco.mj_id2name(mj, mujoco.mjtObj.mjOBJ_ACTUATOR, 0)
-        missing.append(f"{path}: actuator '{aname}' has no ctrlrange; add ctrlrange=\"-5 5\" (u_max)")
+    for a in range(mj.nu):
+        if not mj.actuator_ctrllimited[a]:
+            aname = mujoco.mj_id2name(mj, mujoco.mjtObj.mjOBJ_ACTUATOR, a) or f"#{a}"
+            missing.append(f"{path}: actuator '{aname}' has no ctrlrange; add ctrlrange=\"-5 5\" (u_max)")
     for j in model.joints:
         if mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_JOINT, j) < 0:
             missing.append(f"{path}: approximate model '{name}' needs a joint named '{j}'; name the "
                            f"{'slide' if j in model.slide_joints else 'hinge'} joint it reads \"{j}\"")
     if missing:
         raise UserError("\n".join(missing))
-
-
-def _task_numbers(custom: dict, model, name: str, path: str) -> dict:
-    """The numeric task fields, checked: start, goal, ctrl_dt, horizon_s, cost_width, noise_std."""
-    d = len(model.state_names)
-    vals = {}
-    for key in REQUIRED_NUMERIC:
-        full = f"pirem.{key}"
-        if full not in custom:
-            raise UserError(f"{path}: task field <numeric name=\"{full}\"> is missing; add it to <custom>")
-        v = custom[full]
-        if not np.all(np.isfinite(v)):
-            raise UserError(f"{path}: task field '{full}' has a non-finite value")
-        vals[key] = v
-    for key in ("start", "goal", "noise_std"):
-        if vals[key].shape != (d,):
-            raise UserError(f"{path}: task field 'pirem.{key}' has {vals[key].size} values; "
-                            f"the '{name}' state ({', '.join(model.state_names)}) needs {d}")
-    if vals["cost_width"].size not in (1, d) or np.any(vals["cost_width"] <= 0):
-        raise UserError(f"{path}: task field 'pirem.cost_width' must be 1 or {d} positive values")
-    if np.any(vals["cost_width"] < 1e-6) or np.any(vals["cost_width"] > 1e6):
-        raise UserError(f"{path}: task field 'pirem.cost_width' must lie in [1e-6, 1e6] (state units): the "
-                        f"saturating cost exp(-d^2 / 2 w^2) underflows or flattens beyond that")
-    for key in ("ctrl_dt", "horizon_s"):
-        if vals[key].size != 1 or vals[key][0] <= 0:
-            raise UserError(f"{path}: task field 'pirem.{key}' must be one positive number")
-    if np.any(vals["noise_std"] < 0) or np.any(vals["noise_std"] > 1e3):
-        raise UserError(f"{path}: task field 'pirem.noise_std' must lie in [0, 1e3] (state units)")
-    for key in ("start", "goal"):
-        if np.any(np.abs(vals[key]) > 1e6):
-            raise UserError(f"{path}: task field 'pirem.{key}' has a value beyond +-1e6; states are in rad, m, "
-                            f"rad/s and m/s")
-    return vals
-
-
-def _u_max(mj, path: str) -> float:
-    """The actuator's symmetric ctrlrange (a missing one was reported by _check_contract)."""
-    if mj.nu != 1:
-        raise UserError(f"{path}: PI-REM here drives one actuator; the model has {mj.nu}")
-    lo, hi = mj.actuator_ctrlrange[0]
-    if not np.isclose(-lo, hi) or hi <= 0:
-        raise UserError(f"{path}: actuator ctrlrange must be symmetric, -u_max to u_max; got {lo} {hi}")
-    return float(hi)
-
-
-MAX_SUBSTEPS = 100_000    # physics steps per control period
-MAX_HORIZON_STEPS = 10_000  # control periods per rollout (the paper's horizons: 40-100)
-
-
-def _check_periods(mj, ctrl_dt: float, horizon_s: float, path: str) -> None:
-    """The timestep, control period and horizon fit together, within sizes a run can take."""
-    ts = float(mj.opt.timestep)
-    if not (np.isfinite(ts) and ts > 0):
-        raise UserError(f"{path}: <option timestep> is {ts}; it must be a positive number of seconds, e.g. 0.0005")
-    if ctrl_dt / ts > MAX_SUBSTEPS + 0.5:
-        raise UserError(f"{path}: pirem.ctrl_dt {ctrl_dt} is {ctrl_dt / ts:.3g} timesteps of {ts}; at most "
-                        f"{MAX_SUBSTEPS} per control period: raise <option timestep> or lower pirem.ctrl_dt")
-    if horizon_s / ctrl_dt > MAX_HORIZON_STEPS + 0.5:
-        raise UserError(f"{path}: pirem.horizon_s {horizon_s} is {horizon_s / ctrl_dt:.3g} control periods; at most "
-                        f"{MAX_HORIZON_STEPS} (the long-term prediction runs over every one): shorten it or "
-                        f"raise pirem.ctrl_dt")
-    n_sub = ctrl_dt / ts
-    if abs(n_sub - round(n_sub)) > 1e-6 or round(n_sub) < 1:
-        raise UserError(f"{path}: pirem.ctrl_dt {ctrl_dt} is not a multiple of the timestep "
-                        f"{mj.opt.timestep}; change <option timestep> or pirem.ctrl_dt")
-    steps = horizon_s / ctrl_dt
-    if abs(steps - round(steps)) > 1e-6:
-        raise UserError(f"{path}: pirem.horizon_s {horizon_s} is not a multiple of pirem.ctrl_dt {ctrl_dt}")
 
 
 def _state_map(mj, model, name: str, path: str):
@@ -348,7 +242,7 @@ def without_unmodeled(plant: Plant) -> mujoco.MjModel:
 
 
 class Trajectory(NamedTuple):
-    """One real rollout. t: (N+1,), x_true / x_meas: (N+1, d), u: (N,),
+    """One real rollout. t: (N+1,), x_true / x_meas: (N+1, d), u: (N, n_u),
     qpos: (N * n_substeps + 1, nq) at every simulation step; status: 'ok' or why it ended."""
 
     t: np.ndarray
@@ -372,13 +266,13 @@ def diverged(x: np.ndarray, t: float) -> str | None:
     return None
 
 
-def advance(mj: mujoco.MjModel, data: mujoco.MjData, u: float, n_sub: int,
+def advance(mj: mujoco.MjModel, data: mujoco.MjData, u, n_sub: int,
             applied: Callable | None = None, qpos: list | None = None) -> None:
-    """The one MuJoCo stepping function: hold control u for n_sub MJCF timesteps.
+    """The one MuJoCo stepping function: hold the controls u (n_u,) for n_sub MJCF timesteps.
     ``applied(data) -> (nv,)``, if given, sets qfrc_applied before every step (for physics
     MJCF cannot express, or extra generalized forces on an approximate model); ``qpos``, if
     given, gets a copy of qpos after every step (for videos)."""
-    data.ctrl[0] = u
+    data.ctrl[:] = u
     for _ in range(n_sub):
         if applied is not None:
             data.qfrc_applied[:] = applied(data)
@@ -387,10 +281,10 @@ def advance(mj: mujoco.MjModel, data: mujoco.MjData, u: float, n_sub: int,
             qpos.append(data.qpos.copy())
 
 
-def rollout(plant: Plant, policy: Callable[[np.ndarray], float], rng: np.random.Generator,
+def rollout(plant: Plant, policy: Callable[[np.ndarray], np.ndarray], rng: np.random.Generator,
             x0: np.ndarray | None = None, noise: bool = True, model: mujoco.MjModel | None = None,
             applied: Callable | None = None, horizon: int | None = None) -> Trajectory:
-    """Run ``policy`` (measured state -> control) on the MuJoCo plant for ``horizon`` control
+    """Run ``policy`` (measured state -> controls (n_u,)) on the MuJoCo plant for ``horizon`` control
     steps (default: the task's).
 
     The controller sees x + w, w ~ N(0, diag(noise_std^2)) (the paper's w), and
@@ -412,7 +306,7 @@ def rollout(plant: Plant, policy: Callable[[np.ndarray], float], rng: np.random.
         x = plant.state(data)
         x_true.append(x)
         x_meas.append(x + sd * rng.standard_normal(d))
-        u = float(np.clip(policy(x_meas[-1]), -plant.task.u_max, plant.task.u_max))
+        u = controls(policy(x_meas[-1]), plant.task.u_max)
         us.append(u)
         advance(mj, data, u, n_sub, applied, qpos)
         status = diverged(plant.state(data), data.time) or "ok"
@@ -424,7 +318,16 @@ def rollout(plant: Plant, policy: Callable[[np.ndarray], float], rng: np.random.
         x_meas.append(x + sd * rng.standard_normal(d))
     n = len(x_true)
     return Trajectory(np.arange(n) * plant.task.ctrl_dt, np.array(x_true), np.array(x_meas),
-                      np.array(us[: max(n - 1, 0)]), np.array(qpos), status)
+                      np.array(us[: max(n - 1, 0)]).reshape(-1, plant.task.n_u), np.array(qpos), status)
+
+
+def controls(u, u_max: np.ndarray) -> np.ndarray:
+    """A controller's output as the controls MuJoCo gets: (n_u,), each clipped to its
+    [-u_max, u_max] (a scalar is the one actuator's control)."""
+    u = np.asarray(u, dtype=np.float64).reshape(-1)
+    if u.shape != u_max.shape:
+        raise ValueError(f"a controller returned {u.size} controls; the plant has {u_max.size} actuators")
+    return np.clip(u, -u_max, u_max)
 
 
 def succeeded(plant: Plant, traj: Trajectory) -> bool:

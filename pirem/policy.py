@@ -1,4 +1,4 @@
-r"""The RBF policy of eq. (9), squashed into :math:`[-u_{max}, u_{max}]`.
+r"""The RBF policy of eq. (9), squashed into :math:`[-u_{max}, u_{max}]`, one output per actuator.
 
 The pre-squash policy is the mean of a GP with learnable pseudo-inputs
 (centers) :math:`C`, lengthscales :math:`\Lambda_\pi` and pseudo-targets :math:`y_\pi`:
@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from pirem import gp
 from pirem.moments import gp_moments
@@ -23,13 +24,15 @@ POLICY_NOISE_STD = 0.01
 
 
 def as_posterior(params: PolicyParams) -> GPPosterior:
-    """The policy as a one-output GP posterior (for moment matching)."""
+    """The policy as a GP posterior with one output per actuator (for moment matching): the
+    outputs share the centers and the lengthscales, and have their own pseudo-targets."""
     ls = jnp.exp(params.log_lengthscale)
-    M = params.centers.shape[0]
+    M, E = params.targets.shape
     K = gp.gram(params.centers, params.centers, ls, 1.0) + POLICY_NOISE_STD**2 * jnp.eye(M)
     L = gp.safe_cholesky(K)
-    beta = jax.scipy.linalg.cho_solve((L, True), params.targets)
-    return GPPosterior(params.centers, beta[None, :], jnp.zeros((1, M, M)), ls[None, :], jnp.ones(1))
+    beta = jax.scipy.linalg.cho_solve((L, True), params.targets)         # (M, E)
+    return GPPosterior(params.centers, beta.T, jnp.zeros((E, M, M)), jnp.broadcast_to(ls, (E, ls.shape[0])),
+                       jnp.ones(E))
 
 
 def posterior_form(pi) -> GPPosterior:
@@ -40,10 +43,11 @@ def posterior_form(pi) -> GPPosterior:
 
 
 def controller(params: PolicyParams, u_max):
-    """pi as a controller for MuJoCo loops: measured state (d,) -> control (a float), compiled once."""
+    """pi as a controller for MuJoCo loops: measured state (d,) -> controls (n_u,), one per
+    actuator, compiled once."""
     pi = as_posterior(params)
     act = jax.jit(lambda x: action(pi, x, u_max))
-    return lambda x: float(act(jnp.asarray(x)))
+    return lambda x: np.asarray(act(jnp.asarray(x)))
 
 
 def squash(a, u_max):
@@ -51,46 +55,60 @@ def squash(a, u_max):
     return u_max * (9.0 * jnp.sin(a) + jnp.sin(3.0 * a)) / 8.0
 
 
-def squash_moments(mu, s, u_max):
-    """Mean, variance and cov(a, u) of u = squash(a), a ~ N(mu, s) (scalars). Exact."""
-    e = lambda k: jnp.exp(-0.5 * k**2 * s)  # noqa: E731
-    mean = u_max / 8.0 * (9.0 * e(1) * jnp.sin(mu) + e(3) * jnp.sin(3 * mu))
-    # E[sin^2 a], E[sin a sin 3a], E[sin^2 3a] from product-to-sum identities.
-    ss11 = 0.5 * (1.0 - e(2) * jnp.cos(2 * mu))
-    ss13 = 0.5 * (e(2) * jnp.cos(2 * mu) - e(4) * jnp.cos(4 * mu))
-    ss33 = 0.5 * (1.0 - e(6) * jnp.cos(6 * mu))
-    second = (u_max / 8.0) ** 2 * (81.0 * ss11 + 18.0 * ss13 + ss33)
-    var = jnp.maximum(second - mean**2, 0.0)
-    # Stein's lemma: cov(a, g(a)) = s E[g'(a)].
-    cov_au = s * u_max / 8.0 * (9.0 * e(1) * jnp.cos(mu) + 3.0 * e(3) * jnp.cos(3 * mu))
-    return mean, var, cov_au
+def sin_moments(m, V):
+    r"""Mean (K,), covariance (K, K) and :math:`E[\partial \sin z / \partial z]` (K,) of
+    :math:`\sin z`, z ~ N(m, V) (K,): :math:`E[\sin z_i] = e^{-V_{ii}/2}\sin m_i` and, from
+    :math:`\sin a \sin b = (\cos(a-b) - \cos(a+b))/2`,
+    :math:`E[\sin z_i \sin z_j] = (e^{-(V_{ii}+V_{jj}-2V_{ij})/2}\cos(m_i-m_j)
+    - e^{-(V_{ii}+V_{jj}+2V_{ij})/2}\cos(m_i+m_j))/2`. Exact."""
+    v = jnp.diag(V)
+    mean = jnp.exp(-0.5 * v) * jnp.sin(m)
+    vs = v[:, None] + v[None, :]
+    second = 0.5 * (jnp.exp(-0.5 * (vs - 2 * V)) * jnp.cos(m[:, None] - m[None, :])
+                    - jnp.exp(-0.5 * (vs + 2 * V)) * jnp.cos(m[:, None] + m[None, :]))
+    cov = second - jnp.outer(mean, mean)
+    return mean, 0.5 * (cov + cov.T), jnp.exp(-0.5 * v) * jnp.cos(m)
+
+
+def squash_moments(mu, S, u_max):
+    """Mean (E,), covariance (E, E) and expected Jacobian E[du/da] (E, E) of u = squash(a),
+    a ~ N(mu, S) (E,), u_max (E,). Exact: u = L sin(z) with z = (a, 3a) = A a and
+    L = [9 I, I] diag(u_max) / 8, so :func:`sin_moments` of z gives them, and
+    E[du/da] = L diag(E[cos z]) A. By Stein's lemma, cov(y, u) = cov(y, a) E[du/da]^T for any y
+    jointly Gaussian with a (a itself included)."""
+    E = mu.shape[0]
+    A = jnp.concatenate([jnp.eye(E), 3.0 * jnp.eye(E)])                          # (2E, E)
+    L = jnp.concatenate([9.0 * jnp.diag(u_max), jnp.diag(u_max)], axis=1) / 8.0   # (E, 2E)
+    mean_s, cov_s, dcos = sin_moments(A @ mu, A @ S @ A.T)
+    cov = L @ cov_s @ L.T
+    return L @ mean_s, 0.5 * (cov + cov.T), (L * dcos[None, :]) @ A
 
 
 def action(post: GPPosterior, x, u_max):
     """u = pi(x) for one deterministic state, given ``as_posterior(params)``
-    (computed once per parameter value, outside any loop over time). x: (d,) -> ()."""
+    (computed once per parameter value, outside any loop over time). x: (d,) -> (n_u,)."""
     k = jax.vmap(gp.se_kernel, in_axes=(None, 0, None, None))(x, post.X, post.lengthscale[0], 1.0)
-    return squash(k @ post.beta[0], u_max)
+    return squash(post.beta @ k, u_max)
 
 
 def action_moments(post: GPPosterior, m, S, u_max):
     """Moments of u = pi(x), x ~ N(m, S), given ``as_posterior(params)``:
-    mean (), var (), cov(x, u) (d,).
+    mean (n_u,), cov (n_u, n_u), cov(x, u) (d, n_u).
 
-    The RBF output's moments are exact; the squashing is applied to a Gaussian
-    fit of them, and cov(x, u) = cov(x, a) cov(a, u) / var(a) assumes (x, a)
-    jointly Gaussian (as in PILCO)."""
-    mean_a, var_a, io_a = gp_moments(post, m, S, latent=False)
-    mu, s = mean_a[0], jnp.maximum(var_a[0, 0], 1e-12)
-    mean_u, var_u, cov_au = squash_moments(mu, s, u_max)
-    return mean_u, var_u, io_a[:, 0] * cov_au / s
+    The RBF outputs' moments are exact; the squashing is applied to a Gaussian
+    fit of them, and cov(x, u) = cov(x, a) E[du/da]^T assumes (x, a) jointly
+    Gaussian (as in PILCO)."""
+    mean_a, cov_a, io_a = gp_moments(post, m, S, latent=False)
+    E = mean_a.shape[0]
+    mean_u, cov_u, gain = squash_moments(mean_a, 0.5 * (cov_a + cov_a.T), jnp.broadcast_to(u_max, (E,)))
+    return mean_u, cov_u, io_a @ gain.T
 
 
-def init_params(key, start, spread, n_basis: int) -> PolicyParams:
-    """Random policy: centers ~ N(start, diag(spread^2)), small random targets,
-    lengthscales equal to the spread. start, spread: (d,)."""
+def init_params(key, start, spread, n_basis: int, n_u: int = 1) -> PolicyParams:
+    """Random policy: centers ~ N(start, diag(spread^2)), small random targets (one column per
+    actuator), lengthscales equal to the spread. start, spread: (d,)."""
     k1, k2 = jax.random.split(key)
     d = start.shape[0]
     centers = start[None, :] + spread[None, :] * jax.random.normal(k1, (n_basis, d))
-    targets = 0.1 * jax.random.normal(k2, (n_basis,))
+    targets = 0.1 * jax.random.normal(k2, (n_basis, n_u))
     return PolicyParams(centers, jnp.log(spread), targets)

@@ -32,7 +32,7 @@ from pirem.types import Gaussian, GPPosterior, PolicyParams
 
 
 class Nominal(NamedTuple):
-    """The approximate model's trajectory under pi^a. xa: (N+1, d), ua: (N,)."""
+    """The approximate model's trajectory under pi^a. xa: (N+1, d), ua: (N, n_u)."""
 
     xa: jnp.ndarray
     ua: jnp.ndarray
@@ -40,7 +40,7 @@ class Nominal(NamedTuple):
 
 class Prediction(NamedTuple):
     """Predicted residual Delta x_t, t = 0..N (mean (N+1, d), cov (N+1, d, d)),
-    expected cost per step (N+1,), predicted control mean/var (N,)."""
+    expected cost per step (N+1,), predicted controls' means and variances (N, n_u)."""
 
     mean: jnp.ndarray
     cov: jnp.ndarray
@@ -50,13 +50,14 @@ class Prediction(NamedTuple):
 
 
 def residual_gp_input(xa, ua, dx, du):
-    """The GP input of eq. (7), z = (x^a, u^a, Delta x, Delta u). Works on (d,) or (N, d)."""
-    return jnp.concatenate([xa, ua[..., None], dx, du[..., None]], axis=-1)
+    """The GP input of eq. (7), z = (x^a, u^a, Delta x, Delta u): states (d,) and controls
+    (n_u,), or (N, d) and (N, n_u)."""
+    return jnp.concatenate([xa, ua, dx, du], axis=-1)
 
 
-def _state_action_cov(Sigma, c_xu, u_var):
-    """cov of (x, u) from cov(x), cov(x, u) (d,) and var(u)."""
-    return jnp.block([[Sigma, c_xu[:, None]], [c_xu[None, :], u_var[None, None]]])
+def _state_action_cov(Sigma, c_xu, u_cov):
+    """cov of (x, u) from cov(x) (d, d), cov(x, u) (d, n_u) and cov(u) (n_u, n_u)."""
+    return jnp.block([[Sigma, c_xu], [c_xu.T, u_cov]])
 
 
 def _add_increment(mu, Sigma, y_mean, y_cov, c_x_y):
@@ -82,20 +83,21 @@ def propagate(pi: PolicyParams | GPPosterior, post: GPPosterior, nominal: Nomina
     """Moment-matched long-term prediction of Delta x over the nominal horizon, under the policy
     ``pi`` (its parameters or its posterior form: :func:`pirem.policy.posterior_form`)."""
     pi = policy.posterior_form(pi)
-    d = dx0.mean.shape[0]
+    d, n_u = dx0.mean.shape[0], nominal.ua.shape[-1]
     weights = second_moment_weights(post)      # fixed over the horizon: once, outside the scan
 
     def step(carry, inp):
         mu, Sigma = carry
         xa, ua, xa_next = inp
-        u_mean, u_var, c_xu = policy.action_moments(pi, xa + mu, Sigma, u_max)
-        joint = _state_action_cov(Sigma, c_xu, u_var)
+        u_mean, u_cov, c_xu = policy.action_moments(pi, xa + mu, Sigma, u_max)
+        joint = _state_action_cov(Sigma, c_xu, u_cov)
         z_mean = residual_gp_input(xa, ua, mu, u_mean - ua)
-        z_cov = jnp.zeros((2 * d + 2, 2 * d + 2)).at[d + 1:, d + 1:].set(joint)
+        k = d + n_u                              # (x^a, u^a) are deterministic: (Delta x, Delta u) from k on
+        z_cov = jnp.zeros((2 * k, 2 * k)).at[k:, k:].set(joint)
         y_mean, y_cov, io = gp_moments(post, z_mean, z_cov, weights=weights)
-        mu_next, Sigma_next = _add_increment(mu, Sigma, y_mean, y_cov, io[d + 1: 2 * d + 1, :])
+        mu_next, Sigma_next = _add_increment(mu, Sigma, y_mean, y_cov, io[k: k + d, :])
         cost = expected_saturating_cost(xa_next + mu_next, Sigma_next, goal, width)
-        return (mu_next, Sigma_next), (mu_next, Sigma_next, cost, u_mean, u_var)
+        return (mu_next, Sigma_next), (mu_next, Sigma_next, cost, u_mean, jnp.diag(u_cov))
 
     xs = (nominal.xa[:-1], nominal.ua, nominal.xa[1:])
     _, scanned = jax.lax.scan(step, (dx0.mean, dx0.cov), xs)
@@ -111,8 +113,9 @@ def expected_return(params, post, nominal, dx0, goal, width, u_max):
 # --- The PILCO baseline: a GP of the full dynamics --------------------------------------
 
 def dynamics_gp_input(x, u):
-    """PILCO's GP input (x_t, u_t); its targets are x_{t+1} - x_t. Works on (d,) or (N, d)."""
-    return jnp.concatenate([x, jnp.asarray(u)[..., None]], axis=-1)
+    """PILCO's GP input (x_t, u_t); its targets are x_{t+1} - x_t. x: (d,), u: (n_u,), or (N, d)
+    and (N, n_u)."""
+    return jnp.concatenate([x, jnp.asarray(u)], axis=-1)
 
 
 def propagate_state(pi: PolicyParams | GPPosterior, post: GPPosterior, x0: Gaussian, goal, width, u_max,
@@ -130,13 +133,13 @@ def propagate_state(pi: PolicyParams | GPPosterior, post: GPPosterior, x0: Gauss
 
     def step(carry, _):
         mu, Sigma = carry
-        u_mean, u_var, c_xu = policy.action_moments(pi, mu, Sigma, u_max)
+        u_mean, u_cov, c_xu = policy.action_moments(pi, mu, Sigma, u_max)
         z_mean = dynamics_gp_input(mu, u_mean)
-        z_cov = _state_action_cov(Sigma, c_xu, u_var)
+        z_cov = _state_action_cov(Sigma, c_xu, u_cov)
         y_mean, y_cov, io = gp_moments(post, z_mean, z_cov, weights=weights)
         mu_next, Sigma_next = _add_increment(mu, Sigma, y_mean, y_cov, io[:d, :])
         cost = expected_saturating_cost(mu_next, Sigma_next, goal, width)
-        return (mu_next, Sigma_next), (mu_next, Sigma_next, cost, u_mean, u_var)
+        return (mu_next, Sigma_next), (mu_next, Sigma_next, cost, u_mean, jnp.diag(u_cov))
 
     _, scanned = jax.lax.scan(step, (x0.mean, x0.cov), None, length=horizon)
     c0 = expected_saturating_cost(x0.mean, x0.cov, goal, width)

@@ -58,7 +58,8 @@ def simulate(plant: plants.Plant, x0, controls: np.ndarray | Callable, n: int, d
              noise_std=None, rng=None):
     """Step MuJoCo for n samples of dt seconds. ``controls``: (n,) array or a function of
     the measured state. ``applied(data) -> (nv,)`` sets qfrc_applied before every step
-    (for physics MJCF cannot express). Returns t (n+1,), x_true, x_meas (n+1, d), u (n+1,)."""
+    (for physics MJCF cannot express). Returns t (n+1,), x_true, x_meas (n+1, d) and u as a
+    recording holds it: (n+1,) for one actuator, (n+1, n_u) for several (the last row unused)."""
     mj = plant.model if mj is None else mj
     n_sub = dt / mj.opt.timestep
     if abs(n_sub - round(n_sub)) > 1e-6 or round(n_sub) < 1:
@@ -74,7 +75,7 @@ def simulate(plant: plants.Plant, x0, controls: np.ndarray | Callable, n: int, d
     xm.append(xs[0] + sd * rng.standard_normal(d))
     u_max = plant.task.u_max
     for k in range(n):
-        u = float(np.clip(controls[k] if not callable(controls) else controls(xm[-1]), -u_max, u_max))
+        u = plants.controls(controls[k] if not callable(controls) else controls(xm[-1]), u_max)
         us.append(u)
         plants.advance(mj, data, u, n_sub, applied)
         x = plant.state(data)
@@ -84,8 +85,18 @@ def simulate(plant: plants.Plant, x0, controls: np.ndarray | Callable, n: int, d
                             f"check the MJCF's stiffness and timestep")
         xs.append(x)
         xm.append(x + sd * rng.standard_normal(d))
-    us.append(0.0)
-    return np.arange(n + 1) * dt, np.array(xs), np.array(xm), np.array(us)
+    us.append(np.zeros(plant.task.n_u))
+    us = np.array(us)
+    return np.arange(n + 1) * dt, np.array(xs), np.array(xm), us[:, 0] if plant.task.n_u == 1 else us
+
+
+def control_names(plant: plants.Plant) -> tuple[str, ...]:
+    """A plant's recordings' control columns: ``u`` for one actuator, ``u_ACTUATOR`` for each of
+    several (as :attr:`pirem.diagnose.Problem.controls` reads them)."""
+    if plant.task.n_u == 1:
+        return ("u",)
+    return tuple(f"u_{mujoco.mj_id2name(plant.model, mujoco.mjtObj.mjOBJ_ACTUATOR, a) or a}"
+                 for a in range(plant.task.n_u))
 
 
 def late_commands(delays: dict) -> Callable:
@@ -234,11 +245,12 @@ def record(plant: plants.Plant, out: str, n: int = 8, seconds: float = 10.0, dt:
 
     def one(i: int, tmp: str) -> str:
         x0 = random_start(plant, rng)
-        controls = act if act is not None else excitation(rng, steps, dt, amps[i] * plant.task.u_max)
+        controls = act if act is not None else np.stack(
+            [excitation(rng, steps, dt, amps[i] * u_max) for u_max in plant.task.u_max], axis=1)
         t, _, xm, u = simulate(plant, x0, controls, steps, dt, mj=mj, applied=applied,
                                noise_std=noise, rng=rng)
         name = f"{prefix}_{i:03d}.csv"
-        recordings.write_csv(os.path.join(tmp, name), t, xm, u, plant.state_names)
+        recordings.write_csv(os.path.join(tmp, name), t, xm, u, plant.state_names, control_names(plant))
         return name
 
     return write_atomically(out, n, one)

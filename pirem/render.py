@@ -165,7 +165,7 @@ class Clip:
     qpos: np.ndarray         # (F, nq) real, interpolated
     ghost_x: np.ndarray | None   # (F, d) ghost state, or None
     cost: np.ndarray         # (F,) c(x) of the real state
-    u: np.ndarray            # (F,) control held at that time
+    u: np.ndarray            # (F, n_u) controls held at that time
 
 
 def _interp_rows(t_src, values, t):
@@ -221,7 +221,7 @@ def make_clip(run: Run, plant, k: int, fps: float, ghost: str) -> Clip:
     method = str(r["method"]) if "method" in r else run.config.get("method", "pirem")
     label = f"{plant.name} | {method} | rollout {k} of {len(run.rollouts)}"
     return Clip(label, times, _interp_rows(t_sim, qpos, times), ghost_x, cost,
-                u[idx] if len(u) else np.zeros_like(times))
+                u.reshape(len(u), -1)[idx] if len(u) else np.zeros((len(times), plant.task.n_u)))
 
 
 # --- drawing --------------------------------------------------------------------------------
@@ -311,7 +311,7 @@ class FrameRenderer:
         return np.asarray(im), h
 
     def overlay(self, img: np.ndarray, clip: Clip, i: int) -> np.ndarray:
-        """The labels (top left, on a darkened band) and the control as a bar (centre = 0, ends = +-u_max)."""
+        """The labels (top left, on a darkened band) and each control as a bar (centre = 0, ends = +-u_max)."""
         pad = max(4, self.height // 80)
         static = [clip.label] + (["translucent: approximate model's trajectory"]
                                  if clip.ghost_x is not None else [])
@@ -332,12 +332,15 @@ class FrameRenderer:
         band[:] = ((255 * a + band.astype(np.uint16) * (255 - a)) // 255).astype(np.uint8)
         y0 = pad + mask.shape[0] + pad
         bw, bh = self.width // 4, max(6, self.height // 60)
-        if y0 + bh < self.height:
+        for u, u_max in zip(np.ravel(clip.u[i]), self.plant.task.u_max):    # one bar per actuator
+            if y0 + bh >= self.height:
+                break
             x0, mid = pad, pad + bw // 2
             img[y0: y0 + bh, x0: x0 + bw] = (60, 60, 60)
-            end = mid + int(round(np.clip(clip.u[i] / self.plant.task.u_max, -1, 1) * bw / 2))
+            end = mid + int(round(np.clip(u / u_max, -1, 1) * bw / 2))
             img[y0: y0 + bh, min(mid, end): max(mid, end) + 1] = (240, 180, 40)
             img[y0: y0 + bh, mid] = (255, 255, 255)
+            y0 += bh + max(2, bh // 2)
         return img
 
 

@@ -228,6 +228,8 @@ def load_rollout(path: str) -> dict:
     if n < 2 or r["x_true"].ndim != 2 or len(r["x_true"]) != n or len(r["x_meas"]) != n or len(r["u"]) != n - 1 \
             or r["qpos"].ndim != 2 or len(r["qpos"]) < 2 or not np.all(np.isfinite(r["x_true"])):
         raise UserError(f"{path}: its arrays (t, x_true, x_meas, u, qpos) do not fit together; {DAMAGED}")
+    if r["u"].ndim == 1:   # one actuator, as rollouts were written before controls were vectors
+        r["u"] = r["u"][:, None]
     return r
 
 
@@ -239,7 +241,9 @@ def load_policy_file(file: str):
 
     z = load_npz(file, PolicyParams._fields)
     c, ell, y = z["centers"], z["log_lengthscale"], z["targets"]
-    if c.ndim != 2 or ell.shape != (c.shape[1],) or y.shape != (c.shape[0],) or not all(
+    if y.ndim == 1:    # one actuator, as policies were written before controls were vectors
+        z["targets"] = y = y[:, None]
+    if c.ndim != 2 or ell.shape != (c.shape[1],) or y.ndim != 2 or y.shape[0] != c.shape[0] or not all(
             np.issubdtype(a.dtype, np.floating) and np.all(np.isfinite(a)) for a in (c, ell, y)):
         raise UserError(f"{file}: its policy arrays (centers, log_lengthscale, targets) do not fit together; "
                         f"{DAMAGED}")

@@ -4,11 +4,11 @@ Algorithm 1 needs f^a for a handful of things, and every caller (training, rende
 recording, diagnosis) asks for them the same way, whichever kind of model it has:
 
 =============================================  =============================================
-``step(x, u)``                                  x_{t+1} = f^a(x_t, u_t) over one control period
-``rollout(params, x0, horizon, u_max)``         states (N+1, d) and controls (N,) under pi
+``step(x, u)``                                  x_{t+1} = f^a(x_t, u_t) over one control period, u (n_u,)
+``rollout(params, x0, horizon, u_max)``         states (N+1, d) and controls (N, n_u) under pi
 ``nominal(params, x0, horizon, u_max)``         pi^a's (x^a_t, u^a_t) from x0 (line 2; no noise;
                                                 a run that diverges is a UserError)
-``open_loop(x0, us)``                           states (N+1, d) under a control sequence
+``open_loop(x0, us)``                           states (N+1, d) under a control sequence (N, n_u)
 ``with_forces(name, forces)``                   f^a plus extra generalized forces Q(x, u)
 ``force_sensitivity(x, u)``                     d x_{t+1} / d Q, (d, n_joints)
 ``differentiable``                              whether gradients flow through ``step`` (JAX)
@@ -61,7 +61,7 @@ class Analytic:
         return approx.rk4_step(self.model.dynamics, self.params, x, u, self.ctrl_dt, self.n_sub)
 
     def closed_loop(self, params: PolicyParams, x0, horizon: int, u_max, noise=None):
-        """Rollout of pi: xs (N+1, d), us (N,). Traceable (inside jit and grad). ``noise`` (N, d):
+        """Rollout of pi: xs (N+1, d), us (N, n_u). Traceable (inside jit and grad). ``noise`` (N, d):
         what the policy sees is x_t + noise_t (measurement noise); None: the state itself."""
         return self.closed_loop_posterior(policy.as_posterior(params), x0, horizon, u_max, noise)
 
@@ -80,7 +80,7 @@ class Analytic:
         return jnp.concatenate([x0[None], xs]), us
 
     def rollout(self, params: PolicyParams, x0, horizon: int, u_max):
-        """:meth:`closed_loop`, compiled: xs (N+1, d), us (N,)."""
+        """:meth:`closed_loop`, compiled: xs (N+1, d), us (N, n_u)."""
         return tuple(self.nominal(params, x0, horizon, u_max))
 
     def nominal(self, params: PolicyParams, x0, horizon: int, u_max) -> Nominal:
@@ -166,7 +166,7 @@ class Simulated:
         def applied(data):
             q = np.zeros(self.mj.nv)
             if self.forces is not None:
-                q[dofs] += np.asarray(self.forces(plant.state(data), float(data.ctrl[0])))
+                q[dofs] += np.asarray(self.forces(plant.state(data), np.array(data.ctrl)))
             if extra is not None:
                 q[dofs] += extra
             return q
@@ -182,14 +182,14 @@ class Simulated:
         data = mujoco.MjData(self.mj)
         self.plant.set_state(data, np.asarray(x, np.float64))
         mujoco.mj_forward(self.mj, data)
-        plants.advance(self.mj, data, float(u), self.plant.n_substeps, applied)
+        plants.advance(self.mj, data, np.asarray(u, np.float64), self.plant.n_substeps, applied)
         return self.plant.state(data)
 
     def step(self, x, u):
         return self._step(x, u, self._applied())
 
     def rollout(self, params: PolicyParams, x0, horizon: int, u_max):
-        """xs (n+1, d), us (n,): n = horizon, or fewer where the simulation diverged."""
+        """xs (n+1, d), us (n, n_u): n = horizon, or fewer where the simulation diverged."""
         traj = self._run(policy.controller(params, u_max), x0, horizon)
         return traj.x_true, traj.u
 
@@ -201,8 +201,9 @@ class Simulated:
         return Nominal(jnp.asarray(traj.x_true), jnp.asarray(traj.u))
 
     def open_loop(self, x0, us):
-        it = iter(np.asarray(us, np.float64))
-        return self._run(lambda x: next(it, 0.0), x0, len(us)).x_true
+        us = np.asarray(us, np.float64).reshape(len(us), -1)
+        it = iter(us)
+        return self._run(lambda x: next(it, np.zeros(us.shape[1])), x0, len(us)).x_true
 
     def with_forces(self, name: str, forces: Callable) -> "Simulated":
         """``forces(x, u) -> Q`` (n_joints,) in NumPy, added to any forces the model has."""

@@ -55,7 +55,7 @@ class GPPosterior(NamedTuple):
 class PolicyParams(NamedTuple):
     """RBF policy of eq. (9): the mean of a GP with learnable pseudo-data.
 
-    centers: (M, d), log_lengthscale: (d,), targets: (M,).
+    centers: (M, d), log_lengthscale: (d,), targets: (M, n_u): one column per actuator.
     """
 
     centers: jnp.ndarray
@@ -69,5 +69,5 @@ class TaskArrays(NamedTuple):
     start: jnp.ndarray
     goal: jnp.ndarray
     width: jnp.ndarray
-    u_max: jnp.ndarray
+    u_max: jnp.ndarray                 # (n_u,)
     bound: jnp.ndarray | None = None   # (d,) |x| bounds for the pi^a search (inf: none)

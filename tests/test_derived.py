@@ -142,7 +142,7 @@ def test_the_nominal_is_pi_a_simulated_on_the_derived_model():
     p = plants.load(ARM)
     params = policy.init_params(jax.random.PRNGKey(0), jnp.zeros(2), jnp.array([1.0, 4.0]), 10)
     nom = system.for_plant(p, 0.02, "mujoco").nominal(params, p.task.start, p.horizon, p.task.u_max)
-    assert nom.xa.shape == (p.horizon + 1, 2) and nom.ua.shape == (p.horizon,)
+    assert nom.xa.shape == (p.horizon + 1, 2) and nom.ua.shape == (p.horizon, 1)
     act = policy.controller(params, p.task.u_max)
     by_hand = plants.rollout(p, act, np.random.default_rng(5), noise=False, model=p.derived)
     np.testing.assert_allclose(nom.xa, by_hand.x_true, atol=1e-12)

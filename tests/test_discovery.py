@@ -65,7 +65,7 @@ def test_no_false_discovery_on_an_exact_model_and_the_wall_found_with_it():
 
 def test_a_diagnosis_that_cannot_run_changes_nothing():
     p = plants.load(PENDULUM)
-    short = plants.Trajectory(np.arange(3) * 0.1, np.zeros((3, 2)), np.zeros((3, 2)), np.zeros(2), np.zeros((1, 1)), "ok")
+    short = plants.Trajectory(np.arange(3) * 0.1, np.zeros((3, 2)), np.zeros((3, 2)), np.zeros((2, 1)), np.zeros((1, 1)), "ok")
     found = discovery.discover(Problem(p.approx, p.approx_params, p.path), [short], seed=0)
     assert found.accepted == [] and found.error and "\n" not in found.error
 
@@ -197,7 +197,7 @@ def test_the_improvement_starts_from_the_latest_or_the_best_rollouts_policy(tmp_
     from pirem.types import PolicyParams
 
     def params(v):   # an RBF policy of 2 centers on a 3-d state, every entry v
-        return PolicyParams(jnp.full((2, 3), float(v)), jnp.full((3,), float(v)), jnp.full((2,), float(v)))
+        return PolicyParams(jnp.full((2, 3), float(v)), jnp.full((3,), float(v)), jnp.full((2, 1), float(v)))
 
     rd = runs.RunDir.create(str(tmp_path / "run"), "pendulum", "pirem", 0)
     for n in (1, 2, 3):
@@ -206,7 +206,7 @@ def test_the_improvement_starts_from_the_latest_or_the_best_rollouts_policy(tmp_
 
     def start(improve_from, method="pirem", rows=rows):
         setup = SimpleNamespace(cfg=Config(improve=Improve(start=improve_from)), method=METHODS[method], rundir=rd)
-        return float(improve_start(setup, SimpleNamespace(params=params(3), rows=rows)).targets[0])
+        return float(improve_start(setup, SimpleNamespace(params=params(3), rows=rows)).targets[0, 0])
 
     assert start("latest") == 3.0
     assert start("best") == 2.0

@@ -114,12 +114,46 @@ def test_policy_rbf_and_squash_moments_match_monte_carlo():
     mu, s, u_max = 0.7, 0.9, 5.0
     aa = mu + np.sqrt(s) * np.asarray(jax.random.normal(jax.random.PRNGKey(10), (N_MC,)))
     u = np.asarray(policy.squash(jnp.asarray(aa), u_max))
-    mean_u, var_u, cov_au = policy.squash_moments(mu, s, u_max)
+    mean_u, var_u, gain = policy.squash_moments(jnp.array([mu]), jnp.array([[s]]), jnp.array([u_max]))
     fm, fc, fio, se_m, se_c, se_io = mc_moments(u[:, None], aa[:, None])
-    within(mean_u, fm[0], se_m[0])
-    within(var_u, fc[0, 0], se_c[0, 0])
-    within(cov_au, fio[0, 0], se_io[0, 0])
+    within(mean_u[0], fm[0], se_m[0])
+    within(var_u[0, 0], fc[0, 0], se_c[0, 0])
+    within(s * gain[0, 0], fio[0, 0], se_io[0, 0])       # cov(a, u) = s E[du/da]
     assert np.all(np.abs(u) <= u_max + 1e-12)
+
+
+def test_two_actuator_policy_moments_match_monte_carlo():
+    """Two outputs: the squashing's joint moments of correlated pre-squash outputs (exact), and
+    the whole policy's mean, covariance and cov(x, u) against sampled states (the squashing of
+    a Gaussian fit of the RBF outputs, as in PILCO: within 10 % of the largest entry plus Monte
+    Carlo error; each
+    output's marginals equal a one-output policy's to 1e-12)."""
+    mu, S, u_max = jnp.array([0.7, -0.3]), jnp.array([[0.9, -0.5], [-0.5, 0.6]]), jnp.array([5.0, 2.0])
+    aa = np.asarray(jax.random.multivariate_normal(jax.random.PRNGKey(20), mu, S, (N_MC,)))
+    u = np.asarray(jax.vmap(lambda a: policy.squash(a, u_max))(jnp.asarray(aa)))
+    mean_u, cov_u, gain = policy.squash_moments(mu, S, u_max)
+    fm, fc, fio, se_m, se_c, se_io = mc_moments(u, aa)
+    within(mean_u, fm, se_m)
+    within(cov_u, fc, se_c)
+    within(S @ gain.T, fio, se_io)
+    params = policy.init_params(jax.random.PRNGKey(21), jnp.zeros(2), jnp.array([1.0, 2.0]), 15, n_u=2)
+    params = params._replace(targets=params.targets * 3.0)
+    pi = policy.as_posterior(params)
+    m, Sx = jnp.array([0.2, -0.4]), jnp.array([[0.02, 0.005], [0.005, 0.03]])
+    for e in range(2):   # each output's marginal moments are those of a one-output policy
+        one = policy.as_posterior(params._replace(targets=params.targets[:, e:e + 1]))
+        mean1, cov1, c1 = policy.action_moments(one, m, Sx, u_max[e:e + 1])
+        mean2, cov2, c2 = policy.action_moments(pi, m, Sx, u_max)
+        np.testing.assert_allclose(mean1, mean2[e:e + 1], atol=1e-12)
+        np.testing.assert_allclose(cov1, cov2[e:e + 1, e:e + 1], atol=1e-12)
+        np.testing.assert_allclose(c1, c2[:, e:e + 1], atol=1e-12)
+    xs = jax.random.multivariate_normal(jax.random.PRNGKey(22), m, Sx, (N_MC,))
+    us = np.asarray(jax.vmap(lambda x: policy.action(pi, x, u_max))(xs))
+    assert us.shape == (N_MC, 2) and np.all(np.abs(us) <= np.asarray(u_max) + 1e-12)
+    mean_u, cov_u, c_xu = policy.action_moments(pi, m, Sx, u_max)
+    fm, fc, fio, se_m, se_c, se_io = mc_moments(us, np.asarray(xs))
+    for got, mc, se in ((mean_u, fm, se_m), (cov_u, fc, se_c), (c_xu, fio, se_io)):
+        np.testing.assert_allclose(got, mc, atol=0.1 * np.max(np.abs(mc)) + 4 * np.max(se))
 
 
 def test_expected_cost_matches_monte_carlo():
@@ -160,7 +194,7 @@ def test_gradients_match_finite_differences():
 
     def f_pol(targets):
         mu, var, c = policy.action_moments(policy.as_posterior(params._replace(targets=targets)), m, S2, 5.0)
-        return mu + var + jnp.sum(c)
+        return jnp.sum(mu) + jnp.sum(var) + jnp.sum(c)
 
     _fd_check(f_pol, params.targets)
     _fd_check(lambda mm: expected_saturating_cost(mm, S2, jnp.array([np.pi, 0.0]), 1.0), m)

@@ -16,7 +16,7 @@ def _setup(H=12):
     data = gp.make_data(X, Y, 32)
     post = gp.posterior(data, gp.init_params(data))
     t = np.linspace(0, 1, H + 1)
-    nominal = Nominal(jnp.asarray(np.stack([2.5 * t, np.ones_like(t)], 1)), jnp.asarray(np.sin(t[:-1])))
+    nominal = Nominal(jnp.asarray(np.stack([2.5 * t, np.ones_like(t)], 1)), jnp.asarray(np.sin(t[:-1]))[:, None])
     params = policy.init_params(jax.random.PRNGKey(1), jnp.zeros(d), jnp.array([2.0, 3.0]), 8)
     dx0 = Gaussian(jnp.zeros(d), 1e-4 * jnp.eye(d))
     return post, nominal, params, dx0

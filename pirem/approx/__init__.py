@@ -72,7 +72,7 @@ def rk4_step(dynamics, params, x, u, dt: float, n_sub: int):
 
 
 def open_loop(model: ApproxModel, params, x0, us, dt: float, n_sub: int):
-    """States (N+1, d) under a control sequence us (N,)."""
+    """States (N+1, d) under a control sequence us (N, n_u) (or (N,) for one actuator)."""
 
     def step(x, u):
         x_next = rk4_step(model.dynamics, params, x, u, dt, n_sub)

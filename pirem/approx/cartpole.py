@@ -49,8 +49,8 @@ def read_params(mj: mujoco.MjModel) -> dict:
 
 def forced(p, x, u, Q):
     """xdot for x = [p, p_dot, theta, theta_dot], u: force on the cart in N, Q: (2,) extra
-    generalized forces on (slider in N, hinge in N m)."""
-    _, p_dot, theta, theta_dot = x[0], x[1], x[2], x[3]
+    generalized forces on (slider in N, hinge in N m); u a scalar or the one actuator's (1,)."""
+    _, p_dot, theta, theta_dot, u = x[0], x[1], x[2], x[3], jnp.ravel(u)[0]
     s, c = jnp.sin(theta), jnp.cos(theta)
     half = 0.5 * p["m_p"] * p["l"]
     # [[m_c + m_p, half c], [half c, I + m_p l^2 / 4]] @ [p_dd, theta_dd] = rhs

@@ -48,8 +48,9 @@ def read_params(mj: mujoco.MjModel) -> dict:
 
 
 def forced(p, x, u, Q):
-    """xdot for x = [theta, theta_dot], u: torque in Nm, Q: (1,) extra torque on the hinge in Nm."""
-    theta, theta_dot = x[0], x[1]
+    """xdot for x = [theta, theta_dot], u: torque in Nm (a scalar, or the one actuator's (1,)),
+    Q: (1,) extra torque on the hinge in Nm."""
+    theta, theta_dot, u = x[0], x[1], jnp.ravel(u)[0]
     inertia = 0.25 * p["m"] * p["l"] ** 2 + p["I"]
     torque = u + Q[0] - p["b"] * theta_dot - 0.5 * p["m"] * p["g"] * p["l"] * jnp.sin(theta)
     return jnp.stack([theta_dot, torque / inertia])

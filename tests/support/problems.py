@@ -13,7 +13,7 @@ def small_pirem_problem(seed: int, n: int, d: int = 2, H: int = 20):
     rng = np.random.default_rng(seed)
     X = rng.normal(size=(n, 2 * (d + 1)))
     Y = np.sin(X[:, :d])
-    nominal = Nominal(jnp.zeros((H + 1, d)), jnp.zeros(H))
+    nominal = Nominal(jnp.zeros((H + 1, d)), jnp.zeros((H, 1)))
     task = learn.TaskArrays(jnp.zeros(d), jnp.array([np.pi, 0.0]), jnp.asarray(0.5), jnp.asarray(5.0))
     params = policy.init_params(jax.random.PRNGKey(0), jnp.zeros(d), jnp.ones(d), 10)
     start = Gaussian(jnp.zeros(d), 1e-4 * jnp.eye(d))

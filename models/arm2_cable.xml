@@ -7,11 +7,11 @@
   Real plant: the links of models/robots/arm2.xml (0.4 m / 1.0 kg and 0.35 m / 0.6 kg capsules)
   on hinges 'shoulder' and 'elbow' with geared joints' viscous damping of 1.0 / 0.4 N m s/rad
   (0 hangs straight down, positive swings the arm towards -x; the state is shoulder,
-  shoulder_dot, elbow, elbow_dot), driven by two torque motors, |u| <= 8 N m at the shoulder
-  and 3 N m at the elbow. An elastic cable (a spatial tendon of 4 N/m, slack below 0.5 m: MuJoCo's
+  shoulder_dot, elbow, elbow_dot), driven by two torque motors, |u| <= 10 N m at the shoulder
+  and 3 N m at the elbow. An elastic cable (a spatial tendon of 8 N/m, slack below 0.5 m: MuJoCo's
   springlength dead band "0 0.5") runs from a hook 0.2 m above the floor, 0.6 m out from the
-  post, to the wrist. Hanging, it is nearly slack; at the goal it pulls the hand down with 3.2 N,
-  1.9 N m on the shoulder and 0.7 N m on the elbow (a quarter of each motor's range).
+  post, to the wrist. Hanging, it pulls with 1.2 N; at the goal with 6.3 N, 3.8 N m against the
+  shoulder and 1.3 N m against the elbow (gravity there needs 4.9 and 0.6 N m).
   The task: from hanging still, reach the raised posture shoulder = 1.6 rad, elbow = 0.9 rad (the
   hand above the shoulder's height, out towards the anchor) within 1.5 s and hold it.
 
@@ -64,14 +64,14 @@
   </worldbody>
 
   <tendon>
-    <spatial name="cable" stiffness="4" springlength="0 0.5" width="0.006" rgba=".9 .8 .2 1">
+    <spatial name="cable" stiffness="8" springlength="0 0.5" width="0.006" rgba=".9 .8 .2 1">
       <site site="anchor"/>
       <site site="wrist"/>
     </spatial>
   </tendon>
 
   <actuator>
-    <motor name="shoulder_motor" joint="shoulder" gear="1" ctrllimited="true" ctrlrange="-8 8"/>
+    <motor name="shoulder_motor" joint="shoulder" gear="1" ctrllimited="true" ctrlrange="-10 10"/>
     <motor name="elbow_motor" joint="elbow" gear="1" ctrllimited="true" ctrlrange="-3 3"/>
   </actuator>
 </mujoco>

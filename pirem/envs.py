@@ -35,6 +35,7 @@ REGISTERED = {
     "pirem/CartpoleSpring50-v0": "models/cartpole_spring_50.xml",
     "pirem/CartpoleSpring120-v0": "models/cartpole_spring_120.xml",
     "pirem/ArmFriction-v0": "models/arm_friction.xml",
+    "pirem/Arm2Cable-v0": "models/arm2_cable.xml",
 }
 
 

@@ -2,31 +2,35 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from pirem import gp, policy
 from pirem.predict import Nominal, expected_return, propagate
 from pirem.types import Gaussian
 
 
-def _setup(H=12):
+def _setup(H=12, n_u=1):
     rng = np.random.default_rng(0)
     d = 2
-    X = rng.standard_normal((30, 2 * d + 2))
+    X = rng.standard_normal((30, 2 * (d + n_u)))
     Y = 0.05 * np.stack([np.sin(X[:, 2]), np.cos(X[:, 0]) * X[:, 3]], 1)
     data = gp.make_data(X, Y, 32)
     post = gp.posterior(data, gp.init_params(data))
     t = np.linspace(0, 1, H + 1)
-    nominal = Nominal(jnp.asarray(np.stack([2.5 * t, np.ones_like(t)], 1)), jnp.asarray(np.sin(t[:-1]))[:, None])
-    params = policy.init_params(jax.random.PRNGKey(1), jnp.zeros(d), jnp.array([2.0, 3.0]), 8)
+    ua = np.stack([np.sin((k + 1) * t[:-1]) for k in range(n_u)], 1)
+    nominal = Nominal(jnp.asarray(np.stack([2.5 * t, np.ones_like(t)], 1)), jnp.asarray(ua))
+    params = policy.init_params(jax.random.PRNGKey(1), jnp.zeros(d), jnp.array([2.0, 3.0]), 8, n_u)
     dx0 = Gaussian(jnp.zeros(d), 1e-4 * jnp.eye(d))
     return post, nominal, params, dx0
 
 
-def test_expected_return_gradient_matches_finite_differences():
+@pytest.mark.parametrize("n_u", [1, 2])
+def test_expected_return_gradient_matches_finite_differences(n_u):
     """d J / d (policy targets, lengthscales) through the whole horizon, central
-    differences with step 1e-5: agreement to 1e-5 relative (float64)."""
-    post, nominal, params, dx0 = _setup()
-    goal, width, u_max = jnp.array([np.pi, 0.0]), jnp.asarray(0.35), jnp.asarray(5.0)
+    differences with step 1e-5: agreement to 1e-5 relative (float64); one actuator and two
+    (whose controls' covariance and cross-covariances enter the residual GP's input)."""
+    post, nominal, params, dx0 = _setup(n_u=n_u)
+    goal, width, u_max = jnp.array([np.pi, 0.0]), jnp.asarray(0.35), jnp.array([5.0, 2.0][:n_u])
 
     def J(targets, log_ls):
         return expected_return(params._replace(targets=targets, log_lengthscale=log_ls),
@@ -35,10 +39,10 @@ def test_expected_return_gradient_matches_finite_differences():
     g_t, g_l = jax.jit(jax.grad(J, argnums=(0, 1)))(params.targets, params.log_lengthscale)
     J = jax.jit(J)            # one compilation for the finite differences
     eps = 1e-5
-    for i in range(params.targets.shape[0]):
-        e = jnp.zeros_like(params.targets).at[i].set(eps)
+    for i, j in np.ndindex(*params.targets.shape):
+        e = jnp.zeros_like(params.targets).at[i, j].set(eps)
         fd = (J(params.targets + e, params.log_lengthscale) - J(params.targets - e, params.log_lengthscale)) / (2 * eps)
-        np.testing.assert_allclose(g_t[i], fd, rtol=1e-5, atol=1e-9)
+        np.testing.assert_allclose(g_t[i, j], fd, rtol=1e-5, atol=1e-9)
     for i in range(2):
         e = jnp.zeros(2).at[i].set(eps)
         fd = (J(params.targets, params.log_lengthscale + e) - J(params.targets, params.log_lengthscale - e)) / (2 * eps)

@@ -9,7 +9,8 @@ import time
 
 import jax
 
-from pirem import discovery, plant as plants, runs, search, system, uncertain
+from pirem import discovery, effects as fx, plant as plants, runs, search, system, uncertain
+from pirem.approx import rigid
 from pirem.config import Config
 from pirem.diagnose import Problem
 from pirem.state import LoopState, Setup, all_data
@@ -39,7 +40,7 @@ def discover_after(setup: Setup, state: LoopState, traj: plants.Trajectory, n: i
     record["replan_model_success_rate"] = model_success
     setup.rundir.write_npz(runs.pia_name(n), **state.params._asdict())
     setup.rundir.write_json(runs.discovery_name(n), record)
-    drawn = setup.cfg.replan.param_spread > 0 and setup.plant.derived is None   # search_model's rule
+    drawn = setup.cfg.replan.param_spread > 0 and setup.sim.differentiable   # search_model's rule
     spread = ", the effects drawn from their intervals" if drawn else ""
     rate = "" if model_success is None else \
         f"; it succeeds in {100 * model_success:.0f} % of {setup.cfg.replan.success_draws} simulated rollouts{spread}"
@@ -85,8 +86,19 @@ def replan(before: plants.Plant, corrected: plants.Plant, sim, accepted: list[di
 def search_model(before: plants.Plant, sim, accepted: list[dict], cfg: Config):
     """The model the re-planning search runs on: ``sim`` (the plant ``before`` corrected by
     ``accepted``) with the accepted force effects' coefficients drawn from their intervals
-    (``cfg.replan.param_spread``; :mod:`pirem.uncertain`), or ``sim`` itself."""
-    if cfg.replan.param_spread <= 0 or before.derived is not None:
+    (``cfg.replan.param_spread``; :mod:`pirem.uncertain`), or ``sim`` itself. For a derived
+    model's differentiable copy the draws act as forces on the copy of ``before``'s MjModel (the
+    joints' effects: an actuator's effect stays at its fit, in the corrected arrays); MuJoCo
+    itself (``derived = mujoco``) takes no draws."""
+    if cfg.replan.param_spread <= 0 or not sim.differentiable:
         return sim
-    return uncertain.uncertain(sim, before.approx, accepted, cfg.replan.param_spread)
+    if before.derived is None:
+        return uncertain.uncertain(sim, before.approx, accepted, cfg.replan.param_spread)
+    drawn = [e for e in accepted if uncertain.drawn(e["effect"], joints_only=True)]
+    held = [a.effect for a in discovery.accepted_effects([e for e in accepted if e not in drawn], 0)]
+    try:   # the copy of the MjModel with every accepted effect but the drawn ones
+        base = rigid.copy(fx.corrected_mjmodel(before.derived, held), before.approx)
+    except ValueError:
+        return sim
+    return uncertain.uncertain(sim, base, accepted, cfg.replan.param_spread, joints_only=True)
 

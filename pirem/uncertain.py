@@ -94,19 +94,25 @@ def _interval_covariance(entry: dict, e, p_hat: dict, spread: float, rng) -> np.
     return d.T @ d / len(d)
 
 
-def coefficient_spread(accepted: list[dict], spread: float, seed: int = 0):
+def drawn(kind: str, joints_only: bool = False) -> bool:
+    """Whether an effect of this kind has its coefficients drawn: a force (not a constant, not a
+    delay), and with ``joints_only`` not an actuator's."""
+    return fx.kind(kind).force and not (joints_only and fx.kind(kind).actuator)
+
+
+def coefficient_spread(accepted: list[dict], spread: float, seed: int = 0, joints_only: bool = False):
     """The force effects of report.json entries ``accepted`` (fitted, as :class:`Effect`), theta_hat
     and a square root of Sigma, or None when no coefficient is uncertain. Sigma is
     block-diagonal over the effects, each block the covariance the effect's 95 % intervals
     imply (:func:`_interval_covariance`). (The exact fit's own covariance would be narrower,
     and is overconfident: on the 120 N/m cart-pole its stiffness std is 0.7-1.5 N/m against
     errors of up to 3.2 N/m; the intervals, the union with a bootstrap, covered 120 N/m on all
-    ten seeds.)"""
+    ten seeds.) ``joints_only``: the actuators' effects left out (held at their fits)."""
     rng = np.random.default_rng(seed)
     effs, mean, blocks = [], [], []
     for entry in accepted:
         kind = entry["effect"]
-        if not fx.kind(kind).force:
+        if not drawn(kind, joints_only):
             continue
         e = from_params(kind, entry["joint"], entry["params"], entry.get("actuator"))
         blocks.append(_interval_covariance(entry, e, effect_params(e), spread, rng))
@@ -126,11 +132,14 @@ def coefficient_spread(accepted: list[dict], spread: float, seed: int = 0):
     return tuple(effs), tuple(mean), tuple(tuple(float(a) for a in row) for row in scale)
 
 
-def uncertain(sim: Analytic, base: approx.ApproxModel, accepted: list[dict], spread: float) -> Analytic:
+def uncertain(sim: Analytic, base: approx.ApproxModel, accepted: list[dict], spread: float,
+              joints_only: bool = False) -> Analytic:
     """``sim`` (the model corrected by ``accepted``, on top of ``base``) as an :class:`Uncertain`
     whose force effects are drawn within ``spread`` times their intervals' widths; ``sim``
-    itself where nothing is uncertain (no intervals, spread 0, only constants or delays)."""
-    found = coefficient_spread(accepted, spread)
+    itself where nothing is uncertain (no intervals, spread 0, only constants or delays).
+    ``joints_only``: only the joints' effects drawn (a derived model's copy, whose actuators'
+    effects are in its arrays: :func:`pirem.replan.search_model`)."""
+    found = coefficient_spread(accepted, spread, joints_only=joints_only)
     if found is None or not isinstance(sim, Analytic) or base.forced is None:
         return sim
     effs, mean, scale = found

@@ -104,3 +104,29 @@ def test_the_draws_do_not_depend_on_the_order_of_the_reported_intervals():
                         {"rest_position": [-0.1, 0.05], "width": [3.0, 4.0]}, {"stiffness": 0.5})
     assert list(u) == ["stiffness", "rest_position", "width"]
     assert u == {"stiffness": [1.5, 2.5], "rest_position": [-0.1, 0.1], "width": [3.0, 4.0]}
+
+
+def test_a_derived_models_copy_takes_draws_as_forces_on_the_copy_before_the_correction():
+    """A derived (mjcf) plant with derived = jax: the re-planning search's model draws the
+    accepted joint springs' coefficients as forces on the copy of the uncorrected MjModel; at
+    the fitted coefficients it is the copy of the corrected MjModel (springs in its arrays), to
+    1e-9 over one control period, and a draw is another model. An actuator's effect is not
+    drawn (it is in the corrected arrays)."""
+    p = plants.load("arm2_cable")
+    springs = [{"effect": "spring", "joint": j, "coordinate": j, "params": {"stiffness": k, "rest_position": q0},
+                "interval_95": {"stiffness": [0.5 * k, 1.5 * k], "rest_position": [q0 - 0.3, q0 + 0.3]}}
+               for j, k, q0 in (("shoulder", 2.47, 0.10), ("elbow", 3.19, 0.19))]
+    gain = {"effect": "actuator_gain", "joint": "elbow", "actuator": "elbow_motor", "coordinate": "elbow",
+            "params": {"gain": 1.1}, "interval_95": {"gain": [1.0, 1.2]}}
+    cfg = with_overrides(Config(), ["derived=jax"])
+    corrected = corrected_plant(p, springs + [gain], 1)
+    sim = system.for_plant(corrected, cfg.approx_max_substep_s, "jax")
+    unc = search_model(p, sim, springs + [gain], cfg)
+    assert isinstance(unc, uncertain.Uncertain) and len(unc.mean) == 4      # two springs, no gain
+    x, u = jnp.array([1.2, 0.3, 0.6, -0.4]), jnp.array([6.0, 1.5])
+    np.testing.assert_allclose(np.asarray(unc.step(x, u, jnp.asarray(unc.mean))), np.asarray(sim.step(x, u)),
+                               rtol=1e-9, atol=1e-9)
+    th = np.asarray(unc.draw_coefs(jax.random.PRNGKey(1), 2))
+    assert np.max(np.abs(np.asarray(unc.step(x, u, jnp.asarray(th[0]))) - np.asarray(sim.step(x, u)))) > 1e-4
+    on_mujoco = system.for_plant(corrected, cfg.approx_max_substep_s, "mujoco")
+    assert search_model(p, on_mujoco, springs, cfg) is on_mujoco          # MuJoCo itself takes no draws

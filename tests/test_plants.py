@@ -21,7 +21,7 @@ def test_every_model_loads_with_a_task_and_a_camera(path):
     p = plants.load(path)
     assert p.model.ncam >= 1
     assert p.n_substeps >= 1 and p.horizon >= 10
-    assert p.task.u_max > 0
+    assert p.task.u_max.shape == (p.model.nu,) and np.all(p.task.u_max > 0)
     for obj, n in ((mujoco.mjtObj.mjOBJ_JOINT, p.model.njnt), (mujoco.mjtObj.mjOBJ_ACTUATOR, p.model.nu),
                    (mujoco.mjtObj.mjOBJ_CAMERA, p.model.ncam), (mujoco.mjtObj.mjOBJ_TENDON, p.model.ntendon)):
         assert all(mujoco.mj_id2name(p.model, obj, i) for i in range(n)), (path, obj)
@@ -168,10 +168,10 @@ def test_the_goal_can_be_held_under_u_max(path):
     p.set_state(d, x)
     mujoco.mj_forward(p.model, d)
     need = d.qfrc_bias - d.qfrc_passive            # what the actuators must supply, per dof
-    act_dof = p.model.jnt_dofadr[p.model.actuator_trnid[0, 0]]
-    gear = p.model.actuator_gear[0, 0]
-    assert abs(need[act_dof]) <= p.task.u_max * abs(gear) + 1e-9, need
-    others = np.delete(need, act_dof)
+    act_dofs = [p.model.jnt_dofadr[p.model.actuator_trnid[a, 0]] for a in range(p.model.nu)]
+    for a, dof in enumerate(act_dofs):             # each actuator drives its own joint here
+        assert abs(need[dof]) <= p.task.u_max[a] * abs(p.model.actuator_gear[a, 0]) + 1e-9, need
+    others = np.delete(need, act_dofs)
     assert np.all(np.abs(others) < 1e-6), others
 
 

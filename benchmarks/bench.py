@@ -101,7 +101,7 @@ def bench_pirem(path: str, n: int, repeats: int):
     D = 2 * (d + 1)                       # residual GP input: (x^a, u^a, Delta x, Delta u)
     post = random_posterior(key, n, D, d)
     xa = jnp.zeros((H + 1, d))
-    ua = jnp.zeros(H)
+    ua = jnp.zeros((H, 1))               # one actuator
     nominal = Nominal(xa, ua)
     params = policy.init_params(jax.random.fold_in(key, 1), jnp.zeros(d), jnp.ones(d), 30)
     dx0 = Gaussian(jnp.zeros(d), 1e-4 * jnp.eye(d))

@@ -42,7 +42,7 @@ else:
     p = plants.load(problem)
     d, H, n = len(p.state_names), p.horizon, 128
     post = random_posterior(key, n, 2 * (d + 1), d)
-    nominal = Nominal(jnp.zeros((H + 1, d)), jnp.zeros(H))
+    nominal = Nominal(jnp.zeros((H + 1, d)), jnp.zeros((H, 1)))
     x0 = Gaussian(jnp.zeros(d), 1e-4 * jnp.eye(d))
     task = learn.TaskArrays(jnp.zeros(d), jnp.asarray(p.task.goal), jnp.asarray(p.task.cost_width),
                             jnp.asarray(p.task.u_max))

@@ -58,8 +58,7 @@ class Finding(NamedTuple):
 def recording(traj: plants.Trajectory, name: str) -> recordings.Recording:
     """A real rollout as a diagnosis recording: t, the measured states, u per row (the last unused):
     (T,) for one actuator, (T, n_u) for several (:meth:`pirem.diagnose.Problem.controls`)."""
-    u = np.reshape(traj.u, (len(traj.u), -1))
-    u = np.vstack([u, np.zeros((1, u.shape[1]))])
+    u = np.vstack([traj.u, np.zeros((1, traj.u.shape[1]))])
     return recordings.Recording(name, np.asarray(traj.t), np.asarray(traj.x_meas), u[:, 0] if u.shape[1] == 1 else u)
 
 

@@ -92,11 +92,10 @@ def simulate(plant: plants.Plant, x0, controls: np.ndarray | Callable, n: int, d
 
 def control_names(plant: plants.Plant) -> tuple[str, ...]:
     """A plant's recordings' control columns: ``u`` for one actuator, ``u_ACTUATOR`` for each of
-    several (as :attr:`pirem.diagnose.Problem.controls` reads them)."""
-    if plant.task.n_u == 1:
-        return ("u",)
-    return tuple(f"u_{mujoco.mj_id2name(plant.model, mujoco.mjtObj.mjOBJ_ACTUATOR, a) or a}"
-                 for a in range(plant.task.n_u))
+    several, as the diagnosis reads them (:attr:`pirem.diagnose.Problem.controls`)."""
+    from pirem.diagnose.problem import Problem
+
+    return Problem.for_plant(plant).controls
 
 
 def late_commands(delays: dict) -> Callable:

@@ -221,7 +221,7 @@ def make_clip(run: Run, plant, k: int, fps: float, ghost: str) -> Clip:
     method = str(r["method"]) if "method" in r else run.config.get("method", "pirem")
     label = f"{plant.name} | {method} | rollout {k} of {len(run.rollouts)}"
     return Clip(label, times, _interp_rows(t_sim, qpos, times), ghost_x, cost,
-                u.reshape(len(u), -1)[idx] if len(u) else np.zeros((len(times), plant.task.n_u)))
+                u[idx] if len(u) else np.zeros((len(times), plant.task.n_u)))
 
 
 # --- drawing --------------------------------------------------------------------------------

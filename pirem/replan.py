@@ -95,6 +95,8 @@ def search_model(before: plants.Plant, sim, accepted: list[dict], cfg: Config):
     if before.derived is None:
         return uncertain.uncertain(sim, before.approx, accepted, cfg.replan.param_spread)
     drawn = [e for e in accepted if uncertain.drawn(e["effect"], joints_only=True)]
+    if not drawn:
+        return sim
     held = [a.effect for a in discovery.accepted_effects([e for e in accepted if e not in drawn], 0)]
     try:   # the copy of the MjModel with every accepted effect but the drawn ones
         base = rigid.copy(fx.corrected_mjmodel(before.derived, held), before.approx)

@@ -98,7 +98,8 @@ def numbers(custom: dict, model, name: str, path: str) -> dict:
 
 def control_range(mj, path: str, analytic: bool) -> np.ndarray:
     """u_max (n_u,): every actuator's symmetric ctrlrange, in actuator order. An analytic model
-    drives one actuator; a derived one any number. Bad input: one line naming the actuator."""
+    drives one actuator; a derived one any number. Bad input: one line naming the actuator (a
+    missing ctrlrange was reported with the other missing items: pirem.plant's contract check)."""
     if mj.nu == 0:
         raise UserError(f"{path}: the model has no actuator; add one, e.g. <actuator><motor joint=\"hinge\" "
                         f"ctrlrange=\"-5 5\"/></actuator>")
@@ -109,8 +110,6 @@ def control_range(mj, path: str, analytic: bool) -> np.ndarray:
     for a in range(mj.nu):
         name = mujoco.mj_id2name(mj, mujoco.mjtObj.mjOBJ_ACTUATOR, a) or f"#{a}"
         lo, hi = mj.actuator_ctrlrange[a]
-        if not mj.actuator_ctrllimited[a]:
-            raise UserError(f"{path}: actuator '{name}' has no ctrlrange; add ctrlrange=\"-5 5\" (u_max)")
         if not np.isclose(-lo, hi) or hi <= 0:
             raise UserError(f"{path}: actuator '{name}' ctrlrange must be symmetric, -u_max to u_max; got {lo:g} "
                             f"{hi:g}: the policy's squashed output spans [-u_max, u_max]")

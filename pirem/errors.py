@@ -9,11 +9,21 @@ import sys
 class UserError(Exception):
     """Bad input from the user (a file, a field, a flag). Its message is one line
     that names the problem and, where there is one, the fix; several independent
-    problems found at once (the missing items of a plant) are one line each."""
+    problems found at once (the missing items of a plant) are one line each. ``code``: the
+    exit status (2)."""
+
+    code = 2
+
+
+class Interrupted(UserError):
+    """Ctrl-C, with what was kept and how to go on: one line, exit status 130."""
+
+    code = 130
 
 
 def exits_cleanly(main):
-    """Decorate a CLI entry point so a UserError prints one line and exits 2."""
+    """Decorate a CLI entry point so a UserError prints one line and exits 2 (its ``code``), and
+    Ctrl-C prints one line and exits 130."""
 
     @functools.wraps(main)
     def wrapper(*args, **kwargs):
@@ -22,7 +32,10 @@ def exits_cleanly(main):
         except UserError as err:
             for line in str(err).splitlines():
                 print(f"error: {line}", file=sys.stderr)
-            sys.exit(2)
+            sys.exit(err.code)
+        except KeyboardInterrupt:
+            print("error: interrupted (Ctrl-C)", file=sys.stderr)
+            sys.exit(130)
 
     return wrapper
 

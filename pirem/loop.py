@@ -28,10 +28,21 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pirem import config, dataset, discovery, learn, plant as plants, plots as plotting, policy, runs, search, system
+from pirem import (
+    config,
+    dataset,
+    learn,
+    plant as plants,
+    plots as plotting,
+    policy,
+    real as reals,
+    runs,
+    search,
+    system,
+)
 from pirem.config import Config
-from pirem.cost import saturating_cost
 from pirem.errors import UserError
+from pirem.experience import evaluate, real_rollout
 from pirem.replan import apply_finding, discover_after
 from pirem.state import LoopState, Method, Setup, all_data
 from pirem.types import Gaussian, PolicyParams
@@ -67,10 +78,10 @@ def get_method(name: str) -> Method:
 # --- lines 1-2: pi^a and the nominal trajectory -------------------------------------------------
 
 def prepare(plant, cfg, method: Method, rundir: runs.RunDir, done, label: str,
-            pia: PolicyParams | None = None) -> tuple[Setup, PolicyParams]:
+            pia: PolicyParams | None = None, real=(None, "mjcf")) -> tuple[Setup, PolicyParams]:
     """Lines 1-2 (for the methods that use pi^a): pi^a (``pia`` when given, else found), its
     nominal trajectory, the first controller. Returns the run's :class:`Setup` and the policy
-    the search starts from."""
+    the search starts from. ``real``: (the real system, its --real spec)."""
     sim, task = system.for_plant(plant, cfg.approx_max_substep_s, cfg.derived), search.task_arrays(plant)
     noise_cov = search.start_covariance(plant)
     d = len(plant.state_names)
@@ -89,7 +100,7 @@ def prepare(plant, cfg, method: Method, rundir: runs.RunDir, done, label: str,
         first = random_policy(np.random.default_rng([cfg.seed, 1]), plant.task.u_max)
     start = Gaussian(jnp.zeros(d), noise_cov) if method.residual else Gaussian(task.start, noise_cov)
     setup = Setup(plant, cfg, method, rundir, sim, task, nominal, start, first, simulation_time, label,
-                  discovers(cfg, method), runner=run)
+                  discovers(cfg, method), runner=run, real=real[0], real_spec=real[1])
     return setup, params
 
 
@@ -106,80 +117,6 @@ def discovers(cfg: Config, method: Method) -> bool:
 def random_policy(rng: np.random.Generator, u_max: np.ndarray):
     """PILCO's first rollout: controls drawn uniformly from [-u_max, u_max] (each actuator's) each step."""
     return lambda x: rng.uniform(-u_max, u_max)
-
-
-# --- line 4: one real rollout, recorded -----------------------------------------------------------
-
-def real_cost(plant: plants.Plant, traj: plants.Trajectory) -> float:
-    """sum_t c(x_t) of eq. (1) on the true states of a real rollout."""
-    c = jax.vmap(saturating_cost, in_axes=(0, None, None))(
-        jnp.asarray(traj.x_true), jnp.asarray(plant.task.goal), jnp.asarray(plant.task.cost_width))
-    return float(jnp.sum(c))
-
-
-def predicted_states(setup: Setup, prediction):
-    """The real-state prediction (mean (N+1, d), cov) for the coming rollout, or (None, None).
-    PI-REM: x^a + Delta x (before any data, the approximate model itself, x^a);
-    PILCO: the state prediction of the dynamics GP (none before the first data)."""
-    if setup.method.residual:
-        xa = np.asarray(setup.nominal.xa)
-        if prediction is None:
-            return xa, None
-        return xa + np.asarray(prediction.mean), np.asarray(prediction.cov)
-    if prediction is None:
-        return None, None
-    return np.asarray(prediction.mean), np.asarray(prediction.cov)
-
-
-def metrics_row(setup: Setup, state: LoopState, n: int, traj, x_pred) -> dict:
-    """The metrics.jsonl row of rollout n."""
-    g, X, pred = setup.cfg.gp, state.X, state.prediction
-    rms = None if x_pred is None else float(np.sqrt(np.mean((traj.x_true - x_pred[: len(traj.x_true)]) ** 2)))
-    return {"rollout": n, "real_cost": real_cost(setup.plant, traj), "success": plants.succeeded(setup.plant, traj),
-            "status": traj.status, "predicted_J": None if pred is None else float(jnp.sum(pred.cost)),
-            "rms_prediction_error": rms, "n_data": 0 if X is None else int(X.shape[0]),
-            "n_gp_points": 0 if X is None else min(int(X.shape[0]), g.max_points),
-            "gp": None if X is None else ("fitc" if dataset.uses_sparse_gp(g, X.shape[0]) else "full"),
-            **state.learn_times, "wall_s": time.perf_counter() - setup.wall0,
-            **({"model_effects": [discovery.describe(a.report) for a in state.effects]} if setup.discover else {})}
-
-
-def write_rollout(setup: Setup, n: int, traj, state: LoopState, row: dict, rng, x_pred, x_pred_cov) -> None:
-    """Rollout n's record (:func:`pirem.runs.write_rollout`): its trajectory, the nominal and
-    prediction it was run against, its metrics row and the generator state after it."""
-    empty, nom, pred = np.zeros((0,)), setup.nominal, state.prediction
-    residual_pred = setup.method.residual and pred is not None
-    runs.write_rollout(
-        setup.rundir, n, {"row": row, "rng_state": rng.bit_generator.state, "simulation_time_s": setup.simulation_time},
-        t=traj.t, x_true=traj.x_true, x_meas=traj.x_meas, u=traj.u,
-        qpos=traj.qpos, xa=empty if nom is None else nom.xa, ua=empty if nom is None else nom.ua,
-        pred_mean=pred.mean if residual_pred else empty, pred_cov=pred.cov if residual_pred else empty,
-        pred_x_mean=empty if x_pred is None else x_pred, pred_x_cov=empty if x_pred_cov is None else x_pred_cov,
-        state_names=np.array(setup.plant.state_names), status=traj.status, method=setup.method.name)
-
-
-def real_rollout(setup: Setup, state: LoopState, n: int, rng) -> tuple[plants.Trajectory, dict]:
-    """Line 4: apply pi^n to the real robot (its policy written first), and record it."""
-    plant = setup.plant
-    setup.rundir.write_npz(runs.policy_name(n), **state.params._asdict())   # before the rollout
-    act = setup.first_policy if n == 1 else policy.controller(state.params, plant.task.u_max)
-    traj = plants.rollout(plant, act, rng, noise=setup.cfg.noise)
-    x_pred, x_pred_cov = predicted_states(setup, state.prediction)
-    row = metrics_row(setup, state, n, traj, x_pred)
-    write_rollout(setup, n, traj, state, row, rng, x_pred, x_pred_cov)
-    if n == 1:
-        src = "pi^a" if setup.method.uses_pia else "random controls"
-    elif state.prediction is None:
-        src = "pi^a re-planned on the corrected model"
-    else:
-        src = f"GP fit {row['gp_fit_s']:.1f} s, policy opt {row['policy_opt_s']:.1f} s"
-    print(f"{setup.label} {n}: {'real ' if setup.label == 'rollout' else ''}cost {row['real_cost']:6.2f}  "
-          f"success {'yes' if row['success'] else 'no '}  [{src}]"
-          + ("" if traj.status == "ok" else f"  ({traj.status})"), flush=True)
-    if traj.status != "ok":
-        raise UserError(f"{plant.path}: the real plant's {traj.status} in rollout {n} "
-                        f"(recorded in {setup.rundir.path}); check the MJCF's stiffness and timestep")
-    return traj, row
 
 
 # --- lines 5-10: learning from it ---------------------------------------------------------------
@@ -271,25 +208,15 @@ def restore(setup: Setup, params: PolicyParams, done: list, rng):
     return setup, state, done[-1]["traj"] if redo else None
 
 
-def evaluate(plant: plants.Plant, params, cfg: Config, rng) -> list[bool]:
-    """Success of ``cfg.eval.rollouts`` rollouts from start + N(0, eval.start_std^2 I)
-    (not counted as experience)."""
-    act = policy.controller(params, plant.task.u_max)
-    out = []
-    for _ in range(cfg.eval.rollouts):
-        x0 = plant.task.start + cfg.eval.start_std * rng.standard_normal(len(plant.task.start))
-        out.append(plants.succeeded(plant, plants.rollout(plant, act, rng, x0=x0, noise=cfg.noise)))
-    return out
-
-
 def finish(setup: Setup, state: LoopState, rng, plots: bool, resumed: bool, extended: dict | None) -> dict:
     """After the last rollout: the evaluation, the final policy, the plots, summary.json (last)."""
     plant, cfg, rows = setup.plant, setup.cfg, state.rows
-    evals = evaluate(plant, state.params, cfg, rng) if state.solved else []
+    evals = evaluate(setup, state.params, cfg, rng) if state.solved else []
     summary = {
         "solved": state.solved, "rollouts": len(rows), "real_experience_s": len(rows) * plant.task.horizon_s,
         "simulation_time_s": setup.simulation_time + state.replan_time, "learning_time_s": state.learning_time,
         "wall_time_s": time.perf_counter() - setup.wall0, "method": setup.method.name, "plant": plant.path,
+        "real": setup.real_spec,
         "seed": cfg.seed, "eval_success_rate": float(np.mean(evals)) if evals else None,
         "final_real_cost": rows[-1]["real_cost"], "max_rollouts": cfg.max_rollouts, "resumed": resumed,
     }
@@ -310,9 +237,10 @@ def finish(setup: Setup, state: LoopState, rng, plots: bool, resumed: bool, exte
 
 def run(plant: plants.Plant, cfg: Config, out: str | None, plots: bool = True, method: str = "pirem",
         resume: str | None = None, label: str = "rollout", extended: dict | None = None,
-        pia: PolicyParams | None = None) -> dict:
-    """Algorithm 1 with ``method`` ('pirem', 'pilco' or 'pilco+pia'), into the run directory
-    ``out`` (or continuing the killed run ``resume``). Returns summary.json's contents.
+        pia: PolicyParams | None = None, real: str | None = None) -> dict:
+    """Algorithm 1 with ``method`` ('pirem', 'pilco' or 'pilco+pia') on the real system ``real``
+    (:mod:`pirem.real`; default: the plant's MJCF), into the run directory ``out`` (or
+    continuing the killed run ``resume``). Returns summary.json's contents.
 
     Crash safety: the policy of rollout n is written before the rollout, and the rollout (with
     the generator state after it and its metrics row) atomically after it; ``summary.json`` is
@@ -322,26 +250,31 @@ def run(plant: plants.Plant, cfg: Config, out: str | None, plots: bool = True, m
     for (a method that uses pi^a)."""
     m = get_method(method)
     wall0 = time.perf_counter()
-    record = runs.config_record(plant, config.as_dict(cfg), m.name)
-    rundir, done = runs.open_run(out, resume, plant.name, m.name, record)
-    rng = np.random.default_rng(cfg.seed)
-    setup, params = prepare(plant, cfg, m, rundir, done, label, pia)                  # lines 1-2
-    # a resumed run's wall time goes on from its last completed rollout's (an extended run's, from
-    # its summary's): the work a kill lost is not counted, the work redone is
-    carried = extended["wall_time_s"] if extended else (done[-1]["row"].get("wall_s", 0.0) if done else 0.0)
-    setup = setup._replace(wall0=wall0 - carried)
-    no_time = {"gp_fit_s": 0.0, "policy_opt_s": 0.0}
-    state, redo = LoopState(params, None, None, None, no_time, 0.0, (), False), None
-    if done:
-        setup, state, redo = restore(setup, params, done, rng)
-    if redo is not None:
-        setup, state = after_rollout(setup, state, redo, len(done))
-    for n in range(len(state.rows) + 1, cfg.max_rollouts + 1):                        # line 3
-        if state.solved:
-            break
-        traj, row = real_rollout(setup, state, n, rng)                                # line 4
-        state = state._replace(rows=state.rows + (row,), solved=bool(row["success"]))
-        if state.solved or n == cfg.max_rollouts:
-            break
-        setup, state = after_rollout(setup, state, traj, n)                          # lines 5-10
-    return finish(setup, state, rng, plots, resume is not None, extended)
+    spec = reals.spec_for(plant, real)
+    system = reals.open_system(plant, spec, cfg.seed)    # before the run directory: bad input writes nothing
+    try:
+        record = runs.config_record(plant, config.as_dict(cfg), m.name, spec)
+        rundir, done = runs.open_run(out, resume, plant.name, m.name, record)
+        rng = np.random.default_rng(cfg.seed)
+        setup, params = prepare(plant, cfg, m, rundir, done, label, pia, (system, spec))      # lines 1-2
+        # a resumed run's wall time goes on from its last completed rollout's (an extended run's, from
+        # its summary's): the work a kill lost is not counted, the work redone is
+        carried = extended["wall_time_s"] if extended else (done[-1]["row"].get("wall_s", 0.0) if done else 0.0)
+        setup = setup._replace(wall0=wall0 - carried)
+        no_time = {"gp_fit_s": 0.0, "policy_opt_s": 0.0}
+        state, redo = LoopState(params, None, None, None, no_time, 0.0, (), False), None
+        if done:
+            setup, state, redo = restore(setup, params, done, rng)
+        if redo is not None:
+            setup, state = after_rollout(setup, state, redo, len(done))
+        for n in range(len(state.rows) + 1, cfg.max_rollouts + 1):                    # line 3
+            if state.solved:
+                break
+            traj, row = real_rollout(setup, state, n, rng)                            # line 4
+            state = state._replace(rows=state.rows + (row,), solved=bool(row["success"]))
+            if state.solved or n == cfg.max_rollouts:
+                break
+            setup, state = after_rollout(setup, state, traj, n)                      # lines 5-10
+        return finish(setup, state, rng, plots, resume is not None, extended)
+    finally:
+        reals.close(system)

@@ -23,6 +23,9 @@ complete experiment:
                        trajectory is penalised where |x_coord| > bound (the
                        region where the approximate model is trusted; a
                        tether the model leaves out, for instance)
+``pirem.state_bounds`` text (optional): ``coord:bound ...``: a real rollout
+                       whose state leaves |x_coord| <= bound is stopped there
+                       with zero command (a track's end, a joint's safe range)
 =====================  ======================================================
 
 u_max is the actuators' ``ctrlrange``s, one per actuator (a derived model drives any number, an
@@ -34,13 +37,14 @@ from __future__ import annotations
 import importlib.resources
 import os
 from dataclasses import dataclass, field
-from typing import Callable, NamedTuple
+from typing import Callable
 
 import mujoco
 import numpy as np
 
-from pirem import approx, derived as derived_models, task as tasks
+from pirem import approx, derived as derived_models, episode, task as tasks, taskfile
 from pirem.approx import check as approx_check
+from pirem.episode import DIVERGENCE_LIMIT, Trajectory, controls, diverged  # noqa: F401 (re-exported)
 from pirem.errors import UserError
 from pirem.task import Task
 
@@ -49,7 +53,7 @@ from pirem.task import Task
 class Plant:
     path: str
     name: str
-    model: mujoco.MjModel = field(repr=False)
+    model: mujoco.MjModel | None = field(repr=False)   # the real system's MJCF (None: a task file's plant)
     task: Task
     approx: approx.ApproxModel = field(repr=False)
     approx_params: dict = field(repr=False)
@@ -72,9 +76,19 @@ class Plant:
         data.qpos[self.pos_adr] = x[self.pos_idx]
         data.qvel[self.vel_adr] = x[self.vel_idx]
 
+    def posed(self, xs: np.ndarray) -> np.ndarray:
+        """qpos (len(xs), nq) of the MJCF at each state x (the joints outside the state at qpos0)."""
+        data, out = mujoco.MjData(self.model), []
+        for x in xs:
+            data.qpos[:] = self.model.qpos0
+            self.set_state(data, x)
+            out.append(data.qpos.copy())
+        return np.array(out)
+
     @property
     def sim_dt(self) -> float:
-        return float(self.model.opt.timestep)
+        """The MJCF's timestep (s); a task file's plant (no MjModel): the control period."""
+        return self.task.ctrl_dt if self.model is None else float(self.model.opt.timestep)
 
     @property
     def n_substeps(self) -> int:
@@ -105,12 +119,13 @@ def custom_fields(mj: mujoco.MjModel) -> dict:
 
 
 def shipped() -> dict[str, str]:
-    """The plants that ship with the package (``models/*.xml``, package data): name -> path."""
+    """The plants that ship with the package (``models/*.xml`` and the task files
+    ``models/*.toml``, package data): name -> path."""
     root = importlib.resources.files("pirem") / "models"
     if not root.is_dir():
         return {}
     return {os.path.splitext(f.name)[0]: str(f) for f in sorted(root.iterdir(), key=lambda f: f.name)
-            if f.name.endswith(".xml")}
+            if f.name.endswith((".xml", ".toml"))}
 
 
 def resolve(path: str) -> str:
@@ -120,7 +135,7 @@ def resolve(path: str) -> str:
     if os.path.isfile(path):
         return path
     head, base = os.path.split(path)
-    name = base[:-4] if base.endswith(".xml") else base
+    name = os.path.splitext(base)[0] if base.endswith((".xml", ".toml")) else base
     ships = shipped()
     if head in ("", "models") and name in ships:
         return ships[name]
@@ -142,6 +157,11 @@ def load(path: str) -> Plant:
     """Load an MJCF plant and its task (a path, or a shipped plant's name: :func:`resolve`).
     Bad input raises UserError (one line)."""
     path = resolve(path)
+    if path.endswith(".toml"):
+        task, model, params, angles = taskfile.load(path)
+        none = np.zeros(0, int)
+        return Plant(path, os.path.splitext(os.path.basename(path))[0], None, task, model, params,
+                     none, none, none, none, angles)
     try:
         mj = mujoco.MjModel.from_xml_path(path)
     except ValueError as err:
@@ -154,6 +174,8 @@ def load(path: str) -> Plant:
     success = tasks.parse_success(custom.get("pirem.success", ""), model.state_names, path)
     pia_bounds = tasks.parse_coord_values(custom.get("pirem.pia_bounds", ""), model.state_names, path,
                                           "pirem.pia_bounds", "p:0.3")
+    state_bounds = tasks.parse_coord_values(custom.get("pirem.state_bounds", ""), model.state_names, path,
+                                            "pirem.state_bounds", "p:0.5")
     u_max = tasks.control_range(mj, path, analytic=derived_mj is None)
     ctrl_dt, horizon_s = float(vals["ctrl_dt"][0]), float(vals["horizon_s"][0])
     tasks.check_periods(mj, ctrl_dt, horizon_s, path)
@@ -167,7 +189,7 @@ def load(path: str) -> Plant:
         approx_check.check(inert, (pos_idx, pos_adr, vel_idx, vel_adr), model, params, float(u_max[0]), path)
     task = Task(name, vals["start"], vals["goal"], ctrl_dt, horizon_s,
                 vals["cost_width"].reshape(()) if vals["cost_width"].size == 1 else vals["cost_width"],
-                vals["noise_std"], success, u_max, pia_bounds)
+                vals["noise_std"], success, u_max, pia_bounds, state_bounds)
     return Plant(path, os.path.splitext(os.path.basename(path))[0], mj, task, model, params,
                  np.array(pos_idx, int), np.array(pos_adr, int), np.array(vel_idx, int),
                  np.array(vel_adr, int), tuple(angle_idx), derived_mj, " ".join(map(str, marks)))
@@ -241,31 +263,6 @@ def without_unmodeled(plant: Plant) -> mujoco.MjModel:
     return derived_models.without(plant.model, derived_models.parse_marks(plant.model, text, plant.path))
 
 
-class Trajectory(NamedTuple):
-    """One real rollout. t: (N+1,), x_true / x_meas: (N+1, d), u: (N, n_u),
-    qpos: (N * n_substeps + 1, nq) at every simulation step; status: 'ok' or why it ended."""
-
-    t: np.ndarray
-    x_true: np.ndarray
-    x_meas: np.ndarray
-    u: np.ndarray
-    qpos: np.ndarray
-    status: str
-
-
-DIVERGENCE_LIMIT = 1e3   # |x| beyond this (rad, m, rad/s, m/s) counts as a diverged simulation
-
-
-def diverged(x: np.ndarray, t: float) -> str | None:
-    """Why the state x at time t (s) ends a simulation (NaN, or beyond DIVERGENCE_LIMIT), or None.
-    The one divergence rule of every MuJoCo loop: rollouts, recordings, environments."""
-    if not np.all(np.isfinite(x)):
-        return f"state diverged at t={t:.3f}s (NaN)"
-    if np.max(np.abs(x)) > DIVERGENCE_LIMIT:
-        return f"state diverged at t={t:.3f}s (beyond {DIVERGENCE_LIMIT})"
-    return None
-
-
 def advance(mj: mujoco.MjModel, data: mujoco.MjData, u, n_sub: int,
             applied: Callable | None = None, qpos: list | None = None) -> None:
     """The one MuJoCo stepping function: hold the controls u (n_u,) for n_sub MJCF timesteps.
@@ -281,53 +278,45 @@ def advance(mj: mujoco.MjModel, data: mujoco.MjData, u, n_sub: int,
             qpos.append(data.qpos.copy())
 
 
+class Simulation:
+    """The MJCF plant as a real system (:class:`pirem.episode.System`): MuJoCo stepped
+    ``n_substeps`` timesteps per control period, its states exact, qpos traced at every step.
+    ``model``: another MjModel with the same joints (an approximate model derived from the
+    plant); ``applied``: see :func:`advance`."""
+
+    exact = True
+
+    def __init__(self, plant: Plant, model: mujoco.MjModel | None = None, applied: Callable | None = None):
+        self.plant, self.mj, self.applied = plant, plant.model if model is None else model, applied
+        self.data, self.qpos = mujoco.MjData(self.mj), []
+
+    def reset(self, x0: np.ndarray) -> np.ndarray:
+        mujoco.mj_resetData(self.mj, self.data)
+        self.plant.set_state(self.data, x0)
+        mujoco.mj_forward(self.mj, self.data)
+        self.qpos = [self.data.qpos.copy()]
+        return self.plant.state(self.data)
+
+    def step(self, u: np.ndarray) -> tuple[np.ndarray, float]:
+        advance(self.mj, self.data, u, self.plant.n_substeps, self.applied, self.qpos)
+        return self.plant.state(self.data), float(self.data.time)
+
+    def stop(self) -> None:
+        self.data.ctrl[:] = 0.0
+
+    def trace(self) -> np.ndarray:
+        return np.array(self.qpos)
+
+
 def rollout(plant: Plant, policy: Callable[[np.ndarray], np.ndarray], rng: np.random.Generator,
             x0: np.ndarray | None = None, noise: bool = True, model: mujoco.MjModel | None = None,
             applied: Callable | None = None, horizon: int | None = None) -> Trajectory:
-    """Run ``policy`` (measured state -> controls (n_u,)) on the MuJoCo plant for ``horizon`` control
-    steps (default: the task's).
-
-    The controller sees x + w, w ~ N(0, diag(noise_std^2)) (the paper's w), and
-    holds u for ctrl_dt. A state that :func:`diverged` ends the rollout early with the
-    reason in ``status``; the arrays then stop there. ``model``: another MjModel with the
-    same joints (an approximate model derived from the plant); ``applied``: see :func:`advance`.
-    """
-    mj = plant.model if model is None else model
-    data = mujoco.MjData(mj)
-    d = len(plant.state_names)
-    x0 = plant.task.start if x0 is None else x0
-    plant.set_state(data, np.asarray(x0, dtype=np.float64))
-    mujoco.mj_forward(mj, data)
-    sd = plant.task.noise_std if noise else np.zeros(d)
-    N, n_sub = plant.horizon if horizon is None else horizon, plant.n_substeps
-    x_true, x_meas, us, qpos = [], [], [], [data.qpos.copy()]
-    status = "ok"
-    for _ in range(N):
-        x = plant.state(data)
-        x_true.append(x)
-        x_meas.append(x + sd * rng.standard_normal(d))
-        u = controls(policy(x_meas[-1]), plant.task.u_max)
-        us.append(u)
-        advance(mj, data, u, n_sub, applied, qpos)
-        status = diverged(plant.state(data), data.time) or "ok"
-        if status != "ok":
-            break
-    if status == "ok":
-        x = plant.state(data)
-        x_true.append(x)
-        x_meas.append(x + sd * rng.standard_normal(d))
-    n = len(x_true)
-    return Trajectory(np.arange(n) * plant.task.ctrl_dt, np.array(x_true), np.array(x_meas),
-                      np.array(us[: max(n - 1, 0)]).reshape(-1, plant.task.n_u), np.array(qpos), status)
-
-
-def controls(u, u_max: np.ndarray) -> np.ndarray:
-    """A controller's output as the controls MuJoCo gets: (n_u,), each clipped to its
-    [-u_max, u_max] (a scalar is the one actuator's control)."""
-    u = np.asarray(u, dtype=np.float64).reshape(-1)
-    if u.shape != u_max.shape:
-        raise ValueError(f"a controller returned {u.size} controls; the plant has {u_max.size} actuators")
-    return np.clip(u, -u_max, u_max)
+    """Run ``policy`` (measured state -> controls (n_u,)) on the MuJoCo plant (or ``model``, with
+    ``applied`` forces: :class:`Simulation`) for ``horizon`` control steps (default: the
+    task's), as :func:`pirem.episode.run` runs any real system: the controller sees x + w,
+    w ~ N(0, diag(noise_std^2)), holds u for ctrl_dt, and a diverged state ends the rollout."""
+    return episode.run(Simulation(plant, model, applied), plant.task, plant.state_names, policy, rng,
+                       plant.horizon if horizon is None else horizon, x0, noise)
 
 
 def succeeded(plant: Plant, traj: Trajectory) -> bool:

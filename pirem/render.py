@@ -207,6 +207,8 @@ def make_clip(run: Run, plant, k: int, fps: float, ghost: str) -> Clip:
     t_ctrl = np.asarray(r["t"])
     qpos = np.asarray(r["qpos"])
     t_sim = np.arange(len(qpos)) * plant.sim_dt
+    if len(qpos) == 0:   # a system that reports states only (a driver): the MJCF posed at each one
+        qpos, t_sim = plant.posed(np.asarray(r["x_true"])), t_ctrl
     t_end = min(t_ctrl[-1], t_sim[-1])
     times = np.arange(int(np.floor(t_end * fps + 1e-9)) + 1) / fps
     x_true = np.asarray(r["x_true"])
@@ -370,6 +372,9 @@ def render(run_dir: str, rollout: str = "last", out: str | None = None, fps: flo
     run = load_run(run_dir)
     ks = select_rollouts(run, rollout)
     plant = plants.load(runs.plant_file(run.config, run.path))
+    if plant.model is None:
+        raise UserError(f"{run_dir}: its system ({run.config.get('real', '?')}, task file {plant.path}) has no MJCF "
+                        f"to draw it with; videos need a plant's MJCF")
     which = "all" if len(ks) > 1 else str(ks[0])
     out = out or default_out(run, which, gif)
     if os.path.isdir(out):

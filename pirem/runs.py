@@ -125,6 +125,11 @@ def rollout_name(n: int) -> str:
     return f"rollouts/rollout_{n:02d}.npz"
 
 
+def partial_name(n: int) -> str:
+    """Rollout n as far as it got when a fault or Ctrl-C ended it (not a completed rollout)."""
+    return f"rollouts/partial_{n:02d}.npz"
+
+
 def discovery_name(n: int) -> str:
     return f"discovery/after_{n:02d}.json"
 
@@ -134,10 +139,11 @@ def pia_search_name(after: int | None = None) -> str:
     return "pia_search" if after is None else f"pia_search_after{after:02d}"
 
 
-def config_record(plant, config: dict, method: str) -> dict:
-    """What config.json records of a run of ``plant`` (a :class:`pirem.plant.Plant`) with the
-    resolved ``config`` (:func:`pirem.config.as_dict`), besides the code version and argv."""
-    return {"plant": plant.path, "plant_abspath": os.path.abspath(plant.path), "cwd": os.getcwd(),
+def config_record(plant, config: dict, method: str, real: str = "mjcf") -> dict:
+    """What config.json records of a run of ``plant`` (a :class:`pirem.plant.Plant`) on the real
+    system ``real`` (``--real``) with the resolved ``config`` (:func:`pirem.config.as_dict`),
+    besides the code version and argv."""
+    return {"plant": plant.path, "real": real, "plant_abspath": os.path.abspath(plant.path), "cwd": os.getcwd(),
             "approx_model": plant.approx.name, "derived_marks": plant.derived_marks, "method": method,
             "config": config, "task": plant.task._asdict(), "approx_params": plant.approx_params,
             "sim_dt": plant.sim_dt, "n_substeps": plant.n_substeps, "horizon_steps": plant.horizon}
@@ -222,11 +228,12 @@ ROLLOUT_ARRAYS = ("t", "x_true", "x_meas", "u", "qpos", "status")
 
 
 def load_rollout(path: str) -> dict:
-    """A rollouts/rollout_NN.npz file: its arrays, checked for the fields and matching lengths."""
+    """A rollouts/rollout_NN.npz file: its arrays, checked for the fields and matching lengths
+    (``qpos`` has no rows for a real system that reports no simulation trace)."""
     r = load_npz(path, ROLLOUT_ARRAYS)
     n = len(r["t"]) if r["t"].ndim == 1 else -1
     if n < 2 or r["x_true"].ndim != 2 or len(r["x_true"]) != n or len(r["x_meas"]) != n or len(r["u"]) != n - 1 \
-            or r["qpos"].ndim != 2 or len(r["qpos"]) < 2 or not np.all(np.isfinite(r["x_true"])):
+            or r["qpos"].ndim != 2 or len(r["qpos"]) == 1 or not np.all(np.isfinite(r["x_true"])):
         raise UserError(f"{path}: its arrays (t, x_true, x_meas, u, qpos) do not fit together; {DAMAGED}")
     if r["u"].ndim == 1:   # one actuator, as rollouts were written before controls were vectors
         r["u"] = r["u"][:, None]

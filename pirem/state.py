@@ -47,6 +47,8 @@ class Setup(NamedTuple):
     discover: bool = False       # diagnose failed rollouts and correct the approximate model
     wall0: float = 0.0           # time.perf_counter() at the run's start, less the wall time carried over
     runner: Callable | None = None   # pirem.loop.run: how a derived model's search runs PILCO in simulation
+    real: object = None          # the real system rollouts run on (pirem.episode.System)
+    real_spec: str = "mjcf"      # ... as --real names it (pirem.real)
 
 
 class LoopState(NamedTuple):

@@ -26,6 +26,7 @@ class Task(NamedTuple):
     success_tol: dict
     u_max: np.ndarray          # (n_u,): each actuator's ctrlrange is [-u_max, u_max], in its ctrl units
     pia_bounds: dict = {}      # coord -> |x| bound while searching pi^a (pirem.pia_bounds)
+    state_bounds: dict = {}    # coord -> |x| bound of a real rollout: beyond it the system is stopped
 
     @property
     def n_u(self) -> int:
@@ -41,34 +42,36 @@ def parse_coord_values(text, state_names, path, field, example):
     for item in text.split():
         coord, _, value = item.partition(":")
         if coord not in state_names:
-            raise UserError(f"{path}: custom text '{field}' names '{coord}', "
+            raise UserError(f"{path}: task field '{field}' names '{coord}', "
                             f"which is not a state ({', '.join(state_names)})")
         try:
             out[coord] = float(value)
         except ValueError:
-            raise UserError(f"{path}: custom text '{field}' item '{item}' is not "
+            raise UserError(f"{path}: task field '{field}' item '{item}' is not "
                             f"coord:value, e.g. {example}") from None
         if not np.isfinite(out[coord]) or out[coord] <= 0:
-            raise UserError(f"{path}: custom text '{field}' item '{item}': the value must be a "
+            raise UserError(f"{path}: task field '{field}' item '{item}': the value must be a "
                             f"positive number, e.g. {example}")
     return out
 
 
-def parse_success(text, state_names, path):
-    tol = parse_coord_values(text, state_names, path, "pirem.success", "theta:0.2")
+def parse_success(text, state_names, path, field="pirem.success"):
+    tol = parse_coord_values(text, state_names, path, field, "theta:0.2")
     if not tol:
-        raise UserError(f"{path}: custom text 'pirem.success' is empty; add e.g. data=\"theta:0.2\"")
+        raise UserError(f"{path}: task field '{field}' is empty; add e.g. \"{state_names[0]}:0.2\"")
     return tol
 
 
 
 
-def numbers(custom: dict, model, name: str, path: str) -> dict:
-    """The numeric task fields, checked: start, goal, ctrl_dt, horizon_s, cost_width, noise_std."""
+def numbers(custom: dict, model, name: str, path: str, prefix: str = "pirem.") -> dict:
+    """The numeric task fields, checked: start, goal, ctrl_dt, horizon_s, cost_width, noise_std
+    (``custom``: PREFIX + name -> array; an MJCF's <custom> block, or a task file's fields with
+    the prefix '')."""
     d = len(model.state_names)
     vals = {}
     for key in REQUIRED_NUMERIC:
-        full = f"pirem.{key}"
+        full = f"{prefix}{key}"
         if full not in custom:
             raise UserError(f"{path}: task field <numeric name=\"{full}\"> is missing; add it to <custom>")
         v = custom[full]
@@ -77,21 +80,21 @@ def numbers(custom: dict, model, name: str, path: str) -> dict:
         vals[key] = v
     for key in ("start", "goal", "noise_std"):
         if vals[key].shape != (d,):
-            raise UserError(f"{path}: task field 'pirem.{key}' has {vals[key].size} values; "
+            raise UserError(f"{path}: task field '{prefix}{key}' has {vals[key].size} values; "
                             f"the '{name}' state ({', '.join(model.state_names)}) needs {d}")
     if vals["cost_width"].size not in (1, d) or np.any(vals["cost_width"] <= 0):
-        raise UserError(f"{path}: task field 'pirem.cost_width' must be 1 or {d} positive values")
+        raise UserError(f"{path}: task field '{prefix}cost_width' must be 1 or {d} positive values")
     if np.any(vals["cost_width"] < 1e-6) or np.any(vals["cost_width"] > 1e6):
-        raise UserError(f"{path}: task field 'pirem.cost_width' must lie in [1e-6, 1e6] (state units): the "
+        raise UserError(f"{path}: task field '{prefix}cost_width' must lie in [1e-6, 1e6] (state units): the "
                         f"saturating cost exp(-d^2 / 2 w^2) underflows or flattens beyond that")
     for key in ("ctrl_dt", "horizon_s"):
         if vals[key].size != 1 or vals[key][0] <= 0:
-            raise UserError(f"{path}: task field 'pirem.{key}' must be one positive number")
+            raise UserError(f"{path}: task field '{prefix}{key}' must be one positive number")
     if np.any(vals["noise_std"] < 0) or np.any(vals["noise_std"] > 1e3):
-        raise UserError(f"{path}: task field 'pirem.noise_std' must lie in [0, 1e3] (state units)")
+        raise UserError(f"{path}: task field '{prefix}noise_std' must lie in [0, 1e3] (state units)")
     for key in ("start", "goal"):
         if np.any(np.abs(vals[key]) > 1e6):
-            raise UserError(f"{path}: task field 'pirem.{key}' has a value beyond +-1e6; states are in rad, m, "
+            raise UserError(f"{path}: task field '{prefix}{key}' has a value beyond +-1e6; states are in rad, m, "
                             f"rad/s and m/s")
     return vals
 

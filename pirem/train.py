@@ -30,8 +30,11 @@ from pirem.loop import METHODS, get_method, run
 def parse_args(argv):
     p = ArgumentParser(prog="python -m pirem.train", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("plant", nargs="?", help="MJCF plant with its task, e.g. models/pendulum_wall.xml, or a "
-                                            "shipped plant's name, e.g. pendulum_wall")
+    p.add_argument("plant", nargs="?", help="MJCF plant with its task, e.g. models/pendulum_wall.xml, a task "
+                                            "file (TOML, pirem/taskfile.py), or a shipped plant's name")
+    p.add_argument("--real", metavar="SYSTEM", default=None,
+                   help="the real system rollouts run on (docs/real.md): mjcf (the plant's MJCF, default), "
+                        "gymnasium:ID, MODULE:FACTORY, driver:'COMMAND' or tcp:HOST:PORT")
     p.add_argument("--resume", metavar="RUN_DIR",
                    help="continue a killed run from its completed rollouts (its plant, method and "
                         "settings come from its config.json); with --max-rollouts N, also extend a "
@@ -96,7 +99,8 @@ def resume_main(args) -> int:
         os.replace(summary_file, os.path.join(d, f"summary.max{extended['max_rollouts']}.json"))
     if args.quiet:
         cfg = dataclasses.replace(cfg, progress=False)
-    s = run(plant, cfg, None, plots=not args.no_plots, method=conf["method"], resume=d, extended=extended)
+    s = run(plant, cfg, None, plots=not args.no_plots, method=conf["method"], resume=d, extended=extended,
+            real=args.real or conf.get("real"))
     print(f"{'solved' if s['solved'] else 'NOT solved'} in {s['rollouts']} real rollouts "
           f"({s['real_experience_s']:.0f} s of experience); run directory: {s['run_dir']}")
     return 0
@@ -146,7 +150,7 @@ def main(argv=None):
     if args.resume:
         return resume_main(args)
     if not args.plant:
-        raise UserError("pass an MJCF plant, e.g. python -m pirem.train models/pendulum_wall.xml, "
+        raise UserError("pass an MJCF plant or a task file, e.g. python -m pirem.train models/pendulum_wall.xml, "
                         "or --resume RUN_DIR")
     get_method(args.method)
     plant = plants.load(args.plant)
@@ -160,7 +164,7 @@ def main(argv=None):
         from pirem import render  # no MuJoCo GL context here: the video is made in a subprocess
 
         backend = render.find_gl_backend()
-    s = run(plant, cfg, args.out, plots=not args.no_plots, method=args.method)
+    s = run(plant, cfg, args.out, plots=not args.no_plots, method=args.method, real=args.real)
     print(f"{'solved' if s['solved'] else 'NOT solved'} in {s['rollouts']} real rollouts "
           f"({s['real_experience_s']:.0f} s of experience); simulation {s['simulation_time_s']:.1f} s, "
           f"learning {s['learning_time_s']:.1f} s, wall {s['wall_time_s']:.1f} s"

@@ -229,9 +229,10 @@ def check_sizes(n: int, seconds: float, dt: float, noise, amplitude) -> None:
 
 def record(plant: plants.Plant, out: str, n: int = 8, seconds: float = 10.0, dt: float = 0.02,
            noise=None, seed: int = 0, policy: str = "random", mj=None, applied=None,
-           amplitude=AMPLITUDE, prefix: str = "traj") -> list[str]:
+           amplitude=AMPLITUDE, prefix: str = "traj", system=None) -> list[str]:
     """Write n recordings to the directory ``out`` (created; written complete or not at all).
-    ``amplitude``: a fraction of u_max, or one per trajectory."""
+    ``amplitude``: a fraction of u_max, or one per trajectory. ``system``: a real system
+    (:mod:`pirem.real`) to record from instead of the plant's MJCF, at the task's control period."""
     check_sizes(n, seconds, dt, noise, amplitude)
     amps = np.broadcast_to(np.asarray(amplitude, dtype=float), (n,))
     noise = plant.task.noise_std if noise is None else noise
@@ -239,6 +240,8 @@ def record(plant: plants.Plant, out: str, n: int = 8, seconds: float = 10.0, dt:
     if policy != "random":
         act = load_policy(policy, plant)
         dt = plant.task.ctrl_dt
+    if system is not None:
+        dt = plant.task.ctrl_dt   # a real system steps at the task's control period
     steps = int(round(seconds / dt))
     rng = np.random.default_rng(seed)
 
@@ -246,13 +249,31 @@ def record(plant: plants.Plant, out: str, n: int = 8, seconds: float = 10.0, dt:
         x0 = random_start(plant, rng)
         controls = act if act is not None else np.stack(
             [excitation(rng, steps, dt, amps[i] * u_max) for u_max in plant.task.u_max], axis=1)
-        t, _, xm, u = simulate(plant, x0, controls, steps, dt, mj=mj, applied=applied,
-                               noise_std=noise, rng=rng)
+        if system is None:
+            t, _, xm, u = simulate(plant, x0, controls, steps, dt, mj=mj, applied=applied,
+                                   noise_std=noise, rng=rng)
+        else:
+            t, xm, u = through(system, plant, x0, controls, steps, noise, rng)
         name = f"{prefix}_{i:03d}.csv"
         recordings.write_csv(os.path.join(tmp, name), t, xm, u, plant.state_names, control_names(plant))
         return name
 
     return write_atomically(out, n, one)
+
+
+def through(system, plant: plants.Plant, x0, controls, steps: int, noise, rng):
+    """One recording from a real system (:func:`pirem.episode.run`): controls (steps, n_u) in
+    turn, or a policy of the measured state; (t, x_meas, u as :func:`simulate` returns it)."""
+    from pirem import episode
+
+    seq = iter(controls) if not callable(controls) else None
+    task = plant.task._replace(noise_std=np.broadcast_to(np.asarray(noise, float), (len(plant.state_names),)))
+    traj = episode.run(system, task, plant.state_names, controls if seq is None else (lambda x: next(seq)), rng,
+                       steps, x0)
+    if not episode.learnable(traj.status) or len(traj.t) < 2:
+        raise UserError(f"--real: a recording ended by a {traj.status}; nothing was written")
+    u = np.vstack([traj.u, np.zeros((1, plant.task.n_u))])
+    return traj.t, traj.x_meas, u[:, 0] if plant.task.n_u == 1 else u
 
 
 def parse_args(argv):
@@ -269,6 +290,9 @@ def parse_args(argv):
                    help="measurement noise std (default: the plant's; 0 for a model without a task)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", required=True, help="output directory (must not hold recordings already)")
+    p.add_argument("--real", metavar="SYSTEM", default=None,
+                   help="record from a real system (as pirem.train --real: gymnasium:ID, driver:'COMMAND', "
+                        "tcp:HOST:PORT, ...) at the task's control period, instead of the plant's MJCF")
     return p.parse_args(argv)
 
 
@@ -287,8 +311,17 @@ def main(argv=None):
         print(f"wrote {len(files)} recordings of {args.seconds:g} s to {args.out}")
         return 0
     plant = plants.load(path)
-    files = record(plant, args.out, args.n, args.seconds, args.dt, args.noise, args.seed, args.policy,
-                   amplitude=args.amplitude)
+    system = None
+    if args.real or plant.model is None:
+        from pirem import real
+
+        system = real.open_system(plant, real.spec_for(plant, args.real), args.seed)
+    try:
+        files = record(plant, args.out, args.n, args.seconds, args.dt, args.noise, args.seed, args.policy,
+                       amplitude=args.amplitude, system=system)
+    finally:
+        if system is not None:
+            real.close(system)
     print(f"wrote {len(files)} recordings of {args.seconds:g} s to {args.out} "
           f"(columns t, {', '.join(plant.state_names)}, u)")
     return 0

@@ -188,3 +188,19 @@ def test_task_file_fields_are_checked(tmp_path):
     p = plants.load(write_task(tmp_path, **{'system = "gymnasium:Pendulum-v1"': ""}))
     with pytest.raises(UserError, match="has no system of its own"):
         real.spec_for(p, None)
+
+
+def test_record_from_a_real_system(tmp_path):
+    """pirem.record --real writes the diagnosis's recordings from the system (here Pendulum-v1,
+    the task file's default), at the task's control period, and pirem.diagnose reads them."""
+    from pirem import record, recordings
+
+    p = plants.load(GYM_TASK)
+    system = real.open_system(p, real.spec_for(p, None), 0)
+    files = record.record(p, str(tmp_path / "recs"), n=2, seconds=1.0, noise=0.0, system=system)
+    recs = [recordings.load(f, p.state_names) for f in files]
+    assert len(recs) == 2
+    for r in recs:
+        assert len(r.t) == 21 and np.allclose(np.diff(r.t), 0.05)
+        ref = gym_reference(r.x[0], r.u[0], 1)[-1]    # the first step under the recorded first control
+        np.testing.assert_allclose(r.x[1], ref, atol=2e-5)

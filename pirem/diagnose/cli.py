@@ -22,7 +22,8 @@ def parse_args(argv):
     p = ArgumentParser(prog="python -m pirem.diagnose", description=__doc__.split("\n\n")[0].strip("`"),
                                 epilog="Recordings: CSV/.npz files with t, the state columns and u "
                                        "(see pirem/recordings.py).")
-    p.add_argument("--approx", required=True, help="approximate model name (pendulum, cartpole) or an MJCF plant path")
+    p.add_argument("--approx", required=True,
+                   help="approximate model name (pendulum, cartpole), an MJCF plant path or a task file (TOML)")
     p.add_argument("--train", required=True, help="directory of recordings to fit")
     p.add_argument("--test", required=True, help="directory of recordings used only to score")
     p.add_argument("--out", help="output directory (default runs/diagnose-<time>); must not exist or be empty")

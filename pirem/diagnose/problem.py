@@ -209,7 +209,10 @@ def mjcf_problem(path: str, mj: mujoco.MjModel | None = None) -> Problem:
 
 def resolve_approx(name: str) -> Problem:
     """``--approx``: a model name (the paper's parameters), a pirem plant (its approximate model:
-    analytic, or derived from the file) or any MJCF model (simulated as it is)."""
+    analytic, or derived from the file; a task file's analytic model with its constants) or any
+    MJCF model (simulated as it is)."""
+    if name.endswith(".toml"):
+        return Problem.for_plant(plants.load(name))
     if name.endswith(".xml") or os.path.sep in name:
         path = plants.resolve(name)
         return Problem.for_plant(plants.load(path)) if plants.has_task(path) else mjcf_problem(path)

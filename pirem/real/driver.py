@@ -20,7 +20,9 @@ request                                  reply
 A reply that does not come within the timeout (``reply_timeout_s``: 1 s plus five control
 periods; the hello 60 s), or answers another request (a stale ``seq``), or breaks this shape is
 a :class:`pirem.episode.Fault`: the rollout ends with a stop. A driver that exits is one line
-naming its status and its last line on stderr. ``driver:COMMAND`` starts the process and speaks
+naming its status and its last line on stderr. A started driver runs in its own session, so a
+Ctrl-C in the terminal reaches pirem alone, which then sends ``stop``; when pirem exits or is
+killed, the driver's stdin closes. ``driver:COMMAND`` starts the process and speaks
 on its stdin/stdout; ``tcp:HOST:PORT`` connects to a driver already listening (``python -m
 pirem.drivers.mjcf PLANT --tcp PORT``).
 """
@@ -88,7 +90,8 @@ class Driver:
     def start(cls, argv: list[str], plant, spec: str) -> "Driver":
         err = tempfile.TemporaryFile()
         try:
-            proc = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=err, bufsize=0)
+            proc = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=err, bufsize=0,
+                                    start_new_session=True)   # Ctrl-C reaches pirem, which stops it
         except OSError as e:
             raise UserError(f"--real {spec}: cannot start the driver ({e.strerror}: {argv[0]})") from None
 

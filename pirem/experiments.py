@@ -35,6 +35,7 @@ from tqdm.auto import tqdm
 
 from pirem.errors import ArgumentParser, UserError, exits_cleanly
 from pirem.loop import METHODS as LOOP_METHODS
+from pirem.pages import grid as grid_page
 
 # A grid column: a method of pirem.loop, with discovery off (the paper's methods) or on, and
 # settings of its own. The last two are the discovery issue's ablations: the diagnosis without
@@ -308,6 +309,7 @@ def main(argv=None):
     elapsed = time.perf_counter() - t0
     files = report.write_all(out, cells, records, elapsed, settings_meta=SETTINGS, paper=PAPER,
                              labels=METHOD_LABEL, overrides=overrides, also=tuple(args.also))
+    files.append(grid_page.write(out))
     failed = [r for r in records if r["status"] != "done"]
     print(f"{len(records)} runs now ({len(failed)} failed) in {elapsed:.0f} s; "
           f"{sum(any(finished(c, root) for root in (out, *args.also)) for c in cells)}"

@@ -43,6 +43,7 @@ from pirem import (
 from pirem.config import Config
 from pirem.errors import UserError
 from pirem.experience import evaluate, real_rollout
+from pirem.pages import run as run_page
 from pirem.replan import apply_finding, discover_after
 from pirem.state import LoopState, Method, Setup, all_data
 from pirem.types import Gaussian, PolicyParams
@@ -230,6 +231,10 @@ def finish(setup: Setup, state: LoopState, rng, plots: bool, resumed: bool, exte
         plotting.run_plots(setup.rundir.path)
     summary["wall_time_s"] = time.perf_counter() - setup.wall0
     setup.rundir.write_json(runs.SUMMARY, summary)
+    try:
+        run_page.write(setup.rundir.path)
+    except (OSError, UserError, ValueError, KeyError) as err:   # the run is complete without its page
+        print(f"note: the run's page was not written ({err}); python -m pirem.report {setup.rundir.path} writes it")
     return summary | {"run_dir": setup.rundir.path}
 
 

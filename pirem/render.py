@@ -434,6 +434,9 @@ def main(argv=None):
                         f"{GL_INSTALL_HINT}") from None
     info = render(args.run_dir, args.rollout, args.out, args.fps, size, args.gif, args.ghost, args.camera,
                   args.shadows)
+    from pirem.pages import run as run_page
+
+    run_page.refresh(args.run_dir)   # the run's page shows the new video
     print(f"wrote {info['out']}: {info['frames']} frames, {size[0]}x{size[1]} at {args.fps:g} fps, "
           f"rollout{'s' if len(info['rollouts']) > 1 else ''} {', '.join(map(str, info['rollouts']))}, "
           f"in {info['seconds']:.1f} s (MUJOCO_GL={backend})")

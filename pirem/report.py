@@ -192,3 +192,39 @@ def write_all(out: str, cells, records, elapsed_s: float, *, settings_meta, pape
     os.replace(grid_path + ".tmp", grid_path)
     files.append(grid_path)
     return files
+
+
+def main(argv=None) -> int:
+    """``python -m pirem.report DIR``: the page of a finished run (DIR/index.html), of a
+    diagnosis (DIR/report.html beside its report.json) or of a grid (DIR/index.html)."""
+    import sys
+
+    from pirem.errors import ArgumentParser, UserError, exits_cleanly
+    from pirem.pages import diagnosis, grid, run
+
+    @exits_cleanly
+    def cli(argv):
+        p = ArgumentParser(prog="python -m pirem.report", description=main.__doc__)
+        p.add_argument("dir", help="a pirem.train run directory, a pirem.diagnose output directory or a grid")
+        d = p.parse_args(argv).dir
+        if not os.path.isdir(d):
+            raise UserError(f"{d}: no such directory; pass a run, diagnosis or grid directory")
+        if os.path.isfile(os.path.join(d, "report.json")):
+            from pirem.runs import read_json
+
+            rep = read_json(os.path.join(d, "report.json"))
+            if not isinstance(rep.get("approx"), str) or not isinstance(rep.get("fit"), dict):
+                raise UserError(f"{d}/report.json: not a pirem.diagnose report (no 'approx' and 'fit')")
+            path = diagnosis.write(d, rep)
+        elif os.path.isdir(os.path.join(d, "cells")):
+            path = grid.write(d)
+        else:
+            path = run.write(d)
+        print(f"wrote {path}")
+        return 0
+
+    return cli(sys.argv[1:] if argv is None else argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -204,3 +204,20 @@ def test_record_from_a_real_system(tmp_path):
         assert len(r.t) == 21 and np.allclose(np.diff(r.t), 0.05)
         ref = gym_reference(r.x[0], r.u[0], 1)[-1]    # the first step under the recorded first control
         np.testing.assert_allclose(r.x[1], ref, atol=2e-5)
+
+
+@pytest.mark.parametrize("mode, status", [("stale", "fault: no reply within 1.5 s"), ("nan", "state diverged")])
+def test_a_silent_or_nan_driver_ends_the_rollout(mode, status):
+    """A driver that stops answering at step 5 (the reply timeout: 1 s + 5 control periods) or
+    answers NaN: the rollout ends there with the reason, and the session still closes."""
+    import time
+
+    p = plants.load(PENDULUM)
+    system = real.open_system(p, driver(mode, 5), 0)
+    try:
+        t0 = time.monotonic()
+        tr = episode.run(system, p.task, p.state_names, bang(p), np.random.default_rng(0), p.horizon)
+        assert tr.status.startswith(status) and len(tr.x_true) == 5, tr.status
+        assert time.monotonic() - t0 < 10
+    finally:
+        real.close(system)

@@ -16,6 +16,7 @@ from pirem.diagnose.plots import plots
 from pirem.diagnose.problem import resolve_approx
 from pirem.diagnose.report import summary_text
 from pirem.errors import ArgumentParser, UserError, exits_cleanly
+from pirem.pages import diagnosis as diagnosis_page
 
 
 def parse_args(argv):
@@ -58,6 +59,7 @@ def main(argv=None):
         rep["plots"] = [os.path.basename(f) for f in figs]
         with open(os.path.join(tmp, "report.json"), "w") as f:
             json.dump(rep, f, indent=2)
+        diagnosis_page.write(tmp, rep)
         if os.path.isdir(out):
             os.rmdir(out)
         os.replace(tmp, out)
@@ -65,7 +67,8 @@ def main(argv=None):
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     print(summary_text(rep))
-    print(f"report: {os.path.join(out, 'report.json')} (+ {len(figs)} plots) in {rep['seconds']['total']:.1f} s")
+    print(f"report: {os.path.join(out, 'report.json')} (+ {len(figs)} plots; the page "
+          f"{os.path.join(out, diagnosis_page.PAGE)}) in {rep['seconds']['total']:.1f} s")
     return 0
 
 

@@ -69,6 +69,18 @@ def num(v, digits: int = 3) -> str:
         return esc(v)
 
 
+def effect_params(e: dict) -> str:
+    """``stiffness 24.7 N/m [23.1, 28.1]; ...``: an effect's parameters with units and intervals."""
+    units, ci = e.get("units", {}), e.get("interval_95", {})
+    out = []
+    for k, v in e.get("params", {}).items():
+        lo_hi = ci.get(k)
+        pair = isinstance(lo_hi, (list, tuple)) and len(lo_hi) == 2
+        interval = f" [{num(lo_hi[0])}, {num(lo_hi[1])}]" if pair else ""
+        out.append(f"{esc(k)} {num(v)} {esc(units.get(k, ''))}{interval}")
+    return "; ".join(out)
+
+
 def field(name: str, text: str, tag: str = "span") -> str:
     """``text`` (already HTML) marked as the page's figure ``name``."""
     return f'<{tag} data-field="{esc(name)}">{text}</{tag}>'

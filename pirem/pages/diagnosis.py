@@ -12,7 +12,6 @@ import xml.etree.ElementTree as ET
 
 from pirem import pages
 from pirem.pages import esc, num
-from pirem.pages.run import effect_params
 
 PAGE = "report.html"
 SHOWN_WINDOWS = 12   # mismatch windows listed (the strongest)
@@ -64,7 +63,8 @@ def effects_rows(effects):
         ev = e.get("evidence", {})
         alts = "; ".join(f"{a.get('effect')} on {a.get('coordinate')} (held-out {num(a.get('heldout_after'))}): "
                          f"{a.get('separate_by', '')}" for a in e.get("alternatives", []))
-        rows.append([str(k), esc(e.get("effect")), esc(e.get("coordinate") or e.get("joint", "")), effect_params(e),
+        rows.append([str(k), esc(e.get("effect")), esc(e.get("coordinate") or e.get("joint", "")),
+                     pages.effect_params(e),
                      f"{num(e.get('excited_trajectories'))}/{num(e.get('of_trajectories'))}",
                      num(ev.get("bic_gain")), num(ev.get("share_explained")), esc(alts) or "–"])
     return rows

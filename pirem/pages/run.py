@@ -14,31 +14,20 @@ import os
 from pirem import pages, runs
 from pirem.errors import UserError
 from pirem.pages import esc, num
+from pirem.pages.diagnosis import mjcf_diff
 
 PAGE = "index.html"
 
 
-def effect_params(e: dict) -> str:
-    """``stiffness 24.7 N/m [23.1, 28.1]; ...``: an effect's parameters with units and intervals."""
-    units, ci = e.get("units", {}), e.get("interval_95", {})
-    out = []
-    for k, v in e.get("params", {}).items():
-        lo_hi = ci.get(k)
-        pair = isinstance(lo_hi, (list, tuple)) and len(lo_hi) == 2
-        interval = f" [{num(lo_hi[0])}, {num(lo_hi[1])}]" if pair else ""
-        out.append(f"{esc(k)} {num(v)} {esc(units.get(k, ''))}{interval}")
-    return "; ".join(out)
-
-
 def effects_table(entries) -> str:
-    rows = [[esc(e.get("effect")), esc(e.get("joint") or e.get("actuator") or ""), effect_params(e),
+    rows = [[esc(e.get("effect")), esc(e.get("joint") or e.get("actuator") or ""), pages.effect_params(e),
              num(e.get("evidence", {}).get("bic_gain")), num(e.get("evidence", {}).get("share_explained")),
              f"<code>{esc(e.get('mjcf', ''))}</code>"] for e in entries]
     return pages.table(["effect", "on", "parameters [95 % interval]", "BIC gain", "share explained", "MJCF"],
                        rows, wrap=(2, 5))
 
 
-def discovery_section(run_dir: str, n_rollouts: int) -> str:
+def discovery_section(run_dir: str, n_rollouts: int, plant_file: str | None) -> str:
     parts = []
     for n in range(1, n_rollouts + 1):
         found = runs.load_discovery(run_dir, n)
@@ -53,6 +42,9 @@ def discovery_section(run_dir: str, n_rollouts: int) -> str:
         if found.get("error"):
             head += f"<p class=bad>{esc(found['error'])}</p>"
         body = effects_table(acc) if acc else "<p>No effect accepted: nothing the data carries.</p>"
+        diff = mjcf_diff(plant_file, acc) if acc and plant_file else ""
+        if diff:
+            body += "<p>The plant's MJCF with them:</p>" + diff
         if rej:
             body += "<p>Rejected:</p>" + pages.table(
                 ["effect", "on", "why"], [[esc(r.get("effect")), esc(r.get("joint")), esc(r.get("why"))] for r in rej],
@@ -117,7 +109,11 @@ def html_of(run_dir: str) -> str:
     if s.get("discovered_effects"):
         body.append("<p>In the approximate model at the end: " + "; ".join(
             esc(f"{e.get('effect')} on {e.get('joint')}") for e in s["discovered_effects"]) + "</p>")
-    body.append(discovery_section(run_dir, len(rows)))
+    try:
+        plant_file = runs.plant_file(conf, run_dir)
+    except UserError:
+        plant_file = None
+    body.append(discovery_section(run_dir, len(rows), plant_file))
     pngs = sorted(glob.glob(os.path.join(run_dir, "plots", "*.png")))
     if pngs:
         body.append("<h2>Plots</h2>" + "".join(pages.image(p, os.path.basename(p)) for p in pngs))

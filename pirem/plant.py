@@ -64,6 +64,7 @@ class Plant:
     angle_idx: tuple = ()                      # state coordinates that are hinge angles (compared mod 2 pi)
     derived: mujoco.MjModel | None = field(default=None, repr=False)  # route (b): the approximate model
     derived_marks: str = ""                    # ... and what it leaves out (pirem.unmodeled, resolved)
+    drawing: mujoco.MjModel | None = field(default=None, repr=False)  # a task file's MJCF to draw it with
 
     def state(self, data: mujoco.MjData) -> np.ndarray:
         """The approximate model's state x read from MuJoCo's qpos / qvel."""
@@ -158,10 +159,17 @@ def load(path: str) -> Plant:
     Bad input raises UserError (one line)."""
     path = resolve(path)
     if path.endswith(".toml"):
-        task, model, params, angles = taskfile.load(path)
-        none = np.zeros(0, int)
+        task, model, params, angles, draw = taskfile.load(path)
+        maps, drawing = [np.zeros(0, int)] * 4, None
+        if draw is not None:
+            try:
+                drawing = mujoco.MjModel.from_xml_path(draw)
+            except ValueError as err:
+                raise UserError(f"{path}: its draw file {draw} is not a valid MJCF model: "
+                                f"{str(err).strip().splitlines()[0]}") from None
+            maps = [np.array(m, int) for m in _state_map(drawing, model, model.name, draw)[:4]]
         return Plant(path, os.path.splitext(os.path.basename(path))[0], None, task, model, params,
-                     none, none, none, none, angles)
+                     *maps, angles, drawing=drawing)
     try:
         mj = mujoco.MjModel.from_xml_path(path)
     except ValueError as err:

@@ -18,6 +18,7 @@ a GIF with ``--gif``), so no system ffmpeg is needed.
 """
 from __future__ import annotations
 
+import dataclasses
 import glob
 import os
 import re
@@ -372,9 +373,10 @@ def render(run_dir: str, rollout: str = "last", out: str | None = None, fps: flo
     run = load_run(run_dir)
     ks = select_rollouts(run, rollout)
     plant = plants.load(runs.plant_file(run.config, run.path))
-    if plant.model is None:
+    if plant.model is None and plant.drawing is None:
         raise UserError(f"{run_dir}: its system ({run.config.get('real', '?')}, task file {plant.path}) has no MJCF "
-                        f"to draw it with; videos need a plant's MJCF")
+                        f"to draw it with; add draw = \"FILE.xml\" to the task file (docs/real.md)")
+    plant = plant if plant.model is not None else dataclasses.replace(plant, model=plant.drawing)
     which = "all" if len(ks) > 1 else str(ks[0])
     out = out or default_out(run, which, gif)
     if os.path.isdir(out):

@@ -17,6 +17,8 @@ system pirem can run but not read (:mod:`pirem.real`). For example (``models/pen
     m = 1.0
     ...
 
+    draw = "draw/pendulum_v1.xml"   # optional: an MJCF pirem.render poses at each recorded state
+
     [real]                          # optional: the system --real defaults to, and how to read it
     system = "gymnasium:Pendulum-v1"
 
@@ -25,6 +27,8 @@ must be analytic: a derived (``mjcf``) model needs its MJCF, where the task goes
 Bad input raises UserError: one line naming the file, the field and the fix.
 """
 from __future__ import annotations
+
+import os
 
 import numpy as np
 
@@ -38,7 +42,7 @@ except ModuleNotFoundError:   # Python 3.10
     import tomli as tomllib
 
 FIELDS = ("approx", *tasks.REQUIRED_NUMERIC, "success", "u_max")
-OPTIONAL = ("state_bounds", "pia_bounds", "constants", "real")
+OPTIONAL = ("state_bounds", "pia_bounds", "constants", "real", "draw")
 
 
 def read(path: str) -> dict:
@@ -87,7 +91,19 @@ def load(path: str):
                 tasks.parse_coord_values(text["pia_bounds"], names, path, "pia_bounds", "p:0.3"),
                 tasks.parse_coord_values(text["state_bounds"], names, path, "state_bounds", "p:0.5"))
     angles = tuple(i for i, (j, kind) in enumerate(model.coords) if kind == "pos" and j not in model.slide_joints)
-    return task, model, constants(doc, model, path), angles
+    return task, model, constants(doc, model, path), angles, drawing(doc, path)
+
+
+def drawing(doc: dict, path: str) -> str | None:
+    """``draw``: an MJCF that draws the system (the approximate model's joints by name, a camera),
+    posed at each recorded state by pirem.render; a path relative to the task file, or None."""
+    draw = doc.get("draw")
+    if draw is None:
+        return None
+    full = os.path.join(os.path.dirname(os.path.abspath(path)), str(draw))
+    if not isinstance(draw, str) or not os.path.isfile(full):
+        raise UserError(f"{path}: task field 'draw' = {draw!r} is not a file (a path relative to the task file)")
+    return full
 
 
 def real_table(path: str) -> dict:

@@ -138,7 +138,7 @@ def test_ctrl_c_stops_the_system_and_keeps_the_partial_rollout():
 
 
 def write_task(tmp_path, drop=None, **real_table):
-    text = open(GYM_TASK).read()
+    text = open(GYM_TASK).read().replace('draw = "draw/', f'draw = "{os.path.dirname(GYM_TASK)}/draw/')
     if drop:
         text = "\n".join(ln for ln in text.splitlines() if not ln.startswith(f"{drop} ="))
     for old, new in real_table.items():
@@ -185,9 +185,22 @@ def test_task_file_fields_are_checked(tmp_path):
     p = plants.load(write_task(tmp_path, **{"u_max = [2.0]": "u_max = [3.0]"}))
     with pytest.raises(UserError, match="exceeds the action space"):
         real.open_system(p, "gymnasium:Pendulum-v1", 0)
-    p = plants.load(write_task(tmp_path, **{'system = "gymnasium:Pendulum-v1"': ""}))
+    p = plants.load(write_task(tmp_path, **{'system = "gymnasium:Pendulum-v1"': "", "draw =": "# draw ="}))
     with pytest.raises(UserError, match="has no system of its own"):
         real.spec_for(p, None)
+    assert p.drawing is None
+    with pytest.raises(UserError, match="task field 'draw'"):
+        taskfile.load(write_task(tmp_path, **{"draw = \"": "draw = \"nowhere/"}))
+
+
+def test_a_task_file_draws_its_system_with_an_mjcf():
+    """models/pendulum_v1.toml's draw file: the rod posed at theta (0 hanging, pi upright)."""
+    p = plants.load(GYM_TASK)
+    assert p.model is None and p.drawing is not None
+    import dataclasses
+
+    drawn = dataclasses.replace(p, model=p.drawing)
+    np.testing.assert_allclose(drawn.posed(np.array([[0.0, 0.0], [np.pi, 1.0]]))[:, 0], [0.0, np.pi])
 
 
 def test_record_from_a_real_system(tmp_path):

@@ -20,7 +20,7 @@ FAST = ["--set", "replan.restarts=4,2,2", "--set", "replan.iters=50,50,50", "--s
         "--set", "pia.restarts=2", "--set", "pia.starts=2", "--set", "replan.starts=2",
         "--set", "replan.polish_starts=4", "--set", "replan.polish_iters=50", "--set", "improve.iters=20",
         "--set", "gp.steps=10", "--set", "eval.rollouts=2", "--quiet", "--no-plots", "--seed", "0"]
-ENV = dict(os.environ, PYTHONUNBUFFERED="1")
+ENV = dict(os.environ, PYTHONUNBUFFERED="1", MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
 
 
 def train(*args, timeout=400):
@@ -90,7 +90,8 @@ def test_ctrl_c_or_a_kill_during_a_paced_rollout_resumes(tmp_path, mjcf_run, sig
 def test_pendulum_v1_from_its_task_file(tmp_path):
     """The shipped command: Gymnasium's Pendulum-v1 (not MuJoCo) with the analytic pendulum."""
     out = tmp_path / "run"
-    r = train("models/pendulum_v1.toml", "--seed", "0", "--quiet", "--no-plots", "--out", out)
+    r = train("models/pendulum_v1.toml", "--seed", "0", "--quiet", "--no-plots", "--out", out, "--video")
     assert r.returncode == 0 and "solved in" in r.stdout, r.stdout + r.stderr
     s = json.load(open(out / "summary.json"))
     assert s["solved"] and s["rollouts"] <= 3 and s["real"] == "gymnasium:Pendulum-v1"
+    assert "<video" in open(out / "index.html").read()   # drawn by the task file's draw MJCF

@@ -121,9 +121,15 @@ class GP:
     min_capacity: int = 64          # dataset capacity, doubled as data grows
     max_points: int = 128           # the largest full GP; beyond it, the sparse GP's inducing points
     sparse: bool = True             # past max_points: FITC over all data (False: a full GP on a subset)
+    # PI-REM's residual GP's prior mean: "zero" (eq. 7), or "linearized", the approximate model's
+    # linearisation along the nominal, L_t (Delta x_t, Delta u_t), so the GP learns what it leaves
+    # (a differentiable approximate model: analytic, or derived = jax)
+    prior_mean: str = "zero"
 
     def __post_init__(self):
         _at_least("gp", self, ("steps", "min_capacity", "max_points"), 1)
+        if self.prior_mean not in ("zero", "linearized"):
+            raise UserError(f"--set gp.prior_mean={self.prior_mean}: expected zero or linearized")
 
 
 @dataclass(frozen=True)

@@ -15,13 +15,17 @@ from pirem.predict import Nominal, dynamics_gp_input, residual_gp_input
 
 def residual_data(traj: plants.Trajectory, nominal: Nominal):
     """GP training set of eq. (7) from one real rollout: inputs (x^a_t, u^a_t, Delta_t),
-    targets Delta x_{t+1} - Delta x_t, t = 0..n-1 (n = steps completed)."""
+    targets Delta x_{t+1} - Delta x_t, t = 0..n-1 (n = steps completed), less the nominal's
+    linearisation L_t (Delta x_t, Delta u_t) where it has one (``gp.prior_mean = linearized``)."""
     n = traj.u.shape[0]
     xa, ua = np.asarray(nominal.xa), np.asarray(nominal.ua)
     dx = traj.x_meas - xa[: n + 1]
     du = traj.u - ua[:n]
     X = np.asarray(residual_gp_input(xa[:n], ua[:n], dx[:n], du))
-    return X, dx[1:] - dx[:-1]
+    Y = dx[1:] - dx[:-1]
+    if nominal.lin is not None:   # the GP learns what the linearised approximate model leaves
+        Y = Y - np.einsum("tij,tj->ti", np.asarray(nominal.lin)[:n], np.concatenate([dx[:n], du], axis=1))
+    return X, Y
 
 
 def dynamics_data(traj: plants.Trajectory, nominal: Nominal | None = None):

@@ -45,7 +45,7 @@ from pirem.errors import UserError
 from pirem.experience import evaluate, real_rollout
 from pirem.pages import run as run_page
 from pirem.replan import apply_finding, discover_after
-from pirem.state import LoopState, Method, Setup, all_data
+from pirem.state import LoopState, Method, Setup, all_data, with_prior_mean
 from pirem.types import Gaussian, PolicyParams
 
 IMPROVE_KEY = 0x1A9B0  # the policy improvement's restarts (improve_key)
@@ -89,7 +89,7 @@ def prepare(plant, cfg, method: Method, rundir: runs.RunDir, done, label: str,
     if method.uses_pia:
         t = time.perf_counter()
         params = search.find_pia(plant, cfg, sim, task, rundir.path, run) if pia is None else pia
-        nominal = sim.nominal(params, task.start, plant.horizon, task.u_max)
+        nominal = with_prior_mean(cfg, method, sim, sim.nominal(params, task.start, plant.horizon, task.u_max))
         simulation_time = done[0].get("simulation_time_s", 0.0) if done else time.perf_counter() - t
         if not done and pia is None:
             print(search.pia_verdict(plant, nominal, simulation_time))
@@ -255,13 +255,17 @@ def run(plant: plants.Plant, cfg: Config, out: str | None, plots: bool = True, m
     for (a method that uses pi^a)."""
     m = get_method(method)
     wall0 = time.perf_counter()
+    if m.residual and cfg.gp.prior_mean != "zero" and not system.for_plant(plant, cfg.approx_max_substep_s,
+                                                                            cfg.derived).differentiable:
+        raise UserError(f"--set gp.prior_mean={cfg.gp.prior_mean}: {plant.path}'s approximate model is simulated by "
+                        f"MuJoCo, which gives no linearisation; add --set derived=jax (its differentiable copy)")
     spec = reals.spec_for(plant, real)
-    system = reals.open_system(plant, spec, cfg.seed)    # before the run directory: bad input writes nothing
+    the_real = reals.open_system(plant, spec, cfg.seed)    # before the run directory: bad input writes nothing
     try:
         record = runs.config_record(plant, config.as_dict(cfg), m.name, spec)
         rundir, done = runs.open_run(out, resume, plant.name, m.name, record)
         rng = np.random.default_rng(cfg.seed)
-        setup, params = prepare(plant, cfg, m, rundir, done, label, pia, (system, spec))      # lines 1-2
+        setup, params = prepare(plant, cfg, m, rundir, done, label, pia, (the_real, spec))    # lines 1-2
         # a resumed run's wall time goes on from its last completed rollout's (an extended run's, from
         # its summary's): the work a kill lost is not counted, the work redone is
         carried = extended["wall_time_s"] if extended else (done[-1]["row"].get("wall_s", 0.0) if done else 0.0)
@@ -282,4 +286,4 @@ def run(plant: plants.Plant, cfg: Config, out: str | None, plots: bool = True, m
             setup, state = after_rollout(setup, state, traj, n)                      # lines 5-10
         return finish(setup, state, rng, plots, resume is not None, extended)
     finally:
-        reals.close(system)
+        reals.close(the_real)

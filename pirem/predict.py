@@ -32,10 +32,14 @@ from pirem.types import Gaussian, GPPosterior, PolicyParams
 
 
 class Nominal(NamedTuple):
-    """The approximate model's trajectory under pi^a. xa: (N+1, d), ua: (N, n_u)."""
+    """The approximate model's trajectory under pi^a. xa: (N+1, d), ua: (N, n_u). lin: None (eq.
+    7: the residual GP has a zero prior mean), or (N, d, d + n_u), the approximate model's
+    linearisation along it, [A_t - I, B_t] with A_t = df^a/dx and B_t = df^a/du at (x^a_t, u^a_t),
+    the residual GP's prior mean (``gp.prior_mean = linearized``: :func:`linear_step`)."""
 
     xa: jnp.ndarray
     ua: jnp.ndarray
+    lin: jnp.ndarray | None = None
 
 
 class Prediction(NamedTuple):
@@ -78,6 +82,19 @@ def _prediction(start: Gaussian, c0, scanned) -> Prediction:
     )
 
 
+def _linear_increment(lin, delta_mean, joint, y_mean, y_cov, io_delta, d: int):
+    r"""The increment :math:`L_t \delta_t + g(z_t)` of the residual GP with its linearised prior
+    mean (``gp.prior_mean = linearized``): :math:`\delta_t = (\Delta x_t, \Delta u_t) \sim
+    \mathcal N(` ``delta_mean``, ``joint`` :math:`)`, g the GP of what the linearisation leaves,
+    with moments ``y_mean``, ``y_cov`` and cov(delta, g) ``io_delta`` (d + n_u, d). L_t delta is
+    linear in the Gaussian delta, so its moments and cross-covariances are exact. Returns the
+    increment's mean, covariance and cov(Delta x_t, increment)."""
+    c = lin @ io_delta
+    mean = lin @ delta_mean + y_mean
+    cov = lin @ joint @ lin.T + y_cov + c + c.T
+    return mean, cov, joint[:d, :] @ lin.T + io_delta[:d, :]
+
+
 def propagate(pi: PolicyParams | GPPosterior, post: GPPosterior, nominal: Nominal, dx0: Gaussian,
               goal, width, u_max) -> Prediction:
     """Moment-matched long-term prediction of Delta x over the nominal horizon, under the policy
@@ -88,18 +105,22 @@ def propagate(pi: PolicyParams | GPPosterior, post: GPPosterior, nominal: Nomina
 
     def step(carry, inp):
         mu, Sigma = carry
-        xa, ua, xa_next = inp
+        xa, ua, xa_next, lin = inp
         u_mean, u_cov, c_xu = policy.action_moments(pi, xa + mu, Sigma, u_max)
         joint = _state_action_cov(Sigma, c_xu, u_cov)
         z_mean = residual_gp_input(xa, ua, mu, u_mean - ua)
         k = d + n_u                              # (x^a, u^a) are deterministic: (Delta x, Delta u) from k on
         z_cov = jnp.zeros((2 * k, 2 * k)).at[k:, k:].set(joint)
         y_mean, y_cov, io = gp_moments(post, z_mean, z_cov, weights=weights)
-        mu_next, Sigma_next = _add_increment(mu, Sigma, y_mean, y_cov, io[k: k + d, :])
+        if lin is None:                          # eq. (7): the GP's prior mean is zero
+            mu_next, Sigma_next = _add_increment(mu, Sigma, y_mean, y_cov, io[k: k + d, :])
+        else:
+            inc = _linear_increment(lin, jnp.concatenate([mu, u_mean - ua]), joint, y_mean, y_cov, io[k:, :], d)
+            mu_next, Sigma_next = _add_increment(mu, Sigma, *inc)
         cost = expected_saturating_cost(xa_next + mu_next, Sigma_next, goal, width)
         return (mu_next, Sigma_next), (mu_next, Sigma_next, cost, u_mean, jnp.diag(u_cov))
 
-    xs = (nominal.xa[:-1], nominal.ua, nominal.xa[1:])
+    xs = (nominal.xa[:-1], nominal.ua, nominal.xa[1:], nominal.lin)
     _, scanned = jax.lax.scan(step, (dx0.mean, dx0.cov), xs)
     c0 = expected_saturating_cost(nominal.xa[0] + dx0.mean, dx0.cov, goal, width)
     return _prediction(dx0, c0, scanned)

@@ -13,7 +13,7 @@ from pirem import discovery, effects as fx, plant as plants, runs, search, syste
 from pirem.approx import rigid
 from pirem.config import Config
 from pirem.diagnose import Problem
-from pirem.state import LoopState, Setup, all_data
+from pirem.state import LoopState, Setup, all_data, with_prior_mean
 from pirem.types import PolicyParams, TaskArrays
 
 
@@ -63,7 +63,8 @@ def apply_finding(setup: Setup, state: LoopState, found: dict, n: int, replanned
     elif params is None:
         params = search.pilco_in_simulation(plant, setup.cfg, setup.rundir.path, setup.runner,
                                             runs.pia_search_name(n), start=state.params)
-    nominal = sim.nominal(params, setup.task.start, plant.horizon, setup.task.u_max)
+    nominal = with_prior_mean(setup.cfg, setup.method, sim, sim.nominal(params, setup.task.start, plant.horizon,
+                                                                         setup.task.u_max))
     setup = setup._replace(plant=plant, sim=sim, nominal=nominal)
     effects = state.effects + new
     gp_from = state.gp_from if setup.cfg.replan.keep_data else n

@@ -76,3 +76,11 @@ def all_data(setup: Setup, trajs):
         X, Y = dataset.append(X, Y, setup.method.data(tr, setup.nominal))
     return X, Y
 
+
+
+def with_prior_mean(cfg: Config, method: Method, sim, nominal: Nominal | None) -> Nominal | None:
+    """pi^a's nominal with the residual GP's prior mean (``gp.prior_mean``): the approximate model's
+    linearisation along it (``linearized``, PI-REM on a differentiable model), or as it is."""
+    if nominal is None or not method.residual or cfg.gp.prior_mean == "zero":
+        return nominal
+    return sim.linearized(nominal)

@@ -89,6 +89,11 @@ class Analytic:
     def open_loop(self, x0, us):
         return approx.open_loop(self.model, self.params, jnp.asarray(x0), jnp.asarray(us), self.ctrl_dt, self.n_sub)
 
+    def linearized(self, nominal: Nominal) -> Nominal:
+        """``nominal`` with the model's linearisation along it: lin_t = [A_t - I, B_t], A_t and B_t
+        the Jacobians of :meth:`step` in x and u at (x^a_t, u^a_t), by forward-mode autodiff."""
+        return nominal._replace(lin=_linearization(self, nominal.xa[:-1], nominal.ua))
+
     def draw_coefs(self, key, n: int):
         """n draws of uncertain coefficients for :meth:`closed_loop_posterior`: None, this model's
         are known (:class:`pirem.uncertain.Uncertain` draws its effects' from their intervals)."""
@@ -117,6 +122,16 @@ class Analytic:
 def _nominal(sim: Analytic, params, x0, horizon, u_max) -> Nominal:
     xs, us = sim.closed_loop(params, x0, horizon, u_max)
     return Nominal(xs, us)
+
+
+@partial(jax.jit, static_argnums=0)
+def _linearization(sim: "Analytic", xa, ua):
+    d = xa.shape[-1]
+
+    def one(x, u):
+        a, b = jax.jacfwd(sim.step, argnums=(0, 1))(x, u)
+        return jnp.concatenate([a - jnp.eye(d), b], axis=1)
+    return jax.vmap(one)(xa, ua)
 
 
 @partial(jax.jit, static_argnames=("sim",))

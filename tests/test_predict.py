@@ -125,3 +125,47 @@ def test_pilco_expected_return_gradient_matches_finite_differences():
         e = jnp.zeros_like(params.targets).at[i].set(eps)
         fd = (J(params.targets + e) - J(params.targets - e)) / (2 * eps)
         np.testing.assert_allclose(g[i], fd, rtol=1e-5, atol=1e-9)
+
+
+def test_linearized_prior_mean_step_matches_monte_carlo():
+    """One step of PI-REM's prediction with the residual GP's linearised prior mean
+    (gp.prior_mean = linearized): Delta x' = Delta x + L (Delta x, Delta u) + g(z), Delta x ~
+    N(m, S), u exact (zero policy targets, so Delta u = -u^a). The moments of the linear part and
+    its cross-covariances with g are exact, so 2e5 samples of Delta x and of the GP's predictive g
+    agree within 4 standard errors."""
+    post, nominal, params, _ = _setup(H=1)
+    d = 2
+    lin = jnp.asarray(0.4 * np.random.default_rng(7).standard_normal((1, d, d + 1)))
+    nominal = nominal._replace(lin=lin)
+    params = params._replace(targets=jnp.zeros_like(params.targets))
+    m, S = jnp.array([0.3, -0.5]), jnp.array([[0.09, 0.03], [0.03, 0.16]])
+    pred = propagate(params, post, nominal, Gaussian(m, S), jnp.array([np.pi, 0.0]), jnp.asarray(0.35),
+                     jnp.asarray([5.0]))
+    rng = np.random.default_rng(8)
+    dx = rng.multivariate_normal(np.asarray(m), np.asarray(S), size=200_000)
+    xa, ua = np.asarray(nominal.xa[0]), np.asarray(nominal.ua[0])
+    du = np.broadcast_to(-ua, (len(dx), 1))
+    z = np.concatenate([np.broadcast_to(xa, dx.shape), np.broadcast_to(ua, du.shape), dx, du], 1)
+    mean_g, var_g = jax.vmap(lambda zz: gp.predict(post, zz))(jnp.asarray(z))
+    g = np.asarray(mean_g) + np.sqrt(np.maximum(np.asarray(var_g), 0)) * rng.standard_normal(mean_g.shape)
+    x1 = dx + np.concatenate([dx, du], 1) @ np.asarray(lin[0]).T + g
+    n, c = len(x1), x1 - x1.mean(0)
+    se_cov = np.std(c[:, :, None] * c[:, None, :], axis=0) / np.sqrt(n)
+    assert np.all(np.abs(np.asarray(pred.mean[1]) - x1.mean(0)) <= 4 * x1.std(0) / np.sqrt(n) + 1e-9)
+    assert np.all(np.abs(np.asarray(pred.cov[1]) - c.T @ c / n) <= 4 * se_cov + 1e-9)
+
+
+def test_linearized_prior_mean_gradient_matches_finite_differences():
+    """d J / d (policy targets) with the linearised prior mean, central differences (1e-5)."""
+    post, nominal, params, dx0 = _setup()
+    lin = jnp.asarray(0.2 * np.random.default_rng(9).standard_normal((nominal.ua.shape[0], 2, 3)))
+    nominal = nominal._replace(lin=lin)
+    goal, width, u_max = jnp.array([np.pi, 0.0]), jnp.asarray(0.35), jnp.array([5.0])
+    J = jax.jit(lambda t: expected_return(params._replace(targets=t), post, nominal, dx0, goal, width, u_max))
+    g = jax.jit(jax.grad(lambda t: expected_return(params._replace(targets=t), post, nominal, dx0, goal, width,
+                                                   u_max)))(params.targets)
+    eps = 1e-5
+    for i in range(params.targets.shape[0]):
+        e = jnp.zeros_like(params.targets).at[i, 0].set(eps)
+        np.testing.assert_allclose(g[i, 0], (J(params.targets + e) - J(params.targets - e)) / (2 * eps),
+                                   rtol=1e-5, atol=1e-9)

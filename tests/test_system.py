@@ -95,3 +95,31 @@ def test_corrections_with_one_tag_and_other_values_are_other_compiled_models():
         params, task.start, 20, task.u_max).xa[-1])]
     assert np.abs(ends[0] - ends[1]).max() > 1e-3
     np.testing.assert_array_equal(ends[1], alone[0])
+
+
+def test_linearization_along_the_nominal_is_the_steps_jacobian(pair):
+    """Analytic.linearized: [A_t - I, B_t] along pi^a's nominal equals central differences of
+    step (1e-6) to 1e-6 relative; the residual data then subtract L_t (Delta x_t, Delta u_t)."""
+    from pirem import dataset
+
+    p, analytic, _ = pair
+    params = policy.init_params(jax.random.PRNGKey(3), jnp.asarray(p.task.start), jnp.array([3.0, 6.0]), 6)
+    nom = analytic.linearized(analytic.nominal(params, p.task.start, 8, p.task.u_max))
+    assert nom.lin.shape == (8, 2, 3)
+    eps = 1e-6
+    for t in (0, 3, 7):
+        x, u = np.asarray(nom.xa[t]), np.asarray(nom.ua[t])
+        cols = []
+        for k in range(3):
+            e = np.zeros(3)
+            e[k] = eps
+            f = lambda v: np.asarray(analytic.step(jnp.asarray(x + v[:2]), jnp.asarray(u + v[2:])))
+            cols.append((f(e) - f(-e)) / (2 * eps))
+        fd = np.stack(cols, 1) - np.eye(2, 3)
+        np.testing.assert_allclose(np.asarray(nom.lin[t]), fd, rtol=1e-6, atol=1e-8)
+    traj = plants.rollout(p, policy.controller(params, p.task.u_max), np.random.default_rng(0), horizon=8)
+    X0, Y0 = dataset.residual_data(traj, nom._replace(lin=None))
+    X1, Y1 = dataset.residual_data(traj, nom)
+    dx, du = X0[:, 3:5], X0[:, 5:]
+    np.testing.assert_allclose(Y0 - Y1, np.einsum("tij,tj->ti", np.asarray(nom.lin), np.c_[dx, du]), atol=1e-12)
+    assert np.array_equal(X0, X1)

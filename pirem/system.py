@@ -81,7 +81,8 @@ class Analytic:
 
     def rollout(self, params: PolicyParams, x0, horizon: int, u_max):
         """:meth:`closed_loop`, compiled: xs (N+1, d), us (N, n_u)."""
-        return tuple(self.nominal(params, x0, horizon, u_max))
+        nominal = self.nominal(params, x0, horizon, u_max)
+        return nominal.xa, nominal.ua
 
     def nominal(self, params: PolicyParams, x0, horizon: int, u_max) -> Nominal:
         return jax.block_until_ready(_nominal(self, params, jnp.asarray(x0), horizon, jnp.asarray(u_max)))

@@ -234,3 +234,19 @@ def test_a_silent_or_nan_driver_ends_the_rollout(mode, status):
         assert time.monotonic() - t0 < 10
     finally:
         real.close(system)
+
+
+def test_a_users_factory_is_a_real_system(tmp_path):
+    """--real MODULE:FACTORY with [real] make's keyword arguments (here Pendulum-v1 at g = 12 from
+    tests/support/factories.py): the rollout through the state map is that environment's."""
+    task = write_task(tmp_path, **{'system = "gymnasium:Pendulum-v1"':
+                                   'system = "support.factories:heavy_pendulum"\nmake = { g = 12.0 }'})
+    p = plants.load(task)
+    system = real.open_system(p, real.spec_for(p, None), 0)
+    x0 = np.array([np.pi - 0.3, 0.0])
+    tr = episode.run(system, p.task, p.state_names, lambda x: np.array([0.0]), np.random.default_rng(0), 10, x0,
+                     noise=False)
+    np.testing.assert_allclose(tr.x_true, gym_reference(x0, 0.0, 10, g=12.0), atol=2e-5)
+    assert np.abs(tr.x_true - gym_reference(x0, 0.0, 10, g=10.0)).max() > 1e-2
+    with pytest.raises(UserError, match="no factory 'nope' in module 'support.factories'"):
+        real.open_system(p, "support.factories:nope", 0)

@@ -121,15 +121,16 @@ class GP:
     min_capacity: int = 64          # dataset capacity, doubled as data grows
     max_points: int = 128           # the largest full GP; beyond it, the sparse GP's inducing points
     sparse: bool = True             # past max_points: FITC over all data (False: a full GP on a subset)
-    # PI-REM's residual GP's prior mean: "zero" (eq. 7), or "linearized", the approximate model's
-    # linearisation along the nominal, L_t (Delta x_t, Delta u_t), so the GP learns what it leaves
-    # (a differentiable approximate model: analytic, or derived = jax)
-    prior_mean: str = "zero"
+    # PI-REM's residual GP's prior mean: "zero" (eq. 7, the paper), or "linearized", the
+    # approximate model's linearisation along the nominal, L_t (Delta x_t, Delta u_t), so the GP
+    # learns what it leaves (a differentiable approximate model: analytic, or derived = jax);
+    # "auto": linearized where the approximate model is differentiable, zero where it is not
+    prior_mean: str = "auto"
 
     def __post_init__(self):
         _at_least("gp", self, ("steps", "min_capacity", "max_points"), 1)
-        if self.prior_mean not in ("zero", "linearized"):
-            raise UserError(f"--set gp.prior_mean={self.prior_mean}: expected zero or linearized")
+        if self.prior_mean not in ("auto", "zero", "linearized"):
+            raise UserError(f"--set gp.prior_mean={self.prior_mean}: expected auto, zero or linearized")
 
 
 @dataclass(frozen=True)
@@ -317,7 +318,9 @@ def _checked(name: str, v, default):
 def from_dict(d: dict) -> Config:
     """The Config a run recorded in its config.json ('config'): grouped, or flat as earlier
     releases wrote it; keys this version does not know are ignored; a known key of the wrong
-    type is a UserError (a damaged config.json)."""
+    type is a UserError (a damaged config.json). A key the run did not record takes its default,
+    except those whose default changed since (gp.prior_mean: zero), so a resumed run goes on as
+    it began."""
     changes = {}
     for key, v in d.items():
         if isinstance(v, dict) and key in GROUPS:
@@ -329,6 +332,8 @@ def from_dict(d: dict) -> Config:
                 changes.setdefault(name, _checked(key, v, _default(name)))
         elif key in _fields(Config) and key not in GROUPS:
             changes[key] = _checked(key, v, _default(key))
+    # a run recorded before the residual GP had a prior mean setting used eq. (7)'s zero mean
+    changes.setdefault("gp.prior_mean", "zero")
     return replace(Config(), changes)
 
 

@@ -37,12 +37,13 @@ from pirem.errors import ArgumentParser, UserError, exits_cleanly
 from pirem.loop import METHODS as LOOP_METHODS
 from pirem.pages import grid as grid_page
 
-# A grid column: a method of pirem.loop, with discovery off (the paper's methods) or on, and
-# settings of its own. The last two are the discovery issue's ablations: the diagnosis without
-# the residual model, and the re-planning search without the diagnosis.
-COLUMNS = {m: (m, "off", ()) for m in LOOP_METHODS} | {
+# A grid column: a method of pirem.loop, with discovery off (the paper's methods, PI-REM's
+# residual GP with eq. 7's zero prior mean) or on, and settings of its own. The last two are the
+# discovery issue's ablations: the diagnosis without the residual model, and the re-planning
+# search without the diagnosis.
+COLUMNS = {m: (m, "off", ("gp.prior_mean=zero",) if m == "pirem" else ()) for m in LOOP_METHODS} | {
     "pirem+discovery": ("pirem", "on", ()), "pilco+pia+discovery": ("pilco+pia", "on", ()),
-    "pirem+replan-search": ("pirem", "off", ("pia.robust=true",))}
+    "pirem+replan-search": ("pirem", "off", ("pia.robust=true", "gp.prior_mean=zero"))}
 METHODS = tuple(LOOP_METHODS)   # the paper's three, as pirem.loop defines them
 METHOD_LABEL = {"pirem": "PI-REM", "pilco": "PILCO", "pilco+pia": "PILCO+π^a",
                 "pirem+discovery": "PI-REM + discovery", "pilco+pia+discovery": "PILCO+π^a + discovery",

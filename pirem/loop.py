@@ -255,7 +255,7 @@ def run(plant: plants.Plant, cfg: Config, out: str | None, plots: bool = True, m
     for (a method that uses pi^a)."""
     m = get_method(method)
     wall0 = time.perf_counter()
-    if m.residual and cfg.gp.prior_mean != "zero" and not system.for_plant(plant, cfg.approx_max_substep_s,
+    if m.residual and cfg.gp.prior_mean == "linearized" and not system.for_plant(plant, cfg.approx_max_substep_s,
                                                                             cfg.derived).differentiable:
         raise UserError(f"--set gp.prior_mean={cfg.gp.prior_mean}: {plant.path}'s approximate model is simulated by "
                         f"MuJoCo, which gives no linearisation; add --set derived=jax (its differentiable copy)")

@@ -80,7 +80,9 @@ def all_data(setup: Setup, trajs):
 
 def with_prior_mean(cfg: Config, method: Method, sim, nominal: Nominal | None) -> Nominal | None:
     """pi^a's nominal with the residual GP's prior mean (``gp.prior_mean``): the approximate model's
-    linearisation along it (``linearized``, PI-REM on a differentiable model), or as it is."""
-    if nominal is None or not method.residual or cfg.gp.prior_mean == "zero":
+    linearisation along it (``linearized``, or ``auto`` on a differentiable model; PI-REM only), or
+    as it is (``zero``: eq. 7)."""
+    mode = cfg.gp.prior_mean
+    if nominal is None or not method.residual or mode == "zero" or (mode == "auto" and not sim.differentiable):
         return nominal
     return sim.linearized(nominal)

@@ -46,7 +46,10 @@ def parse_args(argv):
                    help="diagnose each failed rollout, add the effects the data carries to the approximate "
                         "model and re-plan pi^a on it (default for --method pirem; allowed with pilco+pia)")
     p.add_argument("--no-discover", dest="discover", action="store_const", const="off",
-                   help="the paper's method exactly: no diagnosis inside the loop")
+                   help="no diagnosis inside the loop")
+    p.add_argument("--paper", action="store_true",
+                   help="the paper's method exactly: no diagnosis inside the loop, and the residual GP of eq. (7) "
+                        "with a zero prior mean (--no-discover --set gp.prior_mean=zero)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--max-rollouts", type=int, default=None, help="real rollouts at most (pi^a's included)")
     p.add_argument("--out", default=None, help="run directory (default runs/<plant>-pirem-seed<N>-<time>)")
@@ -156,8 +159,10 @@ def main(argv=None):
     plant = plants.load(args.plant)
     if args.approx_effects:
         plant = with_approx_effects(plant, args.approx_effects)
-    flags = {"seed": args.seed, "max_rollouts": args.max_rollouts, "discover": args.discover,
-             "progress": False if args.quiet else None}
+    if args.paper and args.discover == "on":
+        raise UserError("--paper with --discover: the paper's method has no diagnosis inside the loop; pass one")
+    flags = {"seed": args.seed, "max_rollouts": args.max_rollouts, "discover": "off" if args.paper else args.discover,
+             "progress": False if args.quiet else None, **({"gp.prior_mean": "zero"} if args.paper else {})}
     cfg = config.replace(with_overrides(Config(), args.set), {k: v for k, v in flags.items() if v is not None})
     backend = None
     if args.video:

@@ -58,3 +58,19 @@ def test_every_setting_has_one_row_in_docs_config_md():
     text = open(os.path.join(ROOT, "docs", "config.md")).read()
     rows = re.findall(r"^\| `([a-z_.]+)` \|", text, re.M)
     assert sorted(rows) == sorted(known_keys())
+
+
+def test_prior_mean_default_and_the_papers_flag(tmp_path):
+    """gp.prior_mean is auto by default; a config.json written before the setting existed resumes
+    with eq. (7)'s zero mean; --paper is no discovery and the zero mean, and refuses --discover."""
+    import subprocess
+    import sys
+
+    assert Config().gp.prior_mean == "auto"
+    assert from_dict({"seed": 1, "gp": {"steps": 10}}).gp.prior_mean == "zero"
+    assert from_dict(config.as_dict(Config())).gp.prior_mean == "auto"
+    r = subprocess.run([sys.executable, "-m", "pirem.train", "models/pendulum_wall.xml", "--paper", "--discover",
+                        "--out", str(tmp_path / "x")], capture_output=True, text=True, cwd=ROOT)
+    assert r.returncode == 2 and "--paper with --discover" in r.stderr and not (tmp_path / "x").exists()
+    with pytest.raises(UserError, match="expected auto, zero or linearized"):
+        with_overrides(Config(), ["gp.prior_mean=quadratic"])

@@ -65,13 +65,13 @@ def test_ctrl_c_or_a_kill_during_a_paced_rollout_resumes(tmp_path, mjcf_run, sig
     """Ctrl-C: the system is stopped, the partial rollout kept, one line, exit 130. SIGKILL: the
     driver sees its stdin close and exits. Either way --resume finishes the same run."""
     out = tmp_path / "run"
-    real = f"driver:{sys.executable} -m pirem.drivers.mjcf {PLANT} --pace 2"
+    real = f"driver:{sys.executable} -m pirem.drivers.mjcf {PLANT} --pace 1"
     proc = subprocess.Popen([sys.executable, "-m", "pirem.train", PLANT, *FAST, "--out", str(out), "--real", real],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT, env=ENV)
     for line in proc.stdout:
         if "pi^a found" in line:
             break
-    time.sleep(1.0)   # half-way through the first (4 s, paced at 2x) rollout
+    time.sleep(2.0)   # half-way through the first rollout (4 s at real time), after its policy compiled
     proc.send_signal(sig)
     rc, err = proc.wait(timeout=60), proc.stderr.read()
     if sig == signal.SIGINT:
@@ -79,7 +79,7 @@ def test_ctrl_c_or_a_kill_during_a_paced_rollout_resumes(tmp_path, mjcf_run, sig
         with np.load(out / "rollouts" / "partial_01.npz") as z:
             assert 0 < len(z["x_true"]) < 81 and str(z["status"]).startswith("interrupted")
     time.sleep(1.0)
-    left = subprocess.run(["pgrep", "-f", f"pirem.drivers.mjcf {PLANT} --pace 2"], capture_output=True, text=True)
+    left = subprocess.run(["pgrep", "-f", f"pirem.drivers.mjcf {PLANT} --pace 1"], capture_output=True, text=True)
     assert left.stdout.strip() == "", "the driver outlived pirem.train"
     r = train("--resume", out, "--quiet", "--no-plots")
     assert r.returncode == 0 and "solved" in r.stdout, r.stdout + r.stderr

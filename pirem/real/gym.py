@@ -100,6 +100,10 @@ class GymSystem:
     def trace(self) -> np.ndarray:
         return np.zeros((0, 0))
 
+    def close(self) -> None:
+        """The environment's own resources released (pirem.real.close, at the end of a run)."""
+        self.env.close()
+
 
 def _make(kind: str, name: str, kwargs, where: str):
     import gymnasium

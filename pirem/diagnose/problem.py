@@ -15,6 +15,7 @@ import numpy as np
 from pirem import actuators, approx, derived, effects as fx, plant as plants
 from pirem.diagnose.command import commanded, delayed_input, delayed_weights  # noqa: F401 (re-exported)
 from pirem.diagnose.criteria import DELAY_HISTORY, SUBSTEP_S
+from pirem.diagnose import kinematic
 from pirem.effects import Effect, effect_forces, mjmodel_params
 from pirem.errors import UserError
 
@@ -279,6 +280,9 @@ class Transitions(NamedTuple):
     #                                    recording's u_0 before its start): for a control delay
     act: np.ndarray | None = None      # (n, na) an MJCF model's actuator activations at x_k (a
     #                                    filter's, reconstructed from the commands: MujocoSteps.activations)
+    x0_smooth: np.ndarray | None = None  # (n, d) x_k with its positions smoothed by the recorded
+    #                                      velocities (:mod:`pirem.diagnose.kinematic`)
+    pos_sd: np.ndarray | None = None     # (n, n_joints) those positions' std
 
 
 def control_history(u: np.ndarray, n: int = DELAY_HISTORY) -> np.ndarray:
@@ -383,7 +387,20 @@ def transitions(prob: Problem, recs) -> Transitions:
     traj = np.concatenate([np.full(len(r.t) - 1, i) for i, r in enumerate(recs)])
     t = np.concatenate([r.t[:-1] for r in recs])
     u_hist = np.concatenate([control_history(r.u)[:-1] for r in recs])
-    return Transitions(traj, t, dt, x0, 0.5 * (x0 + x1), u, x1 - pred, G, pred, Gu, u_hist, act)
+    x0s, sd = smoothed_starts(prob, recs)
+    return Transitions(traj, t, dt, x0, 0.5 * (x0 + x1), u, x1 - pred, G, pred, Gu, u_hist, act, x0s, sd)
+
+
+def smoothed_starts(prob: Problem, recs) -> tuple[np.ndarray, np.ndarray]:
+    """(x_k with each joint's position smoothed by its velocity (n, d), those positions' std
+    (n, n_joints)) over the transitions of ``recs``: :func:`pirem.diagnose.kinematic.smooth_joint`."""
+    x0 = np.concatenate([r.x[:-1] for r in recs]).copy()
+    sd = np.zeros((len(x0), len(prob.joints)))
+    for j, (i, v) in enumerate(zip(prob.pos_idx, prob.vel_idx)):
+        sm = kinematic.smooth_joint([r.t for r in recs], [r.x[:, i] for r in recs], [r.x[:, v] for r in recs])
+        x0[:, i] = np.concatenate([s.q[:-1] for s in sm])
+        sd[:, j] = np.concatenate([np.full(len(s.q) - 1, s.sigma_smooth) for s in sm])
+    return x0, sd
 
 
 def one_step_residual(prob: Problem, tr: Transitions, effs) -> np.ndarray:

@@ -74,8 +74,12 @@ def refine(prob: Problem, tr: Transitions, effs: list[Effect], w: np.ndarray, st
     vec0 = vec0.copy()
     vec0[bounded] = np.maximum(vec0[bounded], lb[bounded] + 1e-6 * np.maximum(np.abs(lb[bounded]), 1e-9))
     n_sub = n_substeps(tr.dt.max())
-    x0, u, dt = jnp.asarray(tr.x0), jnp.asarray(tr.u), jnp.asarray(tr.dt)
     x1 = jnp.asarray(2.0 * tr.xm - tr.x0)
+    # Each step starts at x_k with its positions smoothed by the recorded velocities, so that a
+    # position-dependent law sees a fraction of the position's noise (errors in variables:
+    # :mod:`pirem.diagnose.kinematic`); the target x_{k+1} stays as measured.
+    start = tr.x0 if tr.x0_smooth is None else tr.x0_smooth
+    x0, u, dt = jnp.asarray(start), jnp.asarray(tr.u), jnp.asarray(tr.dt)
     vel, wj = np.array(prob.vel_idx), jnp.asarray(w)
     # Stuck steps of a joint with Coulomb friction are left out: the smooth friction law, started
     # from a noisy velocity near 0, would give them a random sign (the linear fit handles them).
@@ -85,8 +89,12 @@ def refine(prob: Problem, tr: Transitions, effs: list[Effect], w: np.ndarray, st
             keep[stuck[e.joint]] = 0.0
     keep = jnp.asarray(keep)[:, None]
 
-    # the step starts at a measured state: unilateral springs act through its noise (std sigma_q)
-    smooth = {j: np.sqrt(2.0) * s for j, s in (pos_noise or {}).items()}
+    # the step's start carries noise: unilateral springs act through it (std: the smoothed
+    # position's, or the measured one's sigma_q)
+    if tr.pos_sd is not None:
+        smooth = {j: float(np.median(tr.pos_sd[:, n])) for n, j in enumerate(prob.joints)}
+    else:
+        smooth = {j: np.sqrt(2.0) * s for j, s in (pos_noise or {}).items()}
 
     if prob.mj is None:   # the analytic model: the residual and its Jacobian through JAX
         u_hist = jnp.asarray(tr.u_hist)
@@ -102,7 +110,7 @@ def refine(prob: Problem, tr: Transitions, effs: list[Effect], w: np.ndarray, st
         f = lambda vec: np.asarray(f_jax(jnp.asarray(vec)))  # noqa: E731
         jac = lambda vec: np.asarray(jac_jax(jnp.asarray(vec)))  # noqa: E731
     else:                 # an MJCF model: MuJoCo's prediction, fitted by mujoco.sysid
-        return _refine_sysid(prob, tr, effs, vec0, lb, x1, keep, w, smooth)
+        return _refine_sysid(prob, tr, start, effs, vec0, lb, x1, keep, w, smooth)
     scale = np.maximum(np.abs(vec0), 1e-6)
     res = least_squares(lambda v: f(v * scale), vec0 / scale, jac=lambda v: jac(v * scale) * scale,
                         bounds=(np.where(np.isfinite(lb), lb / scale, -np.inf), np.inf), method="trf",
@@ -119,7 +127,7 @@ def refine(prob: Problem, tr: Transitions, effs: list[Effect], w: np.ndarray, st
     return _unpack(effs, [float(v) for v in vec]), cov, kappa
 
 
-def _refine_sysid(prob: Problem, tr: Transitions, effs, vec0, lb, x1, keep, w, smooth):
+def _refine_sysid(prob: Problem, tr: Transitions, start, effs, vec0, lb, x1, keep, w, smooth):
     """The exact refinement of an MJCF model's effects on ``mujoco.sysid``: one sysid Parameter
     per coefficient (a constant's change, a delay, a spring's stiffness, ...) with its bounds,
     ``sysid.optimize`` (MuJoCo's own least squares, its Jacobian by batched differences of
@@ -131,7 +139,7 @@ def _refine_sysid(prob: Problem, tr: Transitions, effs, vec0, lb, x1, keep, w, s
     vel, w, x1, keep = np.array(prob.vel_idx), np.asarray(w), np.asarray(x1), np.asarray(keep)
 
     def one(vec):
-        pred = predict(prob, tr.x0, tr.u, tr.dt, _unpack(effs, vec), smooth, u_hist=tr.u_hist, act=tr.act)
+        pred = predict(prob, start, tr.u, tr.dt, _unpack(effs, vec), smooth, u_hist=tr.u_hist, act=tr.act)
         return ((x1 - pred)[:, vel] * w[None, :] * keep).ravel()
 
     def residual(x, _params):   # sysid's residual_fn: x (p,) or (p, k) for a batch of differences

@@ -13,9 +13,9 @@ import mujoco
 import numpy as np
 
 from pirem import actuators, approx, derived, effects as fx, plant as plants
+from pirem.diagnose import kinematic
 from pirem.diagnose.command import commanded, delayed_input, delayed_weights  # noqa: F401 (re-exported)
 from pirem.diagnose.criteria import DELAY_HISTORY, SUBSTEP_S
-from pirem.diagnose import kinematic
 from pirem.effects import Effect, effect_forces, mjmodel_params
 from pirem.errors import UserError
 

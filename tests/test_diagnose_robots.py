@@ -198,6 +198,41 @@ def test_ljung_box_is_chi2_for_the_noise_of_a_perfect_model_and_flags_a_sine():
     assert residuals.unexplained(prob, [entry])[0]["coordinate"] == "theta"
 
 
+def _moving(rng, n: int = 4000, n_traj: int = 4, dt: float = 0.02) -> np.ndarray:
+    """(n, 2) midpoints (q, its velocity) of a joint swinging through several radians at up to
+    ~17 rad/s: a sum of three sines of random frequency and phase per recording."""
+    t = np.arange(n // n_traj) * dt
+    q = [sum(rng.uniform(0.5, 1.5) * np.sin(2 * np.pi * rng.uniform(0.1, 0.6) * t + rng.uniform(0, 6))
+             for _ in range(3)) for _ in range(n_traj)]
+    return np.concatenate([np.stack([x, np.gradient(x, dt)], axis=1) for x in q])
+
+
+def test_a_residual_of_the_position_is_flagged_where_it_is_white_in_time():
+    """Monte Carlo: with the noise of a perfect model (n_{k+1} - n_k) over a swinging joint, the
+    test by position (neighbours in position at least 10 samples apart) gives Q with the
+    chi^2(20) mean (20 +- 2 over 100 draws) and flags nothing at the P_MIN level. A cogging-like
+    force sin(2 pi q / 0.2 rad) of 0.5 noise standard deviations, which the joint crosses at up
+    to ~80 periods a second and so is white in time, is flagged by position and by nothing else
+    (share 0.087; at a 0.05 rad period 0.020, at the SHARE_MIN floor)."""
+    prob = diagnose.resolve_approx("pendulum")
+    rng = np.random.default_rng(1)
+    qs, flagged = [], 0
+    for _ in range(100):
+        e = np.diff(rng.standard_normal(4001))
+        tr = _fake(prob, e)._replace(xm=_moving(rng))
+        entry = residuals.analysis(prob, tr, e[:, None])[0]
+        qs.append(entry["by_position"]["theta"]["q"])
+        flagged += "structure" in entry
+    assert abs(np.mean(qs) - 20.0) < 2.0 and flagged == 0, (np.mean(qs), flagged)
+    xm = _moving(rng)
+    e = np.diff(rng.standard_normal(4001)) + 0.5 * np.sqrt(2) * np.sin(2 * np.pi * xm[:, 0] / 0.2)
+    entry = residuals.analysis(prob, _fake(prob, e)._replace(xm=xm), e[:, None])[0]
+    assert entry["p_value"] > 1e-3 and entry["structure"]["with_position"] == "theta"
+    assert not entry["structure"]["in_time"] and entry["by_position"]["theta"]["share"] > 0.05
+    u = residuals.unexplained(prob, [entry])[0]
+    assert u["test"] == "by_position" and "a function of theta" in u["why"]
+
+
 def test_an_included_model_loads_from_any_directory(tmp_path, monkeypatch):
     (tmp_path / "parts").mkdir()
     (tmp_path / "parts" / "body.xml").write_text(

@@ -95,7 +95,7 @@ def diagnose(prob: Problem, train, test, seed: int = 0, log=print, with_gp: bool
     kept = [k for k, sp in enumerate(specs) if sp.key not in exclude]
     specs, evidence = [specs[k] for k in kept], [evidence[k] for k in kept]
     effs_linear = fitted(design, specs)
-    effs, cov, kappa = refine(prob, tr, effs_linear, design.w, design.stuck, design.pos_noise)
+    effs, cov, kappa, start = refined(prob, tr, effs_linear, design, test)
     specs = [Spec.of(e) for e in effs]
     # Noise level: the corrected model's one-step residual (robust).
     resid_vel = one_step_residual(prob, tr, effs)[:, prob.vel_idx] if effs else tr.r[:, prob.vel_idx]
@@ -140,12 +140,33 @@ def diagnose(prob: Problem, train, test, seed: int = 0, log=print, with_gp: bool
         "residual_analysis": resid,
         "fit": fit,
         "rejected": list(rejected),
+        "refinement_start": start,
         "candidates": sorted(tried, key=lambda c: (c["round"], -c["bic_gain"])),
         "criteria": {"bic_min": BIC_MIN, "share_min": SHARE_MIN, "window_samples": WINDOW, "z2_min": Z2_MIN,
                      "smooth_ratio_max": SMOOTH_RATIO_MAX},
         "seconds": {"fit": t_fit, "total": time.perf_counter() - t0},
     }
     return Diagnosis(report, tr, design, effs, sigma, resid_vel)
+
+
+def refined(prob: Problem, tr, effs_linear, design: Design, test) -> tuple:
+    """:func:`refine` from the measured states and, where position-dependent laws are among the
+    effects, from the velocity-smoothed positions too; the fit whose corrected model predicts the
+    held-out recordings better stays. Smoothing removes the positions' noise from the regressors
+    (a barely excited stop: 5 of 12 draws within the suite's tolerances from measured starts, 12
+    of 12 from smoothed ones) but leaves the increments' own errors, correlated along the motion,
+    which bias a fit that the noise did not (arm2's forearm mass +0.12 %, a servo's friction
+    +9 %, seed 4800); the held-out recordings told the better one apart on every draw looked at.
+    Returns (effects, covariance, long-run factor, which start: "measured" or "smoothed")."""
+    plain = refine(prob, tr, effs_linear, design.w, design.stuck, design.pos_noise)
+    # a law of the position (a spring, a stop; a model constant, through gravity and inertia)
+    of_position = any(fx.kind(e.kind).variable == "q" or fx.kind(e.kind).constant for e in effs_linear)
+    if tr.x0_smooth is None or not of_position:
+        return (*plain, "measured")
+    smooth = refine(prob, tr, effs_linear, design.w, design.stuck, design.pos_noise, smoothed=True)
+    if corrected_error(prob, test, smooth[0]) < corrected_error(prob, test, plain[0]):
+        return (*smooth, "smoothed")
+    return (*plain, "measured")
 
 
 def _add_alternatives(design: Design, specs, effs, test, entries, log) -> None:

@@ -61,11 +61,19 @@ def long_run_factor(res: np.ndarray, traj: np.ndarray, max_lag: int = 5) -> floa
 
 
 def refine(prob: Problem, tr: Transitions, effs: list[Effect], w: np.ndarray, stuck: dict | None = None,
-           pos_noise: dict | None = None):
+           pos_noise: dict | None = None, smoothed: bool = False):
     """Nonlinear least squares on the exact one-step residual of the corrected model (RK4, the
     forces evaluated along the step rather than once at its midpoint), from the linear estimates.
     Returns the refined effects and the covariance of the packed parameter vector, scaled by the
-    residual's variance and its long-run (autocorrelation) factor."""
+    residual's variance and its long-run (autocorrelation) factor.
+
+    With ``smoothed``, the fit starts each step at the velocity-smoothed positions (below; the
+    caller chooses, :func:`pirem.diagnose.core.refined`); the covariance is then that
+    of the same estimate with the steps started at the *measured* states, whose residual counts
+    the positions' noise as noise: the smoothed positions' own errors are correlated along the
+    motion (the increments' rule misses a zero-order hold's kinks) and biased the estimates by
+    about 0.1 % on arm2, where the smoothed fit's intervals, 0.1 % wide, held the truth for 59
+    of seed 4800's 71 parameters."""
     if not effs:
         return effs, None, 1.0
     vec0, lb = _pack(effs)
@@ -75,11 +83,12 @@ def refine(prob: Problem, tr: Transitions, effs: list[Effect], w: np.ndarray, st
     vec0[bounded] = np.maximum(vec0[bounded], lb[bounded] + 1e-6 * np.maximum(np.abs(lb[bounded]), 1e-9))
     n_sub = n_substeps(tr.dt.max())
     x1 = jnp.asarray(2.0 * tr.xm - tr.x0)
-    # Each step starts at x_k with its positions smoothed by the recorded velocities, so that a
-    # position-dependent law sees a fraction of the position's noise (errors in variables:
+    # smoothed: each step starts at x_k with its positions smoothed by the recorded velocities, so
+    # that a position-dependent law sees a fraction of the position's noise (errors in variables:
     # :mod:`pirem.diagnose.kinematic`); the target x_{k+1} stays as measured.
-    start = tr.x0 if tr.x0_smooth is None else tr.x0_smooth
-    x0, u, dt = jnp.asarray(start), jnp.asarray(tr.u), jnp.asarray(tr.dt)
+    smoothed = smoothed and tr.x0_smooth is not None
+    start = tr.x0_smooth if smoothed else tr.x0
+    u, dt = jnp.asarray(tr.u), jnp.asarray(tr.dt)
     vel, wj = np.array(prob.vel_idx), jnp.asarray(w)
     # Stuck steps of a joint with Coulomb friction are left out: the smooth friction law, started
     # from a noisy velocity near 0, would give them a random sign (the linear fit handles them).
@@ -91,7 +100,7 @@ def refine(prob: Problem, tr: Transitions, effs: list[Effect], w: np.ndarray, st
 
     # the step's start carries noise: unilateral springs act through it (std: the smoothed
     # position's, or the measured one's sigma_q)
-    if tr.pos_sd is not None:
+    if smoothed:
         smooth = {j: float(np.median(tr.pos_sd[:, n])) for n, j in enumerate(prob.joints)}
     else:
         smooth = {j: np.sqrt(2.0) * s for j, s in (pos_noise or {}).items()}
@@ -99,7 +108,7 @@ def refine(prob: Problem, tr: Transitions, effs: list[Effect], w: np.ndarray, st
     if prob.mj is None:   # the analytic model: the residual and its Jacobian through JAX
         u_hist = jnp.asarray(tr.u_hist)
 
-        def residual(vec):
+        def residual(vec, x0):
             fitted = tuple(_unpack(effs, vec))
             step = step_fn(prob, n_sub, fitted, smooth)
             Q = delay_forces(prob, fitted, u, u_hist, dt, xp=jnp)
@@ -107,8 +116,8 @@ def refine(prob: Problem, tr: Transitions, effs: list[Effect], w: np.ndarray, st
             return ((x1 - pred)[:, vel] * wj[None, :] * keep).ravel()
 
         f_jax, jac_jax = jax.jit(residual), jax.jit(jax.jacfwd(residual))
-        f = lambda vec: np.asarray(f_jax(jnp.asarray(vec)))  # noqa: E731
-        jac = lambda vec: np.asarray(jac_jax(jnp.asarray(vec)))  # noqa: E731
+        f = lambda vec, x0=jnp.asarray(start): np.asarray(f_jax(jnp.asarray(vec), x0))  # noqa: E731
+        jac = lambda vec, x0=jnp.asarray(start): np.asarray(jac_jax(jnp.asarray(vec), x0))  # noqa: E731
     else:                 # an MJCF model: MuJoCo's prediction, fitted by mujoco.sysid
         return _refine_sysid(prob, tr, start, effs, vec0, lb, x1, keep, w, smooth)
     scale = np.maximum(np.abs(vec0), 1e-6)
@@ -116,8 +125,9 @@ def refine(prob: Problem, tr: Transitions, effs: list[Effect], w: np.ndarray, st
                         bounds=(np.where(np.isfinite(lb), lb / scale, -np.inf), np.inf), method="trf",
                         x_scale=1.0, max_nfev=30)
     vec = res.x * scale
-    r = f(vec)
-    J = jac(vec)
+    measured = jnp.asarray(tr.x0)
+    r = f(vec, measured)
+    J = jac(vec, measured)
     s2 = float(r @ r) / max(r.size - vec.size, 1)
     kappa = long_run_factor(r.reshape(-1, len(vel)), tr.traj)
     try:   # (J^T J)^{-1} by a Cholesky solve; not positive definite: no standard errors
@@ -138,14 +148,14 @@ def _refine_sysid(prob: Problem, tr: Transitions, start, effs, vec0, lb, x1, kee
 
     vel, w, x1, keep = np.array(prob.vel_idx), np.asarray(w), np.asarray(x1), np.asarray(keep)
 
-    def one(vec):
-        pred = predict(prob, start, tr.u, tr.dt, _unpack(effs, vec), smooth, u_hist=tr.u_hist, act=tr.act)
+    def one(vec, x0=start):
+        pred = predict(prob, x0, tr.u, tr.dt, _unpack(effs, vec), smooth, u_hist=tr.u_hist, act=tr.act)
         return ((x1 - pred)[:, vel] * w[None, :] * keep).ravel()
 
-    def residual(x, _params):   # sysid's residual_fn: x (p,) or (p, k) for a batch of differences
+    def residual(x, _params, x0=start):   # sysid's residual_fn: x (p,) or (p, k) for a batch of differences
         if x.ndim == 1:
-            return [one(x)], None, None
-        return [np.stack([one(x[:, i]) for i in range(x.shape[1])], axis=1)], None, None
+            return [one(x, x0)], None, None
+        return [np.stack([one(x[:, i], x0) for i in range(x.shape[1])], axis=1)], None, None
 
     names = [f"{k}:{e.kind}:{e.joint}:{i}" for k, e in enumerate(effs) for i in range(fx.n_coef(e.kind))]
     names += [f"{k}:{e.kind}:{e.joint}:nl" for k, e in enumerate(effs) if e.nl is not None]
@@ -172,10 +182,10 @@ def _refine_sysid(prob: Problem, tr: Transitions, start, effs, vec0, lb, x1, kee
     finally:
         absl_log.setLevel(level)
     vec = best.as_vector()
-    r = one(vec)
+    r = one(vec, tr.x0)   # the covariance from the measured starts (:func:`refine`)
     kappa = long_run_factor(r.reshape(-1, len(vel)), tr.traj)
     h = 1e-6 * scale   # the Jacobian at the optimum, central differences (one batch each way)
-    plus, minus = (residual(vec[:, None] + s * np.diag(h), None)[0][0] for s in (1.0, -1.0))
+    plus, minus = (residual(vec[:, None] + s * np.diag(h), None, tr.x0)[0][0] for s in (1.0, -1.0))
     J = (plus - minus) / (2.0 * h)[None, :]
     sigma, _ = sysid.calculate_intervals([r], J)
     cov = kappa * sigma if np.all(np.isfinite(sigma)) and np.all(np.diag(sigma) >= 0) else None

@@ -230,3 +230,24 @@ def test_an_effect_whose_interval_reaches_almost_to_no_effect_is_undetermined():
     assert undetermined(entry("actuator_gain", "gain", 0.7, [0.65, 0.75])) is None
     assert undetermined(entry("actuator_gain", "gain", 1.3, [1.01, 1.6])) is not None
     assert undetermined({"effect": "parameter", "params": {"value": 1.0}, "interval_95": {"value": [0.0, 2.0]}}) is None
+
+
+def test_the_designs_cache_evicts_the_least_recently_used(monkeypatch):
+    """Design._cached keeps up to CACHE_BYTES of arrays, dropping the least recently used."""
+    from pirem.diagnose import selection
+
+    monkeypatch.setattr(selection, "CACHE_BYTES", 3 * 800)
+    d = object.__new__(selection.Design)
+    made = []
+
+    def make(k):
+        made.append(k)
+        return np.zeros(100)   # 800 bytes
+
+    for k in ("a", "b", "c"):
+        d._cached(k, lambda k=k: make(k))
+    d._cached("a", lambda: make("a"))        # a hit: "a" is now the most recent
+    d._cached("d", lambda: make("d"))        # over the budget: "b" goes
+    d._cached("a", lambda: make("a"))
+    d._cached("b", lambda: make("b"))        # recomputed
+    assert made == ["a", "b", "c", "d", "b"]

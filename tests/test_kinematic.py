@@ -48,3 +48,4 @@ def test_smoothed_positions_carry_a_fraction_of_the_noise():
     rms = float(np.sqrt(np.mean(err ** 2)))
     assert rms < 0.4 * sigma_q
     assert sm[0].sigma_smooth / 1.5 < rms < 1.5 * sm[0].sigma_smooth
+

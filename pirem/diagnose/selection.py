@@ -2,6 +2,7 @@
 (step 3 of the method in :mod:`pirem.diagnose`)."""
 from __future__ import annotations
 
+from collections import OrderedDict
 from typing import NamedTuple
 
 import numpy as np
@@ -60,6 +61,13 @@ class Spec(NamedTuple):
         return Effect(self.kind, self.joint, tuple(coef), self.nl, self.side, self.actuator, self.param, self.nominal)
 
 
+CACHE_BYTES = 512 * 2 ** 20   # a design's cache of columns and offsets
+
+
+def _nbytes(value) -> int:
+    return int(getattr(value, "nbytes", 0)) or 64
+
+
 class Design:
     """Whitened velocity residuals y and the columns of candidate effects."""
 
@@ -91,12 +99,19 @@ class Design:
         return self._cached(("columns", spec), lambda: self._columns(spec))
 
     def _cached(self, key, make):
-        cache = self.__dict__.setdefault("_cache", {})
-        if key not in cache:
-            if len(cache) > 512:   # the grid searches' one-off points
-                cache.clear()
-            cache[key] = make()
-        return cache[key]
+        """A least-recently-used cache of up to :data:`CACHE_BYTES` of arrays. The searches come
+        back to the same grid points with other effects fixed: a six-joint servo arm's selection
+        computed 42,480 columns for 5,117 hypotheses when the cache was cleared at 512 entries."""
+        cache = self.__dict__.setdefault("_cache", OrderedDict())
+        if key in cache:
+            cache.move_to_end(key)
+            return cache[key]
+        value = cache[key] = make()
+        self._cache_bytes = getattr(self, "_cache_bytes", 0) + _nbytes(value)
+        while self._cache_bytes > CACHE_BYTES and len(cache) > 1:
+            _, old = cache.popitem(last=False)
+            self._cache_bytes -= _nbytes(old)
+        return value
 
     def _columns(self, spec: Spec) -> np.ndarray:
         tr, prob, rows, kind = self.tr, self.prob, self.rows, fx.kind(spec.kind)

@@ -126,17 +126,22 @@ class Problem:
                 if b > 0 else self.joints[0]
         if len(self.joints) == 1:
             return self.joints[0]
+        return self._analytic_param_joints[name]
+
+    @cached_property
+    def _analytic_param_joints(self) -> dict:
+        """Per analytic constant, the joint whose acceleration it changes most over 16 fixed
+        states (one trace for all constants)."""
         rng = np.random.default_rng(0)
         xs = jnp.asarray(rng.normal(scale=0.5, size=(16, len(self.model.state_names))))
-        nj = len(self.joints)
+        nj, names = len(self.joints), list(self.params)
 
         def acc(d, x):
-            p = dict(self.params)
-            p[name] = p[name] + d
+            p = {k: v + d[i] for i, (k, v) in enumerate(self.params.items())}
             return self.model.forced(p, x, 1.0, jnp.zeros(nj))[jnp.asarray(self.vel_idx)]
 
-        sens = np.abs(np.asarray(jax.vmap(lambda x: jax.jacfwd(acc)(0.0, x))(xs))).mean(axis=0)
-        return self.joints[int(np.argmax(sens))]
+        sens = np.abs(np.asarray(jax.vmap(lambda x: jax.jacfwd(acc)(jnp.zeros(len(names)), x))(xs))).mean(axis=0)
+        return {k: self.joints[int(np.argmax(sens[:, i]))] for i, k in enumerate(names)}
 
     @cached_property
     def sensitivity_cache(self) -> dict:
@@ -322,18 +327,23 @@ def param_sensitivity(prob: Problem, tr: "Transitions", name: str) -> np.ndarray
     if prob.mj is not None:
         h = 1e-4 * max(abs(prob.constants[name]), 1e-2)
         plus, minus = (prob.steps.with_constants({name: prob.constants[name] + s * h}) for s in (1, -1))
-        S = (plus.step(tr.x0, tr.u, tr.dt, act=tr.act) - minus.step(tr.x0, tr.u, tr.dt, act=tr.act)) / (2 * h)
-    else:
-        n_sub, zero = n_substeps(float(tr.dt.max())), jnp.zeros(len(prob.joints))
+        prob.sensitivity_cache[key] = (plus.step(tr.x0, tr.u, tr.dt, act=tr.act)
+                                       - minus.step(tr.x0, tr.u, tr.dt, act=tr.act)) / (2 * h)
+    else:   # every constant's at once: one trace
+        names = list(prob.constants) + ([] if name in prob.constants else [name])
+        n_sub = n_substeps(float(tr.dt.max()))
+        zero = jnp.zeros(len(prob.joints))
 
-        def after(d, x, u, dt):   # the step with the constant changed by d (a parameter effect)
-            changed = Effect(fx.PARAMETER, prob.joints[0], (d,), param=name, nominal=prob.params[name])
-            return step_fn(prob, n_sub, (changed,))(x, u, zero, dt)
+        def after(d, x, u, dt):   # the step with each constant changed by d[i] (parameter effects)
+            changed = tuple(Effect(fx.PARAMETER, prob.joints[0], (d[i],), param=k, nominal=prob.params[k])
+                            for i, k in enumerate(names))
+            return step_fn(prob, n_sub, changed)(x, u, zero, dt)
 
         S = np.asarray(jax.jit(jax.vmap(jax.jacfwd(after), in_axes=(None, 0, 0, 0)))(
-            0.0, jnp.asarray(tr.x0), jnp.asarray(tr.u), jnp.asarray(tr.dt)))
-    prob.sensitivity_cache[key] = S
-    return S
+            jnp.zeros(len(names)), jnp.asarray(tr.x0), jnp.asarray(tr.u), jnp.asarray(tr.dt)))   # (n, d, k)
+        for i, k in enumerate(names):
+            prob.sensitivity_cache[(id(tr.x0), k)] = S[:, :, i]
+    return prob.sensitivity_cache[key]
 
 
 def predict(prob: Problem, x0, u, dt, effs=(), smooth=None, u_hist=None, act=None) -> np.ndarray:

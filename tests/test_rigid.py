@@ -1,7 +1,9 @@
 """The differentiable copy of a derived model (pirem/approx/rigid.py) against MuJoCo: its
 accelerations equal mj_forward's at random states and controls (to 1e-9 relative) on the shipped
 plants, a two-motor arm, a six-servo arm and a model with every element it holds; what it cannot
-hold is named; on the pendulum it steps exactly as the analytic model."""
+hold is named; on the pendulum it steps exactly as the analytic model. Trees of up to
+symbolic.MAX_DOF dofs take M and the bias in closed form, deeper ones (the six-servo arm) the
+numeric form; the model with every element is checked in both."""
 import os
 
 import jax
@@ -11,7 +13,7 @@ import numpy as np
 import pytest
 
 from pirem import derived, plant, system
-from pirem.approx import rigid
+from pirem.approx import rigid, symbolic
 
 ROOT = os.path.join(os.path.dirname(__file__), "..", "models")
 
@@ -33,9 +35,10 @@ EVERYTHING = """<mujoco><option gravity="0.5 -0.3 -9.81"/>
 </mujoco>"""
 
 
-def _accelerations(mj):
+def _accelerations(mj, symbolic_form=True):
     base = derived.state_model(mj, "test")
-    model = rigid.copy(mj, base)
+    model = rigid.copy(mj, base, symbolic_form)
+    assert ("-numeric-" in model.name) == (not symbolic_form or mj.nv > symbolic.MAX_DOF)
     rng = np.random.default_rng(0)
     n = 24
     x = rng.uniform(-1.2, 1.2, (n, len(base.state_names)))
@@ -63,11 +66,13 @@ def test_the_copy_accelerates_as_mujoco_on_the_shipped_models(name):
     assert np.max(np.abs(got - want)) <= 1e-9 * max(1.0, np.max(np.abs(want))), np.max(np.abs(got - want))
 
 
-def test_the_copy_holds_every_element_it_claims():
+@pytest.mark.parametrize("symbolic_form", [True, False])
+def test_the_copy_holds_every_element_it_claims(symbolic_form):
     """A slide and two hinges on rotated bodies with offset anchors and a reference angle, armature,
     joint springs and damping, a fixed tendon with a dead-band spring and damping, a geared motor at
-    its force limit, a position servo and a general affine actuator, tilted gravity."""
-    got, want = _accelerations(mujoco.MjModel.from_xml_string(EVERYTHING))
+    its force limit, a position servo and a general affine actuator, tilted gravity; M and the bias
+    in closed form (SymPy) and evaluated numerically."""
+    got, want = _accelerations(mujoco.MjModel.from_xml_string(EVERYTHING), symbolic_form)
     assert np.max(np.abs(got - want)) <= 1e-9 * np.max(np.abs(want)), np.max(np.abs(got - want))
 
 

@@ -30,7 +30,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from pirem.approx import ApproxModel
+from pirem.approx import ApproxModel, symbolic
 from pirem.effects import COULOMB_EPS
 
 _HINGE, _SLIDE = int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE)
@@ -122,11 +122,11 @@ def _cross(a, b):
 def _spd_solve(M, b):
     """M^-1 b for a small symmetric positive definite M, by a Cholesky factorization unrolled
     into scalar operations (XLA fuses them; a LAPACK call per step costs more on a CPU)."""
-    n = M.shape[0]
+    n = len(M)
     L = [[None] * n for _ in range(n)]
     for i in range(n):
         for j in range(i + 1):
-            acc = M[i, j] - sum((L[i][k] * L[j][k] for k in range(j)), 0.0)
+            acc = M[i][j] - sum((L[i][k] * L[j][k] for k in range(j)), 0.0)
             L[i][j] = jnp.sqrt(acc) if i == j else acc / L[j][j]
     y = []
     for i in range(n):
@@ -242,16 +242,21 @@ def _generalized_force(A, qpos, qvel, u):
     return tau
 
 
-def _forced(A, x, u, Q):
+def _forced(A, x, u, Q, terms=None):
     """Kane's form of the Newton-Euler equations, projected on the joints by each body's
     Jacobians J_v (centre of mass) and J_w: M q_dd = tau + sum_b J_v^T m g
     - sum_b [J_v^T m J_v_dot q_d + J_w^T (I J_w_dot q_d + w x I w)], M = sum_b m J_v^T J_v +
-    J_w^T I J_w + armature; J_dot q_d by one forward-mode derivative along q_d."""
+    J_w^T I J_w + armature; J_dot q_d by one forward-mode derivative along q_d. ``terms``: M and
+    the bias in closed form (:func:`pirem.approx.symbolic.mass_and_bias`), the same equations."""
     qpos = jnp.stack([x[2 * i] for i in A.dof_of])
     qvel = jnp.stack([x[2 * i + 1] for i in A.dof_of])
+    tau = _generalized_force(A, qpos, qvel, u)
+    if terms is not None:
+        M, bias = terms(qpos, qvel)
+        qacc = _spd_solve(M, [tau[d] + Q[A.dof_of[d]] + bias[d] for d in range(A.nv)])
+        return jnp.stack([v for i in range(len(A.qadr)) for v in (x[2 * i + 1], qacc[A.qadr[i]])])
     now, rate = jax.jvp(lambda qp: _jacobians(A, qp), (qpos,), (qvel,))
     M = jnp.diag(jnp.asarray(A.armature, dtype=x.dtype))
-    tau = _generalized_force(A, qpos, qvel, u)
     rhs = jnp.stack([tau[d] + Q[A.dof_of[d]] for d in range(A.nv)])
     for b, ((R, Jv, Jw), (_, dJv, dJw)) in enumerate(zip(now, rate)):
         m, I = A.mass[b + 1], R @ A.tree[b][5] @ R.T
@@ -262,19 +267,22 @@ def _forced(A, x, u, Q):
     return jnp.stack([v for i in range(len(A.qadr)) for v in (x[2 * i + 1], qacc[A.qadr[i]])])
 
 
-def copy(mj: mujoco.MjModel, base: ApproxModel) -> ApproxModel:
+def copy(mj: mujoco.MjModel, base: ApproxModel, symbolic_form: bool = True) -> ApproxModel:
     """The derived model ``mj`` as an analytic model with ``base``'s state (every joint's position
     then velocity, :func:`pirem.derived.state_model`); its arrays are baked in (no params), and its
-    name carries their :func:`digest`."""
+    name carries their :func:`digest`. ``symbolic_form``: M and the bias in closed form
+    (:mod:`pirem.approx.symbolic`, trees up to its ``MAX_DOF`` dofs), else evaluated numerically."""
     A = _read(mj, base)
+    terms = symbolic.mass_and_bias(A) if symbolic_form else None
 
     def forced(p, x, u, Q):
-        return _forced(A, x, u, Q)
+        return _forced(A, x, u, Q, terms)
 
     def dynamics(p, x, u):
         return forced(p, x, u, jnp.zeros(len(base.joints), dtype=x.dtype))
 
-    return ApproxModel(f"{base.name}-jax-{digest(mj)}", base.state_names, base.coords, lambda _mj: {}, dynamics,
+    name = f"{base.name}-jax{'' if terms else '-numeric'}-{digest(mj)}"
+    return ApproxModel(name, base.state_names, base.coords, lambda _mj: {}, dynamics,
                        forced, base.actuated, {}, base.slide_joints)
 
 

@@ -188,9 +188,10 @@ class Config:
     # the cost-width continuation of every policy search (pi^a, re-plan, a saturated improvement)
     width_schedule: tuple = WIDTH_SCHEDULE
     approx_max_substep_s: float = 0.02  # RK4 substep of the approximate model
-    # a derived (mjcf) approximate model: mujoco, MuJoCo itself (PILCO in simulation for pi^a);
-    # jax, its differentiable copy where the file allows it (the analytic route's search)
-    derived: str = "mujoco"         # mujoco | jax
+    # a derived (mjcf) approximate model: jax, its differentiable copy where the file allows it
+    # (the analytic route's searches; MuJoCo where it does not: contacts, constraints, muscles);
+    # mujoco, MuJoCo itself (PILCO in simulation for pi^a)
+    derived: str = "jax"            # jax | mujoco
     pia: Pia = field(default_factory=Pia)
     replan: Replan = field(default_factory=Replan)
     gp: GP = field(default_factory=GP)

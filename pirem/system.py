@@ -236,7 +236,7 @@ class Simulated:
         return np.stack(cols, axis=1)
 
 
-def for_plant(plant: plants.Plant, max_substep_s: float, derived: str = "mujoco"):
+def for_plant(plant: plants.Plant, max_substep_s: float, derived: str = "jax"):
     """The plant's approximate model: :class:`Analytic` with RK4 substeps of at most
     ``max_substep_s``; for a derived one (``mjcf``), its differentiable copy
     (:mod:`pirem.approx.rigid`) when ``derived`` is 'jax' and the file's dynamics allow it, else

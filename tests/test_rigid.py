@@ -99,8 +99,8 @@ def test_a_derived_pendulum_steps_as_the_analytic_one(tmp_path):
         text = f.read().replace('data="pendulum"/>', 'data="mjcf"/>').replace('data="theta:0.2"', 'data="hinge:0.2"')
     (tmp_path / "p.xml").write_text(text)
     a = system.for_plant(plant.load(os.path.join(ROOT, "pendulum_wall.xml")), 0.02)
-    b = system.for_plant(plant.load(str(tmp_path / "p.xml")), 0.02, "jax")
+    b = system.for_plant(plant.load(str(tmp_path / "p.xml")), 0.02)
     assert isinstance(b, system.Analytic) and b.n_sub == a.n_sub
-    assert isinstance(system.for_plant(plant.load(str(tmp_path / "p.xml")), 0.02), system.Simulated)
+    assert isinstance(system.for_plant(plant.load(str(tmp_path / "p.xml")), 0.02, "mujoco"), system.Simulated)
     for x, u in (([0.3, 0.1], 0.0), ([2.0, -1.0], 2.0), ([3.0, 2.0], -4.0)):
         np.testing.assert_allclose(b.step(jnp.array(x), u), a.step(jnp.array(x), u), atol=1e-12)

@@ -119,22 +119,39 @@ def _cross(a, b):
     return jnp.stack([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
+def _zero(v) -> bool:
+    """A structural zero: a Python number 0 (a traced value never is)."""
+    return isinstance(v, (int, float)) and v == 0
+
+
+def _total(terms, start=0.0):
+    """start + the sum of the terms that are not structural zeros (no operation for a zero)."""
+    out = start
+    for t in terms:
+        if not _zero(t):
+            out = t if _zero(out) else out + t
+    return out
+
+
 def _spd_solve(M, b):
-    """M^-1 b for a small symmetric positive definite M, by a Cholesky factorization unrolled
-    into scalar operations (XLA fuses them; a LAPACK call per step costs more on a CPU)."""
+    """M^-1 b for a small symmetric positive definite M (rows of scalars), by an LDL^T
+    factorization unrolled into scalar operations, structural zeros skipped (XLA fuses them; a
+    LAPACK call per step costs more on a CPU, and LDL^T needs no square root)."""
     n = len(M)
-    L = [[None] * n for _ in range(n)]
-    for i in range(n):
-        for j in range(i + 1):
-            acc = M[i][j] - sum((L[i][k] * L[j][k] for k in range(j)), 0.0)
-            L[i][j] = jnp.sqrt(acc) if i == j else acc / L[j][j]
+    L, D = [[0.0] * n for _ in range(n)], [None] * n
+    for j in range(n):
+        D[j] = _total((-L[j][k] * L[j][k] * D[k] for k in range(j) if not _zero(L[j][k])), M[j][j])
+        for i in range(j + 1, n):
+            num = _total((-L[i][k] * L[j][k] * D[k] for k in range(j)
+                          if not (_zero(L[i][k]) or _zero(L[j][k]))), M[i][j])
+            L[i][j] = 0.0 if _zero(num) else num / D[j]
     y = []
     for i in range(n):
-        y.append((b[i] - sum((L[i][k] * y[k] for k in range(i)), 0.0)) / L[i][i])
+        y.append(_total((-L[i][k] * y[k] for k in range(i) if not _zero(L[i][k])), b[i]))
     x = [None] * n
     for i in reversed(range(n)):
-        x[i] = (y[i] - sum((L[k][i] * x[k] for k in range(i + 1, n)), 0.0)) / L[i][i]
-    return jnp.stack(x)
+        x[i] = _total((-L[k][i] * x[k] for k in range(i + 1, n) if not _zero(L[k][i])), y[i] / D[i])
+    return jnp.stack([jnp.asarray(v, dtype=jnp.result_type(float)) for v in x])
 
 
 def _chains(tree, nbody: int) -> list[set]:
@@ -223,8 +240,9 @@ def _jacobians(A, qpos):
 
 def _generalized_force(A, qpos, qvel, u):
     """The joints' passive, tendon and actuator forces: a list of nv scalars (no scatter)."""
-    tau = [-A.damping[d] * qvel[d] - A.stiffness[d] * (qpos[d] - A.spring_ref[d])
-           - A.friction[d] * jnp.tanh(qvel[d] / COULOMB_EPS) for d in range(A.nv)]
+    tau = [_total((-A.damping[d] * qvel[d] if A.damping[d] else 0.0,
+                   -A.stiffness[d] * (qpos[d] - A.spring_ref[d]) if A.stiffness[d] else 0.0,
+                   -A.friction[d] * jnp.tanh(qvel[d] / COULOMB_EPS) if A.friction[d] else 0.0)) for d in range(A.nv)]
     for dofs, coef, k, d, (lo, hi) in A.tendons:
         L = sum(c * qpos[i] for c, i in zip(coef, dofs))
         Ld = sum(c * qvel[i] for c, i in zip(coef, dofs))
@@ -235,7 +253,8 @@ def _generalized_force(A, qpos, qvel, u):
     for a, (dof, gear, gain, bias, climited, crange, flimited, frange) in enumerate(A.acts):
         c = u[a] if a < u.shape[0] else 0.0
         c = jnp.clip(c, *crange) if climited else c
-        force = gain * c + bias[0] + bias[1] * gear * qpos[dof] + bias[2] * gear * qvel[dof]
+        force = _total((gain * c if gain else 0.0, bias[1] * gear * qpos[dof] if bias[1] else 0.0,
+                        bias[2] * gear * qvel[dof] if bias[2] else 0.0), float(bias[0]))
         if flimited:
             force = jnp.clip(force, *frange)
         tau[dof] = tau[dof] + gear * force

@@ -72,6 +72,17 @@ def _bodies(A, q):
     return rots, coms, axes
 
 
+def _shorter(expr: sp.Expr, pythagoras: dict, max_ops: int = 400) -> sp.Expr:
+    """``expr`` with sin^2 = 1 - cos^2 substituted and expanded, where that is shorter (a pole's
+    m l^2/4 (sin^2 + cos^2) is a constant); left alone past ``max_ops`` operations (expansion
+    swells a deep chain's terms)."""
+    n = sp.count_ops(expr)
+    if n > max_ops:
+        return expr
+    short = sp.expand(expr.subs(pythagoras))
+    return short if sp.count_ops(short) < n else expr
+
+
 def mass_and_bias(A):
     """A function (qpos (nv,), qvel (nv,)) -> (M as rows of scalars, c as nv scalars), JAX-traceable,
     from the copy's arrays ``A`` (:func:`pirem.approx.rigid._read`); None past :data:`MAX_DOF`."""
@@ -97,7 +108,9 @@ def mass_and_bias(A):
         M = M + _const(m) * Jv.T * Jv + Jw.T * I * Jw
         c = c + _const(m) * Jv.T * (g - av) - Jw.T * (I * aw + w.cross(I * w))
     lower = [(i, j) for i in range(nv) for j in range(i + 1)]
-    f = sp.lambdify([q, v], [M[i, j] for i, j in lower] + list(c), modules="jax", cse=True)
+    pythagoras = {sp.sin(qi) ** 2: 1 - sp.cos(qi) ** 2 for qi in q}
+    f = sp.lambdify([q, v], [_shorter(M[i, j], pythagoras) for i, j in lower] + [_shorter(e, pythagoras) for e in c],
+                    modules="jax", cse=True)
 
     def terms(qpos, qvel):
         out = f(tuple(qpos[i] for i in range(nv)), tuple(qvel[i] for i in range(nv)))

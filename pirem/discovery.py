@@ -8,6 +8,11 @@ rollout. An effect the diagnosis reports is accepted only if
 
 1. it survives the drop-one BIC test against the other reported effects (gain > 0),
 2. its 95 % interval of its magnitude excludes no effect (0; a gain of 1; a constant's nominal value),
+   and a law placed on its joint (a spring's rest position) is placed by the data: that
+   parameter's 95 % interval is at most ``LOCATION_SPAN_MAX`` times as wide as the range of
+   positions the fitted rollouts covered on the joint (a force the rollouts saw only locally, an
+   elastic cable's pull about a reach, fits a joint spring whose rest position the data leave
+   tens of radians wide; re-plans that draw it from that interval plan for forces no arm meets),
 3. it is excited in at least one of the fitted rollouts,
 4. with a single rollout, it is the strongest (drop-one BIC gain) on its joint (at most one
    effect per joint), and
@@ -37,6 +42,7 @@ from pirem.diagnose.problem import with_constants
 from pirem.errors import UserError
 
 MIN_TRANSITIONS = 20   # fewer transitions to fit than this: no diagnosis
+LOCATION_SPAN_MAX = 2.0   # a rest position placed within this many times the covered range of positions
 
 
 class Finding(NamedTuple):
@@ -62,9 +68,10 @@ def recording(traj: plants.Trajectory, name: str) -> recordings.Recording:
     return recordings.Recording(name, np.asarray(traj.t), np.asarray(traj.x_meas), u[:, 0] if u.shape[1] == 1 else u)
 
 
-def _why_not(e: dict, strongest: dict, single: bool, kinds=None) -> str | None:
+def _why_not(e: dict, strongest: dict, single: bool, kinds=None, spans=None) -> str | None:
     """Rules 1-4 of the module docstring for one reported effect (and, for an MJCF model, that
-    its kind is one of ``kinds``, those the model's arrays can hold); None if it passes."""
+    its kind is one of ``kinds``, those the model's arrays can hold); ``spans``: per joint, the
+    range of positions the fitted rollouts covered. None if it passes."""
     kind = fx.kind(e["effect"])
     if not kind.in_approx:
         return ("a control delay cannot go into the model pi^a is planned on (it has no control "
@@ -79,6 +86,12 @@ def _why_not(e: dict, strongest: dict, single: bool, kinds=None) -> str | None:
     lo, hi = e["interval_95"].get(key, [-np.inf, np.inf])
     if lo <= none <= hi:
         return f"95 % interval of {key} [{lo:.4g}, {hi:.4g}] includes {none:g}"
+    span = (spans or {}).get(e["joint"])
+    if kind.location and span and kind.location in e["interval_95"]:
+        lo, hi = e["interval_95"][kind.location]
+        if not hi - lo <= LOCATION_SPAN_MAX * span:
+            return (f"the data do not place it: the 95 % interval of {kind.location} [{lo:.4g}, {hi:.4g}] is more "
+                    f"than {LOCATION_SPAN_MAX:g}x the {span:.3g} the fitted rollouts covered on {e['joint']}")
     if e.get("excited_trajectories", 1) < 1:
         return "not excited in any fitted rollout"
     if single and strongest[e["joint"]] is not e:
@@ -86,8 +99,9 @@ def _why_not(e: dict, strongest: dict, single: bool, kinds=None) -> str | None:
     return None
 
 
-def accept(effects: list[dict], n_fitted: int, kinds=None) -> tuple[list[dict], list[dict]]:
-    """Rules 1-4 over a report's effect entries: (accepted, rejected with the reason)."""
+def accept(effects: list[dict], n_fitted: int, kinds=None, spans=None) -> tuple[list[dict], list[dict]]:
+    """Rules 1-4 over a report's effect entries (``spans``: :func:`_why_not`): (accepted, rejected
+    with the reason)."""
     def gain(e):
         return e["evidence"].get("bic_gain_drop_one", e["evidence"].get("bic_gain", 0.0))
 
@@ -97,7 +111,7 @@ def accept(effects: list[dict], n_fitted: int, kinds=None) -> tuple[list[dict], 
             strongest[e["joint"]] = e
     accepted, rejected = [], []
     for e in effects:
-        why = _why_not(e, strongest, n_fitted == 1, kinds)
+        why = _why_not(e, strongest, n_fitted == 1, kinds, spans)
         if why is None:
             accepted.append(e)
         else:
@@ -111,10 +125,12 @@ def eliminate(prob: Problem, train, test, seed: int) -> tuple[list[dict], list[d
     and intervals without it), so that an effect confounded with a spurious one is judged on
     its own. (accepted, every rejection with its reason)."""
     exclude, rejected = set(), []
+    q = [np.concatenate([r.x[:, i] for r in train]) for i in prob.pos_idx]
+    spans = {j: float(np.ptp(qj)) for j, qj in zip(prob.joints, q)}
     while True:
         rep = diagnose(prob, train, test, seed=seed, log=lambda *a: None, with_gp=False,
                        exclude=frozenset(exclude)).report
-        accepted, now = accept(rep["effects"], len(train), None if prob.mj is None else fx.IN_MJMODEL)
+        accepted, now = accept(rep["effects"], len(train), None if prob.mj is None else fx.IN_MJMODEL, spans)
         if not now:
             return accepted, rejected
         worst = min((e for e in rep["effects"] if any(_key(e) == r["key"] for r in now)),

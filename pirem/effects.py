@@ -93,6 +93,8 @@ class Kind:
     in_approx: bool = True           # an approximate model without a control history can hold it
     variable: str = "qd"             # what its force is a function of, for plots: q, qd or u
     magnitude: tuple = ("", 0.0)     # (parameter, its value for "no effect") for discovery's interval rule
+    location: str = ""               # the parameter that places the law on its joint (a spring's rest
+    #                                  position), for discovery's placement rule
     floors: tuple = ()               # parameters whose intervals are clipped at 0
     fraction_range: tuple | None = None  # the coefficient's plausible range (a dead band's fraction)
 
@@ -197,7 +199,7 @@ def _force_units(*names):
 
 
 KINDS: dict[str, Kind] = {k.name: k for k in (
-    Kind("spring", n_coef=2, lower=(0.0, -np.inf), variable="q", magnitude=("stiffness", 0.0),
+    Kind("spring", n_coef=2, lower=(0.0, -np.inf), variable="q", magnitude=("stiffness", 0.0), location="rest_position",
          features=lambda q, qd, u, nl, side, xp, smooth: xp.stack([-q, xp.ones_like(q)], axis=-1),
          params=lambda e: {"stiffness": float(e.coef[0]),
                            "rest_position": float(e.coef[1] / e.coef[0]) if e.coef[0] else float("nan")},
@@ -208,7 +210,7 @@ KINDS: dict[str, Kind] = {k.name: k for k in (
                               f'springref="{p["rest_position"]:.4g}"/>',
          to_mjmodel=_mj_spring),
     Kind("unilateral_spring", nl="position", nl_start=0.0, sides=("above", "below"), smoothed=True, variable="q",
-         magnitude=("stiffness", 0.0), features=_unilateral,
+         magnitude=("stiffness", 0.0), location="position", features=_unilateral,
          params=lambda e: {"stiffness": float(e.coef[0]), "position": float(e.nl), "side": e.side},
          build=lambda kind, j, p, a: _unilateral_effect(kind, j, p),
          units=lambda f, q, _: {"stiffness": f"{f}/{q}", "position": q},

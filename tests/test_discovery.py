@@ -45,6 +45,23 @@ def test_the_acceptance_rule_keeps_only_what_the_data_carries():
     assert acc == [real, same_joint]
 
 
+def test_a_spring_the_data_do_not_place_is_left_to_the_gp():
+    """The two-motor arm's elastic cable, seen over one reach, fitted as joint springs whose rest
+    positions' 95 % intervals span tens of radians (arm2_cable, seed 0: [-33.9, 0.71] over 1.9 rad
+    covered): not accepted; a tether placed within the range the rollouts covered is."""
+    def spring(joint, rest):
+        e = _entry("spring", joint, 300.0, [0.8, 3.6], value=2.5)
+        e["params"]["rest_position"], e["interval_95"]["rest_position"] = 0.1, rest
+        return e
+    cable, tether = spring("shoulder", [-33.88, 0.71]), spring("slider", [-0.025, 0.015])
+    spans = {"shoulder": 1.9, "slider": 1.4}
+    acc, rej = discovery.accept([cable, tether], n_fitted=1, spans=spans)
+    assert acc == [tether] and "do not place it" in rej[0]["why"] and rej[0]["joint"] == "shoulder"
+    # a rest position determined to twice the covered range still counts as placed
+    acc, _ = discovery.accept([spring("shoulder", [-2.0, 1.8])], n_fitted=1, spans=spans)
+    assert len(acc) == 1
+
+
 def _closed_loop(p, mj, seed):
     """A noisy real rollout of an energy-pumping controller, u = u_max sign(theta_dot): the
     pendulum swings up and (with the wall) presses into it."""
@@ -178,8 +195,9 @@ def test_the_elimination_refits_without_the_weakest_failing_effect(monkeypatch):
         return type("D", (), {"report": {"effects": effects}})()
 
     monkeypatch.setattr(discovery, "diagnose", fake)
-    prob = type("P", (), {"mj": None})()
-    accepted, rejected = discovery.eliminate(prob, ["r1", "r2"], ["r2"], seed=0)
+    prob = type("P", (), {"mj": None, "joints": ("slider",), "pos_idx": (0,)})()
+    r1, r2 = (type("R", (), {"x": np.array([[-0.6, 0.0], [0.8, 0.0]])})() for _ in range(2))
+    accepted, rejected = discovery.eliminate(prob, [r1, r2], [r2], seed=0)
     assert accepted == [alone] and calls == [set(), {("unilateral_spring", "slider", "above", None, None)}]
     assert [r["effect"] for r in rejected] == ["unilateral_spring"] and "drop-one" in rejected[0]["why"]
 

@@ -265,7 +265,8 @@ def run(plant: plants.Plant, cfg: Config, out: str | None, plots: bool = True, m
     if m.residual and cfg.gp.prior_mean == "linearized" and not system.for_plant(plant, cfg.approx_max_substep_s,
                                                                             cfg.derived).differentiable:
         raise UserError(f"--set gp.prior_mean={cfg.gp.prior_mean}: {plant.path}'s approximate model is simulated by "
-                        f"MuJoCo, which gives no linearisation; add --set derived=jax (its differentiable copy)")
+                        f"MuJoCo, which gives no linearisation; use --set derived=jax (its differentiable copy, where "
+                        f"the file allows it: pirem.approx.rigid.unsupported) or gp.prior_mean=auto")
     spec = reals.spec_for(plant, real)
     the_real = reals.open_system(plant, spec, cfg.seed)    # before the run directory: bad input writes nothing
     try:

@@ -27,7 +27,7 @@ def discover_after(setup: Setup, state: LoopState, traj: plants.Trajectory, n: i
     with profile.phase("discovery"):
         found = discovery.discover(Problem.for_plant(plant), trajs, setup.cfg.seed)
     print(f"  discovery after rollout {n} ({found.seconds:.1f} s): "
-          + (found.error or "; ".join(discovery.describe(e) for e in found.accepted) or "no effect the data carries"),
+          + (found.error or "; ".join(discovery.describe(e) for e in found.accepted) or _none_accepted(found)),
           flush=True)
     state = state._replace(discovery_time=state.discovery_time + found.seconds,
                            learning_time=state.learning_time + found.seconds)
@@ -48,6 +48,15 @@ def discover_after(setup: Setup, state: LoopState, traj: plants.Trajectory, n: i
         f"; it succeeds in {100 * model_success:.0f} % of {setup.cfg.replan.success_draws} simulated rollouts{spread}"
     print(f"  pi^a re-planned on '{setup.plant.approx.name}' in {record['replan_s']:.1f} s{rate}", flush=True)
     return setup, state._replace(trajs=trajs, replan_time=state.replan_time + record["replan_s"]), True
+
+
+def _none_accepted(found: discovery.Finding) -> str:
+    """The log line of a diagnosis that accepted nothing: what it reported and why each was left out."""
+    if not found.rejected:
+        return "no effect the data carries"
+    return "nothing accepted; left to the residual GP: " + "; ".join(
+        f"{r['effect']} on {r['joint']} ({r['why']})" for r in found.rejected[:3]) + \
+        (f"; {len(found.rejected) - 3} more" if len(found.rejected) > 3 else "")
 
 
 def apply_finding(setup: Setup, state: LoopState, found: dict, n: int, replanned: PolicyParams | None = None):

@@ -230,3 +230,13 @@ def test_the_improvement_starts_from_the_latest_or_the_best_rollouts_policy(tmp_
     assert start("best") == 2.0
     cheap_random = ({"rollout": 1, "real_cost": 5.0},) + rows[1:]
     assert start("best", "pilco", cheap_random) == 2.0 and start("best", "pirem", cheap_random) == 1.0
+
+
+def test_the_log_says_what_was_reported_and_left_out():
+    """A diagnosis that accepts nothing says so, with each rejected effect's reason."""
+    from pirem.replan import _none_accepted
+    none = discovery.Finding([], [], 0.1, 0.1, 1.0)
+    assert _none_accepted(none) == "no effect the data carries"
+    why = "the data do not place it: the 95 % interval of rest_position [-33.88, 0.7141] is more than 2x the 1.44"
+    left = discovery.Finding([], [{"effect": "spring", "joint": "shoulder", "why": why}], 0.1, 0.1, 1.0)
+    assert _none_accepted(left) == f"nothing accepted; left to the residual GP: spring on shoulder ({why})"

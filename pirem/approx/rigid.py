@@ -261,6 +261,18 @@ def _generalized_force(A, qpos, qvel, u):
     return tau
 
 
+def _numeric_terms(A, qpos, qvel):
+    """M (nv, nv) and the bias forces (nv,) of :func:`_forced`, evaluated numerically."""
+    now, rate = jax.jvp(lambda qp: _jacobians(A, qp), (qpos,), (qvel,))
+    M, bias = jnp.diag(jnp.asarray(A.armature, dtype=qpos.dtype)), jnp.zeros(A.nv, dtype=qpos.dtype)
+    for b, ((R, Jv, Jw), (_, dJv, dJw)) in enumerate(zip(now, rate)):
+        m, I = A.mass[b + 1], R @ A.tree[b][5] @ R.T
+        w = Jw @ qvel
+        M = M + m * Jv.T @ Jv + Jw.T @ I @ Jw
+        bias = bias + m * Jv.T @ (A.gravity - dJv @ qvel) - Jw.T @ (I @ (dJw @ qvel) + _cross(w, I @ w))
+    return M, bias
+
+
 def _forced(A, x, u, Q, terms=None):
     """Kane's form of the Newton-Euler equations, projected on the joints by each body's
     Jacobians J_v (centre of mass) and J_w: M q_dd = tau + sum_b J_v^T m g
@@ -270,19 +282,8 @@ def _forced(A, x, u, Q, terms=None):
     qpos = jnp.stack([x[2 * i] for i in A.dof_of])
     qvel = jnp.stack([x[2 * i + 1] for i in A.dof_of])
     tau = _generalized_force(A, qpos, qvel, u)
-    if terms is not None:
-        M, bias = terms(qpos, qvel)
-        qacc = _spd_solve(M, [tau[d] + Q[A.dof_of[d]] + bias[d] for d in range(A.nv)])
-        return jnp.stack([v for i in range(len(A.qadr)) for v in (x[2 * i + 1], qacc[A.qadr[i]])])
-    now, rate = jax.jvp(lambda qp: _jacobians(A, qp), (qpos,), (qvel,))
-    M = jnp.diag(jnp.asarray(A.armature, dtype=x.dtype))
-    rhs = jnp.stack([tau[d] + Q[A.dof_of[d]] for d in range(A.nv)])
-    for b, ((R, Jv, Jw), (_, dJv, dJw)) in enumerate(zip(now, rate)):
-        m, I = A.mass[b + 1], R @ A.tree[b][5] @ R.T
-        w = Jw @ qvel
-        M = M + m * Jv.T @ Jv + Jw.T @ I @ Jw
-        rhs = rhs + m * Jv.T @ (A.gravity - dJv @ qvel) - Jw.T @ (I @ (dJw @ qvel) + _cross(w, I @ w))
-    qacc = _spd_solve(M, rhs)
+    M, bias = terms(qpos, qvel) if terms is not None else _numeric_terms(A, qpos, qvel)
+    qacc = _spd_solve(M, [tau[d] + Q[A.dof_of[d]] + bias[d] for d in range(A.nv)])
     return jnp.stack([v for i in range(len(A.qadr)) for v in (x[2 * i + 1], qacc[A.qadr[i]])])
 
 

@@ -29,7 +29,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from pirem import plant as plants, policy, runs, system  # noqa: E402
 from pirem.config import Config, with_overrides  # noqa: E402
 from pirem.discovery import corrected_plant  # noqa: E402
-from pirem.loop import real_cost  # noqa: E402
+from pirem.experience import real_cost  # noqa: E402
 from pirem.replan import replan  # noqa: E402
 from pirem.search import success_rates, task_arrays  # noqa: E402
 

@@ -162,3 +162,18 @@ def test_every_local_link_in_the_readme_and_docs_resolves():
             if not os.path.exists(os.path.normpath(os.path.join(os.path.dirname(md), m.group(1)))):
                 missing.append(f"{os.path.relpath(md, ROOT)} -> {m.group(1)}")
     assert not missing, missing
+
+
+def test_every_benchmark_script_imports():
+    """Each ``benchmarks/*.py`` imports (its module level: the names it takes from ``pirem``), as
+    when run as a script, with its own folder on the path; a renamed function fails here, not
+    in the middle of a long experiment."""
+    bench = os.path.join(ROOT, "benchmarks")
+    code = ("import importlib.util, sys\n"
+            f"sys.path[:0] = [{bench!r}, {ROOT!r}]\n"
+            "for path in sys.argv[1:]:\n"
+            "    spec = importlib.util.spec_from_file_location('bench_module', path)\n"
+            "    spec.loader.exec_module(importlib.util.module_from_spec(spec))\n")
+    scripts = sorted(os.path.join(bench, f) for f in os.listdir(bench) if f.endswith(".py"))
+    out = subprocess.run([sys.executable, "-c", code, *scripts], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]

@@ -65,7 +65,8 @@ def main(argv=None) -> int:
         if args.as_run:
             params = runs.load_pia(d, 1)
         else:
-            params = replan(plant, corrected, sim, found["accepted"], cfg, task, key).params
+            start = runs.load_policy_file(os.path.join(d, runs.policy_name(1)))   # the loop's warm start
+            params = replan(plant, corrected, sim, found["accepted"], cfg, task, key, start=start).params
         seconds = time.perf_counter() - t
         draws = max(cfg.replan.success_draws, 1)
         model = float(success_rates(corrected, cfg, sim, task, jax.tree.map(lambda a: a[None], params),

@@ -99,7 +99,7 @@ def find_initial_policy(sim: Analytic, task: TaskArrays, horizon: int, key, *, n
                         restarts, iters, lr: float, n_starts: int,
                         start_std, spread, width_schedule=WIDTH_SCHEDULE, chunk: int = 50,
                         progress: bool = True, noise_std=None, workers: int | None = None,
-                        init: PolicyParams | None = None):
+                        init: PolicyParams | None = None, coef_scale: float = 1.0):
     """pi^a: gradient descent on the approximate model's return from random policies at once
     (vmapped, in groups of :data:`RESTARTS_PER_PROGRAM` on ``workers`` threads, default one
     per core: :func:`on_cores`), averaged over ``n_starts`` start states drawn from
@@ -119,6 +119,11 @@ def find_initial_policy(sim: Analytic, task: TaskArrays, horizon: int, key, *, n
     ``init``: k <= restarts[0] stacked policies that take the place of the first k random
     ones (a re-plan's warm start: the policy so far and perturbations of it).
 
+    ``coef_scale``: the simulated rollouts' draws of the model's uncertain coefficients
+    (``sim.draw_coefs``) times this, on a model that has them: every force effect's
+    coefficients are zero for no effect, so at 0 the model is the one before its effects were
+    added, at 1 the corrected one (a re-plan's continuation: :func:`pirem.search.continuation`).
+
     Returns the last stage's restarts, stacked and sorted by their best return under the task's
     cost (lowest first), and those returns."""
     n_stages = len(width_schedule)
@@ -131,6 +136,7 @@ def find_initial_policy(sim: Analytic, task: TaskArrays, horizon: int, key, *, n
     x0s, noise = start_draws(k_x0, jax.random.fold_in(k_x0, 1), task, n_starts, start_std, horizon, noise_std)
     x0s = x0s.at[0].set(task.start)
     theta = sim.draw_coefs(jax.random.fold_in(k_x0, 2), n_starts)
+    theta = theta if theta is None or coef_scale == 1.0 else coef_scale * theta
     for i, factor in enumerate(width_schedule):
         if rs[i] < jax.tree.leaves(params)[0].shape[0]:
             with profile.phase("successive halving"):

@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+from functools import partial
 from typing import Callable, NamedTuple
 
 import jax
@@ -88,6 +89,8 @@ class Search(NamedTuple):
     warm: int = 0                # > 0 (with success_draws and a policy to start from): :func:`warm_start`
     warm_iters: int = Replan.warm_iters
     warm_jitter: float = Replan.warm_jitter
+    continuation: int = 0        # > 0 (with warm and a model with uncertain coefficients): :func:`continuation`
+    continuation_iters: int = Replan.continuation_iters
 
     def batches(self) -> list[tuple[int | None, tuple]]:
         """(attempt, restarts per stage) of each batch in the order tried: the probe first
@@ -117,7 +120,7 @@ def replan_search(cfg: Config) -> Search:
     r = cfg.replan
     return Search(r.restarts, r.iters, r.attempts, r.noise, r.starts, r.success_draws, r.success_target, r.probe,
                   r.polish_iters, r.polish_starts, r.polish_lr, r.lr, r.start_std, r.warm, r.warm_iters,
-                  r.warm_jitter)
+                  r.warm_jitter, r.continuation, r.continuation_iters)
 
 
 def success_rates(plant: plants.Plant, cfg: Config, sim, task: TaskArrays, params, key, n_draws: int):
@@ -156,7 +159,8 @@ def initial_policy(plant: plants.Plant, cfg: Config, sim: system.Analytic, task:
     success_draws > 0; by return otherwise).
 
     ``start`` (a re-plan: the policy so far; with ``search.warm`` and success_draws > 0): first
-    :func:`warm_start` from it; where that meets the success target, no random batch runs.
+    :func:`from_policy_so_far`; where that meets the success target, no random batch runs. Below
+    it, a best policy within reach is polished before another batch (:func:`rescue_by_polish`).
 
     ``fallback`` (with success_draws > 0): a second model to search on, for one more full batch
     when every batch's best succeeds in under half the target on ``sim``, e.g. the point
@@ -196,38 +200,84 @@ def initial_policy(plant: plants.Plant, cfg: Config, sim: system.Analytic, task:
             return score[0] >= search.success_target
         return solves_approximate_task(plant, sim.nominal(params, task.start, plant.horizon, task.u_max))
 
+    polished = []    # what a polish before another batch returned (:func:`rescue_by_polish`)
+
+    def polish_one(params):
+        done = [f for f in polished if f.params is params]
+        polished.extend(done and [] or [polish(plant, cfg, sim, task, key, search, params, noise_std)])
+        return done[0] if done else polished[-1]
+
+    rescue = partial(rescue_by_polish, search, polish_one, solved) if judged else None
     best, best_score = None, None
     if start is not None and search.warm > 0 and judged:
-        with profile.phase("warm start"):
-            best, best_score = batch(sim, jax.random.fold_in(key, WARM_KEY), (search.warm,),
-                                     warm_start(cfg, search, start, jax.random.fold_in(key, WARM_KEY + 1)))
-        print(f"pi^a warm start from the policy so far ({search.warm} starts, {search.warm_iters} steps at the "
-              f"task's width): the best succeeds in {100 * best_score[0]:.0f} % of {search.success_draws} "
-              f"simulated rollouts (target {100 * search.success_target:.0f} %)", flush=True)
+        best, best_score = from_policy_so_far(cfg, search, sim, task, plant.horizon, start, key, batch, solved,
+                                              rescue, spread, noise_std)
     if best is None or not solved(best, best_score):
-        best, best_score = random_batches(search, key, lambda k, r: batch(sim, k, r), solved, best, best_score)
+        best, best_score = random_batches(search, key, lambda k, r: batch(sim, k, r), solved, best, best_score,
+                                          rescue)
     if fallback is not None and judged and best_score[0] < search.success_target / 2:
         print(f"pi^a: the best policy succeeds in {100 * best_score[0]:.0f} % of the simulated rollouts; one "
               f"batch of {search.restarts[0]} restarts searched on the point estimate", flush=True)
         params, score = batch(fallback, jax.random.fold_in(key, FALLBACK_KEY), search.restarts)
         if score > best_score:
             best, best_score = params, score
-    if search.polish_iters > 0 and judged and best_score[0] < 1.0:
+    if search.polish_iters > 0 and judged and best_score[0] < 1.0 and not any(best is f.params for f in polished):
         with profile.phase("polish"):
             return polish(plant, cfg, sim, task, key, search, best, noise_std)
     return Found(best, best_score[0] if judged else None)
 
 
-def random_batches(search: Search, key, batch, solved, best=None, best_score=None):
+def rescue_by_polish(search: Search, polish_one, solved, params, score):
+    """A best policy below the success target but at half of it or more, polished
+    (``polish_one(params) -> Found``, :func:`polish`) before another batch of restarts runs: a
+    polish costs a fraction of a batch, and takes such a policy past the target more often
+    than not (on the 50 N/m cart-pole: 73 % to 97 %, 83 % to 94 %). Returns (params, score)."""
+    if search.polish_iters <= 0 or solved(params, score) or score[0] < search.success_target / 2:
+        return params, score
+    with profile.phase("polish"):
+        found = polish_one(params)
+    return found.params, (found.success_rate, score[1])
+
+
+def from_policy_so_far(cfg: Config, search: Search, sim, task: TaskArrays, horizon: int, start: PolicyParams,
+                       key, batch, solved, rescue, spread, noise_std):
+    """A re-plan's first tries, before any random policy (``batch(model, key, restarts, warm)``,
+    ``solved`` and ``rescue`` of :func:`initial_policy`): the warm start (:func:`warm_start`),
+    its best polished where within reach (:func:`rescue_by_polish`), and where that falls
+    short on a model with uncertain coefficients, the continuation (:func:`continuation`), its
+    best rescued the same way. Returns the best policy of them and its score."""
+    with profile.phase("warm start"):
+        best, best_score = batch(sim, jax.random.fold_in(key, WARM_KEY), (search.warm,),
+                                 warm_start(cfg, search, start, jax.random.fold_in(key, WARM_KEY + 1)))
+    print(f"pi^a warm start from the policy so far ({search.warm} starts, {search.warm_iters} steps at the "
+          f"task's width): the best succeeds in {100 * best_score[0]:.0f} % of {search.success_draws} "
+          f"simulated rollouts (target {100 * search.success_target:.0f} %)", flush=True)
+    best, best_score = rescue(best, best_score)
+    if solved(best, best_score) or search.continuation <= 0 or sim.draw_coefs(key, 1) is None:
+        return best, best_score
+    with profile.phase("continuation"):
+        k = jax.random.fold_in(key, CONTINUATION_KEY)
+        params, score = batch(sim, k, (search.warm,),
+                              continuation(cfg, search, sim, task, horizon, start, k, spread, noise_std))
+    print(f"pi^a continuation from the policy so far (the new effects grown in {search.continuation} steps of "
+          f"{search.continuation_iters} Adam steps): the best succeeds in {100 * score[0]:.0f} % of the simulated "
+          f"rollouts", flush=True)
+    return rescue(*((params, score) if score > best_score else (best, best_score)))
+
+
+def random_batches(search: Search, key, batch, solved, best=None, best_score=None, rescue=None):
     """The batches of random restarts (:meth:`Search.batches`; ``batch(key, restarts) ->
     (params, score)``) in turn, until the best policy seen (``best``, ``best_score`` so far)
-    solves the task: (best, its score)."""
+    solves the task: (best, its score). ``rescue(params, score) -> (params, score)``: applied to
+    the best after each batch that does not solve the task, before the next."""
     batches = search.batches()
     for b, (attempt, restarts) in enumerate(batches):
         k = jax.random.fold_in(key, PROBE_KEY if attempt is None else attempt) if attempt != 0 else key
         params, score = batch(k, restarts)
         if best_score is None or score > best_score:
             best, best_score = params, score
+        if not solved(best, best_score) and rescue is not None and b + 1 < len(batches):
+            best, best_score = rescue(best, best_score)
         if solved(best, best_score):
             break
         if b + 1 < len(batches):
@@ -240,6 +290,7 @@ def random_batches(search: Search, key, batch, solved, best=None, best_score=Non
 
 
 WARM_KEY = 0xA4A3   # a re-plan's warm start: its simulated rollouts; WARM_KEY + 1: its perturbations
+CONTINUATION_KEY = 0xC0471   # a re-plan's continuation: its simulated rollouts; + 1: its perturbations
 
 
 def warm_start(cfg: Config, search: Search, start: PolicyParams, key) -> tuple:
@@ -252,6 +303,32 @@ def warm_start(cfg: Config, search: Search, start: PolicyParams, key) -> tuple:
     the random batches follow as before."""
     init = policy.perturbed(start, key, search.warm, search.warm_jitter)
     return init, (search.warm_iters,), (cfg.width_schedule[-1],)
+
+
+def continuation(cfg: Config, search: Search, sim, task: TaskArrays, horizon: int, start: PolicyParams, key,
+                 spread, noise_std) -> tuple:
+    """A re-plan's second try, where the warm start falls short, as a batch's ``warm`` argument:
+    the new effects grown in from nothing (continuation in the model). The policy so far and
+    ``search.warm`` - 1 perturbations of it are optimised ``search.continuation_iters`` Adam
+    steps on the corrected model with its effects' coefficient draws scaled by
+    alpha = 1/n, 2/n, ..., 1 (n = ``search.continuation``; every force effect is zero at zero
+    coefficients, so alpha = 0 is the model the policy so far was planned on), at the width of
+    the schedule's second-last stage, each step from where the last ended; the batch then runs
+    ``search.warm_iters`` steps at the task's own width and alpha = 1, and is judged like any.
+    A large correction (the cart-pole's 50 N/m tether) moves the swing-up out of the policy's
+    basin in one step, and random restarts rarely find the new one; growing it keeps the
+    policy in a basin that moves with alpha (``docs/timings.md``, the re-planning search)."""
+    params = policy.perturbed(start, jax.random.fold_in(key, 1), search.warm, search.warm_jitter)
+    width = cfg.width_schedule[-2] if len(cfg.width_schedule) > 1 else cfg.width_schedule[-1]
+    n = search.continuation
+    for j in range(1, n + 1):
+        with profile.phase(f"alpha {j}/{n}"):
+            params, _ = pia_opt.find_initial_policy(
+                sim, task, horizon, key, n_basis=cfg.n_basis, restarts=(search.warm,),
+                iters=(search.continuation_iters,), lr=search.lr, n_starts=search.starts, start_std=search.start_std,
+                spread=spread, width_schedule=(width,), progress=cfg.progress, noise_std=noise_std, init=params,
+                coef_scale=j / n)
+    return params, (search.warm_iters,), (cfg.width_schedule[-1],)
 
 
 def polish(plant: plants.Plant, cfg: Config, sim: system.Analytic, task: TaskArrays, key, search: Search,

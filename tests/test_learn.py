@@ -340,3 +340,69 @@ def test_the_first_policies_given_take_the_place_of_the_first_random_ones():
     rows = lambda ps: {tuple(np.asarray(t).ravel()) for t in ps.targets}  # noqa: E731
     assert rows(params) <= rows(given)
     assert len(rows(given) - rows(params)) == 2 and rows(given) - rows(params) <= rows(plain)
+
+
+@pytest.mark.parametrize("cont_rate, expect", [(0.9, ["warm"] + ["alpha"] * 4 + ["final", "polish"]),
+                                               (0.5, ["warm"] + ["alpha"] * 4 + ["final", "polish"]),
+                                               (0.1, ["warm"] + ["alpha"] * 4 + ["final", "probe", "full", "polish"])])
+def test_a_re_plan_grows_the_new_effects_in_where_the_warm_start_falls_short(monkeypatch, cont_rate, expect):
+    """search.initial_policy on a model with uncertain coefficients, the warm start below the
+    target: the continuation (search.continuation) runs the same policies with the draws scaled
+    by alpha = 1/4 .. 4/4 at the schedule's second-last width, each from where the last ended,
+    then the task's own width at alpha = 1, judged; at the target no random batch runs (the
+    kept policy polished at the end, as always below a rate of 1); at half the target or more
+    its best is polished before any random batch, and at the target then nothing else runs
+    (the polish not repeated); below half the target the random batches follow."""
+    from pirem import search as srch
+    from pirem.config import Config
+    from pirem.discovery import corrected_plant
+    from pirem.replan import search_model
+
+    spring = {"effect": "spring", "joint": "slider", "params": {"stiffness": 50.0, "rest_position": 0.0},
+              "interval_95": {"stiffness": [47.0, 53.0]}}
+    p = plants.load("cartpole_spring_50")
+    corrected = corrected_plant(p, [spring], 1)
+    cfg = Config(progress=False)
+    sim, task = system.for_plant(corrected, 0.02), task_arrays(p)
+    unc = search_model(p, sim, [spring], cfg)
+    start = policy.init_params(jax.random.PRNGKey(5), task.start, policy_spread(p, task), 5)
+    calls, scales, inits = [], [], []
+
+    def fake_search(model, task_, horizon, key, **kw):
+        init = kw.get("init")
+        if init is None:
+            calls.append("probe" if kw["restarts"][0] == 8 else "full")
+            keys = jax.random.split(key, 2)
+            return jax.vmap(lambda k: policy.init_params(k, task.start, policy_spread(p, task), 5))(keys), \
+                np.array([1.0, 2.0])
+        scale = kw.get("coef_scale", 1.0)
+        if kw["width_schedule"] == (cfg.width_schedule[-2],):
+            calls.append("alpha")
+            scales.append(scale)
+            inits.append(init)
+            moved = jax.tree.map(lambda a: a + 1.0, init)
+            return moved, np.arange(4.0)
+        assert kw["width_schedule"] == (cfg.width_schedule[-1],) and scale == 1.0
+        calls.append("final" if calls and calls[-1] == "alpha" else "warm")
+        return init, np.arange(4.0)
+
+    def fake_rates(plant, cfg_, judge, task_, params, key, n):
+        if len(params.targets) == 2:        # a polish's two policies, or a random batch
+            return np.array([0.5, 0.85]) if calls[-1] in ("final", "polish") else np.array([0.2, 0.0])
+        return np.array([0.3, 0, 0, 0]) if calls[-1] == "warm" else np.array([cont_rate, 0, 0, 0])
+
+    def fake_polish(params, sim_, task_, horizon, key, **kw):
+        calls.append("polish")
+        return params, 20.0, 18.0
+
+    monkeypatch.setattr(srch.pia_opt, "find_initial_policy", fake_search)
+    monkeypatch.setattr(srch.pia_opt, "polish_policy", fake_polish)
+    monkeypatch.setattr(srch, "success_rates", fake_rates)
+    search = srch.Search((32, 16, 8), (1, 1, 1), 1, False, 2, 8, 0.8, True, polish_iters=10, warm=4,
+                         warm_iters=50, continuation=4, continuation_iters=7)
+    found = srch.initial_policy(p, cfg, unc, task, jax.random.PRNGKey(0), search, start=start)
+    assert calls == expect
+    assert scales == [0.25, 0.5, 0.75, 1.0]
+    np.testing.assert_array_equal(inits[0].targets[0], start.targets)          # from the policy so far
+    np.testing.assert_array_equal(inits[1].targets, inits[0].targets + 1.0)     # each from the last
+    assert found.success_rate == 0.85

@@ -28,7 +28,7 @@ def _models(accepted, spread=1.0):
     cfg = Config()
     corrected = corrected_plant(p, accepted, 1)
     sim = system.for_plant(corrected, cfg.approx_max_substep_s)
-    return p, corrected, sim, search_model(p, sim, accepted, with_overrides(cfg, [f"replan_param_spread={spread}"]))
+    return p, corrected, sim, search_model(p, sim, accepted, with_overrides(cfg, [f"replan.param_spread={spread}"]))
 
 
 def test_at_the_fitted_coefficients_it_is_the_corrected_model():
@@ -130,3 +130,42 @@ def test_a_derived_models_copy_takes_draws_as_forces_on_the_copy_before_the_corr
     assert np.max(np.abs(np.asarray(unc.step(x, u, jnp.asarray(th[0]))) - np.asarray(sim.step(x, u)))) > 1e-4
     on_mujoco = system.for_plant(corrected, cfg.approx_max_substep_s, "mujoco")
     assert search_model(p, on_mujoco, springs, cfg) is on_mujoco          # MuJoCo itself takes no draws
+
+
+# one fitted effect of every force kind the search draws, on the cart-pole's joints
+EVERY_FORCE_KIND = {
+    "spring": ("slider", {"stiffness": 50.0, "rest_position": 0.01}),
+    "unilateral_spring": ("slider", {"stiffness": 400.0, "position": 0.02, "side": "above"}),
+    "viscous_damping": ("hinge", {"coefficient": 0.02}),
+    "coulomb_friction": ("slider", {"force": 0.3}),
+    "quadratic_drag": ("hinge", {"coefficient": 0.01}),
+    "actuator_gain": ("slider", {"gain": 0.8}),
+    "constant_force": ("slider", {"force": 0.5}),
+    "deadzone": ("slider", {"width": 1.0, "fraction": 1.0}),
+}
+
+
+def test_every_drawn_effect_is_nothing_at_zero_coefficients():
+    """The re-plan's continuation (pirem.search.continuation) grows the accepted effects from
+    nothing by scaling their drawn coefficients: at 0 the search's model must be the model
+    without them, for every force kind of the registry (to 1e-12), and at the fitted ones the
+    corrected model."""
+    from pirem.effects import KINDS
+
+    drawn = {n for n, k in KINDS.items() if uncertain.drawn(n) and k.in_approx}
+    assert drawn == set(EVERY_FORCE_KIND), "add the new kind to EVERY_FORCE_KIND"
+    p = plants.load("cartpole_spring_120")
+    before = system.for_plant(p, Config().approx_max_substep_s)
+    x, u = jnp.asarray([0.05, -0.3, 0.4, 1.0]), jnp.asarray(4.0)
+    for kind, (joint, params) in EVERY_FORCE_KIND.items():
+        intervals = {k: [0.9 * v, 1.1 * v] for k, v in params.items()
+                     if k not in uncertain.SHAPE_PARAMS and isinstance(v, float)}
+        entry = {"effect": kind, "joint": joint, "params": params, "interval_95": intervals}
+        _, _, sim, unc = _models([entry])
+        assert isinstance(unc, uncertain.Uncertain), kind
+        zero = jnp.zeros(len(unc.mean))
+        np.testing.assert_allclose(np.asarray(unc.step(x, u, zero)), np.asarray(before.step(x, u)),
+                                   rtol=1e-12, atol=1e-12, err_msg=kind)
+        np.testing.assert_allclose(np.asarray(unc.step(x, u, jnp.asarray(unc.mean))), np.asarray(sim.step(x, u)),
+                                   rtol=1e-12, atol=1e-12, err_msg=kind)
+        assert not np.allclose(np.asarray(sim.step(x, u)), np.asarray(before.step(x, u))), kind

@@ -91,6 +91,7 @@ class Search(NamedTuple):
     warm_jitter: float = Replan.warm_jitter
     continuation: int = 0        # > 0 (with warm and a model with uncertain coefficients): :func:`continuation`
     continuation_iters: int = Replan.continuation_iters
+    continuation_starts: int = Replan.continuation_starts
 
     def batches(self) -> list[tuple[int | None, tuple]]:
         """(attempt, restarts per stage) of each batch in the order tried: the probe first
@@ -120,7 +121,7 @@ def replan_search(cfg: Config) -> Search:
     r = cfg.replan
     return Search(r.restarts, r.iters, r.attempts, r.noise, r.starts, r.success_draws, r.success_target, r.probe,
                   r.polish_iters, r.polish_starts, r.polish_lr, r.lr, r.start_std, r.warm, r.warm_iters,
-                  r.warm_jitter, r.continuation, r.continuation_iters)
+                  r.warm_jitter, r.continuation, r.continuation_iters, r.continuation_starts)
 
 
 def success_rates(plant: plants.Plant, cfg: Config, sim, task: TaskArrays, params, key, n_draws: int):
@@ -313,7 +314,8 @@ def continuation(cfg: Config, search: Search, sim, task: TaskArrays, horizon: in
     steps on the corrected model with its effects' coefficient draws scaled by
     alpha = 1/n, 2/n, ..., 1 (n = ``search.continuation``; every force effect is zero at zero
     coefficients, so alpha = 0 is the model the policy so far was planned on), at the width of
-    the schedule's second-last stage, each step from where the last ended; the batch then runs
+    the schedule's second-last stage, over ``search.continuation_starts`` simulated rollouts
+    (a path to follow, not yet the policy kept), each step from where the last ended; the batch then runs
     ``search.warm_iters`` steps at the task's own width and alpha = 1, and is judged like any.
     A large correction (the cart-pole's 50 N/m tether) moves the swing-up out of the policy's
     basin in one step, and random restarts rarely find the new one; growing it keeps the
@@ -322,10 +324,11 @@ def continuation(cfg: Config, search: Search, sim, task: TaskArrays, horizon: in
     width = cfg.width_schedule[-2] if len(cfg.width_schedule) > 1 else cfg.width_schedule[-1]
     n = search.continuation
     for j in range(1, n + 1):
-        with profile.phase(f"alpha {j}/{n}"):
+        with profile.phase(f"alpha {j} of {n}"):
             params, _ = pia_opt.find_initial_policy(
                 sim, task, horizon, key, n_basis=cfg.n_basis, restarts=(search.warm,),
-                iters=(search.continuation_iters,), lr=search.lr, n_starts=search.starts, start_std=search.start_std,
+                iters=(search.continuation_iters,), lr=search.lr, n_starts=search.continuation_starts,
+                start_std=search.start_std,
                 spread=spread, width_schedule=(width,), progress=cfg.progress, noise_std=noise_std, init=params,
                 coef_scale=j / n)
     return params, (search.warm_iters,), (cfg.width_schedule[-1],)

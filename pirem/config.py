@@ -91,6 +91,7 @@ class Replan:
     continuation: int = 10          # 0: none
     continuation_iters: int = 100
     continuation_starts: int = 8    # the simulated rollouts its steps average over (the last: starts)
+    continuation_attempts: int = 2  # tries from other perturbations while it falls short
     # the kept policy, unless it already succeeds in every judged rollout, polished: this many
     # Adam steps at the task's width over polish_starts fresh simulated rollouts, then the
     # polished and the unpolished one judged on other fresh draws; 0: no polish
@@ -106,7 +107,7 @@ class Replan:
     def __post_init__(self):
         _at_least("replan", self, ("attempts", "starts", "polish_starts"), 1)
         _at_least("replan", self, ("warm", "warm_iters", "continuation"), 0)
-        _at_least("replan", self, ("continuation_iters", "continuation_starts"), 1)
+        _at_least("replan", self, ("continuation_iters", "continuation_starts", "continuation_attempts"), 1)
         _within("replan", "warm_jitter", self.warm_jitter, 0.0, 10.0, "must be between 0 and 10")
         _within("replan", "success_draws", self.success_draws, 0, 4096,
                 "must be between 0 (choose by return) and 4096")

@@ -92,6 +92,7 @@ class Search(NamedTuple):
     continuation: int = 0        # > 0 (with warm and a model with uncertain coefficients): :func:`continuation`
     continuation_iters: int = Replan.continuation_iters
     continuation_starts: int = Replan.continuation_starts
+    continuation_attempts: int = Replan.continuation_attempts
 
     def batches(self) -> list[tuple[int | None, tuple]]:
         """(attempt, restarts per stage) of each batch in the order tried: the probe first
@@ -121,7 +122,8 @@ def replan_search(cfg: Config) -> Search:
     r = cfg.replan
     return Search(r.restarts, r.iters, r.attempts, r.noise, r.starts, r.success_draws, r.success_target, r.probe,
                   r.polish_iters, r.polish_starts, r.polish_lr, r.lr, r.start_std, r.warm, r.warm_iters,
-                  r.warm_jitter, r.continuation, r.continuation_iters, r.continuation_starts)
+                  r.warm_jitter, r.continuation, r.continuation_iters, r.continuation_starts,
+                  r.continuation_attempts)
 
 
 def success_rates(plant: plants.Plant, cfg: Config, sim, task: TaskArrays, params, key, n_draws: int):
@@ -246,7 +248,8 @@ def from_policy_so_far(cfg: Config, search: Search, sim, task: TaskArrays, horiz
     ``solved`` and ``rescue`` of :func:`initial_policy`): the warm start (:func:`warm_start`),
     its best polished where within reach (:func:`rescue_by_polish`), and where that falls
     short on a model with uncertain coefficients, the continuation (:func:`continuation`), its
-    best rescued the same way. Returns the best policy of them and its score."""
+    best rescued the same way, up to ``search.continuation_attempts`` times from other
+    perturbations while short. Returns the best policy of them and its score."""
     with profile.phase("warm start"):
         best, best_score = batch(sim, jax.random.fold_in(key, WARM_KEY), (search.warm,),
                                  warm_start(cfg, search, start, jax.random.fold_in(key, WARM_KEY + 1)))
@@ -256,14 +259,18 @@ def from_policy_so_far(cfg: Config, search: Search, sim, task: TaskArrays, horiz
     best, best_score = rescue(best, best_score)
     if solved(best, best_score) or search.continuation <= 0 or sim.draw_coefs(key, 1) is None:
         return best, best_score
-    with profile.phase("continuation"):
-        k = jax.random.fold_in(key, CONTINUATION_KEY)
-        params, score = batch(sim, k, (search.warm,),
-                              continuation(cfg, search, sim, task, horizon, start, k, spread, noise_std))
-    print(f"pi^a continuation from the policy so far (the new effects grown in {search.continuation} steps of "
-          f"{search.continuation_iters} Adam steps): the best succeeds in {100 * score[0]:.0f} % of the simulated "
-          f"rollouts", flush=True)
-    return rescue(*((params, score) if score > best_score else (best, best_score)))
+    for attempt in range(search.continuation_attempts):
+        with profile.phase("continuation"):
+            k = jax.random.fold_in(key, CONTINUATION_KEY + 2 * attempt)
+            params, score = batch(sim, k, (search.warm,),
+                                  continuation(cfg, search, sim, task, horizon, start, k, spread, noise_std))
+        print(f"pi^a continuation {attempt + 1} from the policy so far (the new effects grown in "
+              f"{search.continuation} steps of {search.continuation_iters} Adam steps): the best succeeds in "
+              f"{100 * score[0]:.0f} % of the simulated rollouts", flush=True)
+        best, best_score = rescue(*((params, score) if score > best_score else (best, best_score)))
+        if solved(best, best_score):
+            break
+    return best, best_score
 
 
 def random_batches(search: Search, key, batch, solved, best=None, best_score=None, rescue=None):
@@ -292,6 +299,7 @@ def random_batches(search: Search, key, batch, solved, best=None, best_score=Non
 
 WARM_KEY = 0xA4A3   # a re-plan's warm start: its simulated rollouts; WARM_KEY + 1: its perturbations
 CONTINUATION_KEY = 0xC0471   # a re-plan's continuation: its simulated rollouts; + 1: its perturbations
+#                              (attempt a: CONTINUATION_KEY + 2 a)
 
 
 def warm_start(cfg: Config, search: Search, start: PolicyParams, key) -> tuple:

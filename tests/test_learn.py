@@ -344,7 +344,8 @@ def test_the_first_policies_given_take_the_place_of_the_first_random_ones():
 
 @pytest.mark.parametrize("cont_rate, expect", [(0.9, ["warm"] + ["alpha"] * 4 + ["final", "polish"]),
                                                (0.5, ["warm"] + ["alpha"] * 4 + ["final", "polish"]),
-                                               (0.1, ["warm"] + ["alpha"] * 4 + ["final", "probe", "full", "polish"])])
+                                               (0.1, ["warm"] + (["alpha"] * 4 + ["final"]) * 2
+                                                + ["probe", "full", "polish"])])
 def test_a_re_plan_grows_the_new_effects_in_where_the_warm_start_falls_short(monkeypatch, cont_rate, expect):
     """search.initial_policy on a model with uncertain coefficients, the warm start below the
     target: the continuation (search.continuation) runs the same policies with the draws scaled
@@ -352,7 +353,8 @@ def test_a_re_plan_grows_the_new_effects_in_where_the_warm_start_falls_short(mon
     then the task's own width at alpha = 1, judged; at the target no random batch runs (the
     kept policy polished at the end, as always below a rate of 1); at half the target or more
     its best is polished before any random batch, and at the target then nothing else runs
-    (the polish not repeated); below half the target the random batches follow."""
+    (the polish not repeated); below half the target a second continuation from other
+    perturbations (continuation_attempts = 2), then the random batches."""
     from pirem import search as srch
     from pirem.config import Config
     from pirem.discovery import corrected_plant
@@ -399,10 +401,10 @@ def test_a_re_plan_grows_the_new_effects_in_where_the_warm_start_falls_short(mon
     monkeypatch.setattr(srch.pia_opt, "polish_policy", fake_polish)
     monkeypatch.setattr(srch, "success_rates", fake_rates)
     search = srch.Search((32, 16, 8), (1, 1, 1), 1, False, 2, 8, 0.8, True, polish_iters=10, warm=4,
-                         warm_iters=50, continuation=4, continuation_iters=7)
+                         warm_iters=50, continuation=4, continuation_iters=7, continuation_attempts=2)
     found = srch.initial_policy(p, cfg, unc, task, jax.random.PRNGKey(0), search, start=start)
     assert calls == expect
-    assert scales == [0.25, 0.5, 0.75, 1.0]
+    assert scales == [0.25, 0.5, 0.75, 1.0] * (2 if cont_rate < 0.4 else 1)
     np.testing.assert_array_equal(inits[0].targets[0], start.targets)          # from the policy so far
     np.testing.assert_array_equal(inits[1].targets, inits[0].targets + 1.0)     # each from the last
     assert found.success_rate == 0.85

@@ -321,7 +321,8 @@ def continuation(cfg: Config, search: Search, sim, task: TaskArrays, horizon: in
     ``search.warm`` - 1 perturbations of it are optimised ``search.continuation_iters`` Adam
     steps on the corrected model with its effects' coefficient draws scaled by
     alpha = 1/n, 2/n, ..., 1 (n = ``search.continuation``; every force effect is zero at zero
-    coefficients, so alpha = 0 is the model the policy so far was planned on), at the width of
+    coefficients, so alpha = 0 is the model the policy so far was planned on, but for an
+    actuator's effect on a derived copy, which stays at its fit: :func:`pirem.replan.search_model`), at the width of
     the schedule's second-last stage, over ``search.continuation_starts`` simulated rollouts
     (a path to follow, not yet the policy kept), each step from where the last ended; the batch then runs
     ``search.warm_iters`` steps at the task's own width and alpha = 1, and is judged like any.

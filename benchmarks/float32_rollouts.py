@@ -8,9 +8,10 @@ rollouts, one compiled gradient, medians of ``--repeats`` after compilation.
 
     python benchmarks/float32_rollouts.py [--repeats 7]
 
-Measured 2026-12-24 on the 2-core CPU: 338.5 ms in float64 against 310.5 ms in float32
-(0.92x); XLA's CPU loops over these small vectors do not gain from the narrower type, so the
-package stays in float64 (``docs/timings.md``).
+Measured 2026-12-24 on the 2-core CPU, idle: 404.0 ms in float64 against 353.7 ms in float32
+(0.88x). XLA's CPU loops over these small vectors gain little from the narrower type, less
+than the run-to-run noise of a whole run here, so the package stays in float64
+(``docs/timings.md``).
 """
 from __future__ import annotations
 

@@ -206,9 +206,11 @@ def initial_policy(plant: plants.Plant, cfg: Config, sim: system.Analytic, task:
     polished = []    # what a polish before another batch returned (:func:`rescue_by_polish`)
 
     def polish_one(params):
-        done = [f for f in polished if f.params is params]
-        polished.extend(done and [] or [polish(plant, cfg, sim, task, key, search, params, noise_std)])
-        return done[0] if done else polished[-1]
+        for found in polished:         # a policy already polished is not polished again
+            if found.params is params:
+                return found
+        polished.append(polish(plant, cfg, sim, task, key, search, params, noise_std))
+        return polished[-1]
 
     rescue = partial(rescue_by_polish, search, polish_one, solved) if judged else None
     best, best_score = None, None

@@ -8,7 +8,8 @@ per-phase profile (``summary.json``'s ``profile_s``, :mod:`pirem.profile`: pi^a 
 stages, the real rollouts, discovery, the re-planning search's warm start, batches, success
 rates and polish, the GP fit, the policy improvement, the evaluation, JAX's tracing,
 lowering and XLA compilation) as medians over the seeds, and writes
-``runs/bench/time_train-<plant>-<time>/result.json`` with every run's summary.json.
+``runs/bench/time_train-<plant>-<time>/result.json`` with every run's summary.json (each
+run's printed log beside its summary: ``seed<S>/stdout.log``).
 """
 from __future__ import annotations
 
@@ -43,6 +44,9 @@ def main(argv=None):
         t = time.perf_counter()
         r = subprocess.run(cmd, capture_output=True, text=True, env=env)
         elapsed = time.perf_counter() - t
+        if os.path.isdir(out):    # the run's own log (its re-plan's decisions), beside its summary
+            with open(os.path.join(out, "stdout.log"), "w") as f:
+                f.write(r.stdout)
         if r.returncode != 0:
             print(r.stderr[-2000:], file=sys.stderr)
             sys.exit(r.returncode)

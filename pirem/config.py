@@ -86,8 +86,10 @@ class Replan:
     warm: int = 8                   # 0: none
     warm_iters: int = 250
     warm_jitter: float = 0.1
+    warm_check: int = 100           # judged after this many steps first: it stops there at success_target,
+                                    # or below a quarter of it where a continuation can follow (0: not)
     # where the warm start falls short: the same policies with the new effects grown in from
-    # nothing, in this many steps of continuation_iters Adam steps each (pirem.search.continuation)
+    # nothing, in this many steps of continuation_iters Adam steps each (pirem.warm.continuation)
     continuation: int = 10          # 0: none
     continuation_iters: int = 100
     continuation_starts: int = 8    # the simulated rollouts its steps average over (the last: starts)
@@ -106,7 +108,7 @@ class Replan:
 
     def __post_init__(self):
         _at_least("replan", self, ("attempts", "starts", "polish_starts"), 1)
-        _at_least("replan", self, ("warm", "warm_iters", "continuation"), 0)
+        _at_least("replan", self, ("warm", "warm_iters", "warm_check", "continuation"), 0)
         _at_least("replan", self, ("continuation_iters", "continuation_starts", "continuation_attempts"), 1)
         _within("replan", "warm_jitter", self.warm_jitter, 0.0, 10.0, "must be between 0 and 10")
         _within("replan", "success_draws", self.success_draws, 0, 4096,

@@ -122,7 +122,7 @@ def find_initial_policy(sim: Analytic, task: TaskArrays, horizon: int, key, *, n
     ``coef_scale``: the simulated rollouts' draws of the model's uncertain coefficients
     (``sim.draw_coefs``) times this, on a model that has them: every force effect's
     coefficients are zero for no effect, so at 0 the model is the one before its effects were
-    added, at 1 the corrected one (a re-plan's continuation: :func:`pirem.search.continuation`).
+    added, at 1 the corrected one (a re-plan's continuation: :func:`pirem.warm.continuation`).
 
     Returns the last stage's restarts, stacked and sorted by their best return under the task's
     cost (lowest first), and those returns."""

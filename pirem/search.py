@@ -21,11 +21,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pirem import config, pia_opt, plant as plants, policy, profile, runs, system
+from pirem import config, pia_opt, plant as plants, profile, runs, system
 from pirem.config import Config, Pia, Replan
 from pirem.optim import RESTARTS_PER_PROGRAM, select_restarts
 from pirem.predict import Nominal
 from pirem.types import PolicyParams, TaskArrays
+from pirem.warm import from_policy_so_far, rescue_by_polish
 
 
 def task_arrays(plant: plants.Plant) -> TaskArrays:
@@ -71,7 +72,7 @@ class Search(NamedTuple):
     the first batch has a quarter of the restarts in every stage, and the ``attempts`` full
     batches run only while the task is not solved (an easy corrected task costs a quarter);
     polish_iters, polish_starts, polish_lr: :func:`polish`; warm, warm_iters, warm_jitter:
-    :func:`warm_start`."""
+    :func:`warm_start`; warm_check: :func:`warm_start_judged`; continuation*: :func:`continuation`."""
 
     restarts: tuple
     iters: tuple
@@ -89,6 +90,7 @@ class Search(NamedTuple):
     warm: int = 0                # > 0 (with success_draws and a policy to start from): :func:`warm_start`
     warm_iters: int = Replan.warm_iters
     warm_jitter: float = Replan.warm_jitter
+    warm_check: int = 0          # > 0: the warm start judged after this many steps first (:func:`warm_start_judged`)
     continuation: int = 0        # > 0 (with warm and a model with uncertain coefficients): :func:`continuation`
     continuation_iters: int = Replan.continuation_iters
     continuation_starts: int = Replan.continuation_starts
@@ -122,7 +124,7 @@ def replan_search(cfg: Config) -> Search:
     r = cfg.replan
     return Search(r.restarts, r.iters, r.attempts, r.noise, r.starts, r.success_draws, r.success_target, r.probe,
                   r.polish_iters, r.polish_starts, r.polish_lr, r.lr, r.start_std, r.warm, r.warm_iters,
-                  r.warm_jitter, r.continuation, r.continuation_iters, r.continuation_starts,
+                  r.warm_jitter, r.warm_check, r.continuation, r.continuation_iters, r.continuation_starts,
                   r.continuation_attempts)
 
 
@@ -185,9 +187,10 @@ def initial_policy(plant: plants.Plant, cfg: Config, sim: system.Analytic, task:
             return select_restarts(finals, i), (float(rates[i]), -float(values[i]))
         return select_restarts(finals, 0), (0.0, -float(values[0]))
 
-    def batch(model, k, restarts, warm=None):
+    def batch(model, k, restarts, warm=None, every=False):
         """A batch of random restarts through the width schedule, or (``warm``: (init, iters,
-        schedule)) the given policies through its own one."""
+        schedule)) the given policies through its own one: the best and its score, and
+        (``every``) first all the batch's final policies."""
         init, iters, widths = warm if warm is not None else (None, search.iters, cfg.width_schedule)
         with profile.phase(f"batch of {restarts[0]} restarts"):
             finals, values = pia_opt.find_initial_policy(
@@ -196,7 +199,7 @@ def initial_policy(plant: plants.Plant, cfg: Config, sim: system.Analytic, task:
                 spread=spread, width_schedule=widths, progress=cfg.progress, noise_std=noise_std,
                 init=init)
             with profile.phase("success rates"):
-                return judge(finals, values)
+                return (finals, judge(finals, values)) if every else judge(finals, values)
 
     def solved(params, score):
         if judged:
@@ -232,49 +235,6 @@ def initial_policy(plant: plants.Plant, cfg: Config, sim: system.Analytic, task:
     return Found(best, best_score[0] if judged else None)
 
 
-def rescue_by_polish(search: Search, polish_one, solved, params, score):
-    """A best policy below the success target but at half of it or more, polished
-    (``polish_one(params) -> Found``, :func:`polish`) before another batch of restarts runs: a
-    polish costs a fraction of a batch, and takes such a policy past the target more often
-    than not (on the 50 N/m cart-pole: 73 % to 97 %, 83 % to 94 %). Returns (params, score)."""
-    if search.polish_iters <= 0 or solved(params, score) or score[0] < search.success_target / 2:
-        return params, score
-    with profile.phase("polish"):
-        found = polish_one(params)
-    return found.params, (found.success_rate, score[1])
-
-
-def from_policy_so_far(cfg: Config, search: Search, sim, task: TaskArrays, horizon: int, start: PolicyParams,
-                       key, batch, solved, rescue, spread, noise_std):
-    """A re-plan's first tries, before any random policy (``batch(model, key, restarts, warm)``,
-    ``solved`` and ``rescue`` of :func:`initial_policy`): the warm start (:func:`warm_start`),
-    its best polished where within reach (:func:`rescue_by_polish`), and where that falls
-    short on a model with uncertain coefficients, the continuation (:func:`continuation`), its
-    best rescued the same way, up to ``search.continuation_attempts`` times from other
-    perturbations while short. Returns the best policy of them and its score."""
-    with profile.phase("warm start"):
-        best, best_score = batch(sim, jax.random.fold_in(key, WARM_KEY), (search.warm,),
-                                 warm_start(cfg, search, start, jax.random.fold_in(key, WARM_KEY + 1)))
-    print(f"pi^a warm start from the policy so far ({search.warm} starts, {search.warm_iters} steps at the "
-          f"task's width): the best succeeds in {100 * best_score[0]:.0f} % of {search.success_draws} "
-          f"simulated rollouts (target {100 * search.success_target:.0f} %)", flush=True)
-    best, best_score = rescue(best, best_score)
-    if solved(best, best_score) or search.continuation <= 0 or sim.draw_coefs(key, 1) is None:
-        return best, best_score
-    for attempt in range(search.continuation_attempts):
-        with profile.phase("continuation"):
-            k = jax.random.fold_in(key, CONTINUATION_KEY + 2 * attempt)
-            params, score = batch(sim, k, (search.warm,),
-                                  continuation(cfg, search, sim, task, horizon, start, k, spread, noise_std))
-        print(f"pi^a continuation {attempt + 1} from the policy so far (the new effects grown in "
-              f"{search.continuation} steps of {search.continuation_iters} Adam steps): the best succeeds in "
-              f"{100 * score[0]:.0f} % of the simulated rollouts", flush=True)
-        best, best_score = rescue(*((params, score) if score > best_score else (best, best_score)))
-        if solved(best, best_score):
-            break
-    return best, best_score
-
-
 def random_batches(search: Search, key, batch, solved, best=None, best_score=None, rescue=None):
     """The batches of random restarts (:meth:`Search.batches`; ``batch(key, restarts) ->
     (params, score)``) in turn, until the best policy seen (``best``, ``best_score`` so far)
@@ -297,52 +257,6 @@ def random_batches(search: Search, key, batch, solved, best=None, best_score=Non
             print(f"pi^a batch {b + 1}: the best policy {what}; trying {batches[b + 1][1][0]} more "
                   f"restarts", flush=True)
     return best, best_score
-
-
-WARM_KEY = 0xA4A3   # a re-plan's warm start: its simulated rollouts; WARM_KEY + 1: its perturbations
-CONTINUATION_KEY = 0xC0471   # a re-plan's continuation: its simulated rollouts; + 1: its perturbations
-#                              (attempt a: CONTINUATION_KEY + 2 a)
-
-
-def warm_start(cfg: Config, search: Search, start: PolicyParams, key) -> tuple:
-    """A re-plan's first try, as a batch's ``warm`` argument (init, iters, width schedule): the
-    policy so far and ``search.warm`` - 1 perturbations of it (:func:`pirem.policy.perturbed`,
-    ``search.warm_jitter``), ``search.warm_iters`` Adam steps at the task's own width and bound
-    only (the last stage of the width schedule), judged like a batch's restarts. A small
-    correction (the pendulum's wall spring) leaves the policy near a solution that this finds
-    at a fraction of a random batch's cost; a large one (the cart-pole's tether) does not, and
-    the random batches follow as before."""
-    init = policy.perturbed(start, key, search.warm, search.warm_jitter)
-    return init, (search.warm_iters,), (cfg.width_schedule[-1],)
-
-
-def continuation(cfg: Config, search: Search, sim, task: TaskArrays, horizon: int, start: PolicyParams, key,
-                 spread, noise_std) -> tuple:
-    """A re-plan's second try, where the warm start falls short, as a batch's ``warm`` argument:
-    the new effects grown in from nothing (continuation in the model). The policy so far and
-    ``search.warm`` - 1 perturbations of it are optimised ``search.continuation_iters`` Adam
-    steps on the corrected model with its effects' coefficient draws scaled by
-    alpha = 1/n, 2/n, ..., 1 (n = ``search.continuation``; every force effect is zero at zero
-    coefficients, so alpha = 0 is the model the policy so far was planned on, but for an
-    actuator's effect on a derived copy, which stays at its fit: :func:`pirem.replan.search_model`), at the width of
-    the schedule's second-last stage, over ``search.continuation_starts`` simulated rollouts
-    (a path to follow, not yet the policy kept), each step from where the last ended; the batch then runs
-    ``search.warm_iters`` steps at the task's own width and alpha = 1, and is judged like any.
-    A large correction (the cart-pole's 50 N/m tether) moves the swing-up out of the policy's
-    basin in one step, and random restarts rarely find the new one; growing it keeps the
-    policy in a basin that moves with alpha (``docs/timings.md``, the re-planning search)."""
-    params = policy.perturbed(start, jax.random.fold_in(key, 1), search.warm, search.warm_jitter)
-    width = cfg.width_schedule[-2] if len(cfg.width_schedule) > 1 else cfg.width_schedule[-1]
-    n = search.continuation
-    for j in range(1, n + 1):
-        with profile.phase(f"alpha {j} of {n}"):
-            params, _ = pia_opt.find_initial_policy(
-                sim, task, horizon, key, n_basis=cfg.n_basis, restarts=(search.warm,),
-                iters=(search.continuation_iters,), lr=search.lr, n_starts=search.continuation_starts,
-                start_std=search.start_std,
-                spread=spread, width_schedule=(width,), progress=cfg.progress, noise_std=noise_std, init=params,
-                coef_scale=j / n)
-    return params, (search.warm_iters,), (cfg.width_schedule[-1],)
 
 
 def polish(plant: plants.Plant, cfg: Config, sim: system.Analytic, task: TaskArrays, key, search: Search,

@@ -348,7 +348,7 @@ def test_the_first_policies_given_take_the_place_of_the_first_random_ones():
                                                 + ["probe", "full", "polish"])])
 def test_a_re_plan_grows_the_new_effects_in_where_the_warm_start_falls_short(monkeypatch, cont_rate, expect):
     """search.initial_policy on a model with uncertain coefficients, the warm start below the
-    target: the continuation (search.continuation) runs the same policies with the draws scaled
+    target: the continuation (pirem.warm.continuation) runs the same policies with the draws scaled
     by alpha = 1/4 .. 4/4 at the schedule's second-last width, each from where the last ended,
     then the task's own width at alpha = 1, judged; at the target no random batch runs (the
     kept policy polished at the end, as always below a rate of 1); at half the target or more
@@ -408,3 +408,33 @@ def test_a_re_plan_grows_the_new_effects_in_where_the_warm_start_falls_short(mon
     np.testing.assert_array_equal(inits[0].targets[0], start.targets)          # from the policy so far
     np.testing.assert_array_equal(inits[1].targets, inits[0].targets + 1.0)     # each from the last
     assert found.success_rate == 0.85
+
+
+@pytest.mark.parametrize("can_continue, first_rate, expect_iters", [
+    (False, 0.1, [100, 150]), (True, 0.1, [100]), (True, 0.3, [100, 150]), (False, 0.85, [100]), (True, 0.85, [100])])
+def test_a_warm_start_is_judged_early(can_continue, first_rate, expect_iters):
+    """warm.warm_start_judged: judged after warm_check steps; at the target (0.8) it stops
+    there; below WARM_PROMISE of it (0.1 < 0.25 * 0.8) it stops where a continuation can take
+    over, and goes on where none can; in between, the rest of the steps run from every policy
+    where the first ended, the better of the two parts kept."""
+    from pirem import search as srch, warm
+    search = srch.Search((32, 16, 8), (1, 1, 1), 1, False, 2, 8, 0.8, True, warm=4, warm_iters=250, warm_check=100)
+    init = jax.tree.map(lambda a: jnp.stack([a] * 4), policy.init_params(jax.random.PRNGKey(0), jnp.zeros(2),
+                                                                          jnp.ones(2), 3))
+    calls = []
+
+    def run(warm, every=False):
+        params, (iters,), widths = warm
+        calls.append((iters, params))
+        finals = jax.tree.map(lambda a: a + 1.0, params)
+        score = (first_rate if len(calls) == 1 else 0.9, -1.0)
+        best = jax.tree.map(lambda a: a[0], finals)
+        return (finals, (best, score)) if every else (best, score)
+
+    best, score, steps = warm.warm_start_judged(search, (init, (250,), (1.0,)), run, can_continue)
+    assert [c[0] for c in calls] == expect_iters and steps == sum(expect_iters)
+    if len(calls) == 2:
+        np.testing.assert_array_equal(calls[1][1].targets, init.targets + 1.0)   # where the first part ended
+        assert score[0] == 0.9
+    else:
+        assert score[0] == first_rate

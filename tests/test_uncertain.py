@@ -146,7 +146,7 @@ EVERY_FORCE_KIND = {
 
 
 def test_every_drawn_effect_is_nothing_at_zero_coefficients():
-    """The re-plan's continuation (pirem.search.continuation) grows the accepted effects from
+    """The re-plan's continuation (pirem.warm.continuation) grows the accepted effects from
     nothing by scaling their drawn coefficients: at 0 the search's model must be the model
     without them, for every force kind of the registry (to 1e-12), and at the fitted ones the
     corrected model."""

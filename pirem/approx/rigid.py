@@ -30,7 +30,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from pirem.approx import ApproxModel, symbolic
+from pirem.approx import ApproxModel
 from pirem.effects import COULOMB_EPS
 
 _HINGE, _SLIDE = int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE)
@@ -293,6 +293,7 @@ def copy(mj: mujoco.MjModel, base: ApproxModel, symbolic_form: bool = True) -> A
     name carries their :func:`digest`. ``symbolic_form``: M and the bias in closed form
     (:mod:`pirem.approx.symbolic`, trees up to its ``MAX_DOF`` dofs), else evaluated numerically."""
     A = _read(mj, base)
+    from pirem.approx import symbolic  # SymPy (0.7 s to import) only where a copy is built
     terms = symbolic.mass_and_bias(A) if symbolic_form else None
 
     def forced(p, x, u, Q):

@@ -34,7 +34,6 @@ passed, 15-33 on the six draws with nothing hidden.
 from __future__ import annotations
 
 import numpy as np
-from scipy.signal import periodogram
 from scipy.stats import chi2
 
 MAX_LAG = 20          # lags tested (the residual's first MAX_LAG sample periods)
@@ -84,6 +83,7 @@ def state_test(res: np.ndarray, q: np.ndarray, traj: np.ndarray, step: np.ndarra
 
 def dominant_frequency(res: np.ndarray, traj: np.ndarray, dt: float) -> float:
     """The peak (Hz) of the recordings' mean periodogram of the residual (0 Hz left out)."""
+    from scipy.signal import periodogram  # scipy.signal takes ~1 s to import: only where it is drawn on
     n = min(int(np.sum(traj == i)) for i in np.unique(traj))
     power = np.zeros(n // 2 + 1)
     for i in np.unique(traj):

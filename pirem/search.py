@@ -72,7 +72,8 @@ class Search(NamedTuple):
     the first batch has a quarter of the restarts in every stage, and the ``attempts`` full
     batches run only while the task is not solved (an easy corrected task costs a quarter);
     polish_iters, polish_starts, polish_lr: :func:`polish`; warm, warm_iters, warm_jitter:
-    :func:`warm_start`; warm_check: :func:`warm_start_judged`; continuation*: :func:`continuation`."""
+    :func:`pirem.warm.warm_start`; warm_check: :func:`pirem.warm.warm_start_judged`; continuation*:
+    :func:`pirem.warm.continuation`."""
 
     restarts: tuple
     iters: tuple
@@ -87,11 +88,11 @@ class Search(NamedTuple):
     polish_lr: float = Replan.polish_lr
     lr: float = Pia.lr           # Adam's step size
     start_std: float = Pia.start_std   # the simulated rollouts' start states, N(start, start_std^2)
-    warm: int = 0                # > 0 (with success_draws and a policy to start from): :func:`warm_start`
+    warm: int = 0                # > 0 (with success_draws and a policy to start from): pirem.warm.warm_start
     warm_iters: int = Replan.warm_iters
     warm_jitter: float = Replan.warm_jitter
-    warm_check: int = 0          # > 0: the warm start judged after this many steps first (:func:`warm_start_judged`)
-    continuation: int = 0        # > 0 (with warm and a model with uncertain coefficients): :func:`continuation`
+    warm_check: int = 0          # > 0: the warm start judged after this many steps first (pirem.warm)
+    continuation: int = 0        # > 0 (with warm and a model with uncertain coefficients): pirem.warm.continuation
     continuation_iters: int = Replan.continuation_iters
     continuation_starts: int = Replan.continuation_starts
     continuation_attempts: int = Replan.continuation_attempts
@@ -120,7 +121,7 @@ def replan_search(cfg: Config) -> Search:
     the one that succeeds most often in ``replan.success_draws`` simulated rollouts,
     ``replan.attempts`` batches while that rate is below ``replan.success_target``, the kept one
     polished (``replan_polish_*``, :func:`polish`); a re-plan starts from the policy so far
-    (``replan.warm*``, :func:`warm_start`)."""
+    (``replan.warm*``, :func:`pirem.warm.warm_start`)."""
     r = cfg.replan
     return Search(r.restarts, r.iters, r.attempts, r.noise, r.starts, r.success_draws, r.success_target, r.probe,
                   r.polish_iters, r.polish_starts, r.polish_lr, r.lr, r.start_std, r.warm, r.warm_iters,
@@ -164,7 +165,7 @@ def initial_policy(plant: plants.Plant, cfg: Config, sim: system.Analytic, task:
     success_draws > 0; by return otherwise).
 
     ``start`` (a re-plan: the policy so far; with ``search.warm`` and success_draws > 0): first
-    :func:`from_policy_so_far`; where that meets the success target, no random batch runs. Below
+    :func:`pirem.warm.from_policy_so_far`; where that meets the success target, no random batch runs. Below
     it, a best policy within reach is polished before another batch (:func:`rescue_by_polish`).
 
     ``fallback`` (with success_draws > 0): a second model to search on, for one more full batch

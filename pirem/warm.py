@@ -37,8 +37,8 @@ def from_policy_so_far(cfg: Config, search, sim, task: TaskArrays, horizon: int,
     with profile.phase("warm start"):
         warm = warm_start(cfg, search, start, jax.random.fold_in(key, WARM_KEY + 1))
         best, best_score, steps = warm_start_judged(
-            search, warm, lambda warm, every=False: batch(sim, jax.random.fold_in(key, WARM_KEY), (search.warm,),
-                                                         warm, every), can_continue)
+            search, warm, lambda part, every=False: batch(sim, jax.random.fold_in(key, WARM_KEY), (search.warm,),
+                                                         part, every), can_continue)
     print(f"pi^a warm start from the policy so far ({search.warm} starts, {steps} steps at the task's width): "
           f"the best succeeds in {100 * best_score[0]:.0f} % of {search.success_draws} simulated rollouts "
           f"(target {100 * search.success_target:.0f} %)"

@@ -24,8 +24,7 @@ from pirem.search import policy_spread, task_arrays
 form, R = sys.argv[1], int(sys.argv[2])
 p = plants.load("models/pendulum_wall.xml")
 sim, task = system.for_plant(p, 0.02), task_arrays(p)
-params = jax.vmap(lambda k: policy.init_params(k, task.start, policy_spread(p, task), 30))(
-    jax.random.split(jax.random.PRNGKey(0), R))
+params = policy.init_params(jax.random.PRNGKey(0), task.start, policy_spread(p, task), 30, n=R)
 x0s = task.start[None] + 0.05 * jax.random.normal(jax.random.PRNGKey(1), (8, 2))
 noise = 0.01 * jax.random.normal(jax.random.PRNGKey(2), (8, p.horizon, 2))
 s = optim.OptState(params, jax.vmap(optim.adam(0.03).init)(params), params, jnp.full(R, jnp.inf))

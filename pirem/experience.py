@@ -21,13 +21,15 @@ from pirem.cost import saturating_cost
 from pirem.errors import Interrupted, UserError
 from pirem.state import LoopState, Setup
 
+_costs = jax.jit(jax.vmap(saturating_cost, in_axes=(0, None, None)))   # c(x_t) of each state, eq. (1)
+
 
 def real_cost(plant: plants.Plant, traj: plants.Trajectory) -> float:
     """sum_t c(x_t) of eq. (1) on the true states of a real rollout; a rollout stopped early
     counts each step it did not reach at the cost's maximum, 1."""
-    c = jax.vmap(saturating_cost, in_axes=(0, None, None))(
-        jnp.asarray(traj.x_true), jnp.asarray(plant.task.goal), jnp.asarray(plant.task.cost_width))
-    return float(jnp.sum(c)) + max(plant.horizon + 1 - len(traj.x_true), 0)
+    c = _costs(np.asarray(traj.x_true, dtype=np.float64), np.asarray(plant.task.goal, dtype=np.float64),
+               np.asarray(plant.task.cost_width, dtype=np.float64))
+    return float(np.sum(c)) + max(plant.horizon + 1 - len(traj.x_true), 0)
 
 
 def predicted_states(setup: Setup, prediction):

@@ -17,9 +17,11 @@ from functools import partial
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 
 from pirem import threads
+from pirem.arrays import device
 from pirem.types import GPData, GPParams, GPPosterior
 
 # Jitter ladder for Cholesky: sqrt(float64 eps) ~ 1.5e-8 first, then larger,
@@ -226,16 +228,16 @@ def predict(post: GPPosterior, x):
 
 def make_data(X, Y, capacity: int) -> GPData:
     """Pad (N, D) inputs and (N, E) targets to ``capacity`` rows with a mask."""
-    X = jnp.asarray(X, dtype=jnp.float64)
-    Y = jnp.asarray(Y, dtype=jnp.float64)
+    X = np.asarray(X, dtype=np.float64)
+    Y = np.asarray(Y, dtype=np.float64)
     n = X.shape[0]
     if n > capacity:
         raise ValueError(f"{n} points exceed GP capacity {capacity}")
     pad = capacity - n
-    return GPData(
-        X=jnp.concatenate([X, jnp.zeros((pad, X.shape[1]))]),
-        Y=jnp.concatenate([Y, jnp.zeros((pad, Y.shape[1]))]),
-        mask=jnp.concatenate([jnp.ones(n), jnp.zeros(pad)]),
+    return GPData(                                   # padded on the host: no program per n
+        X=device(np.concatenate([X, np.zeros((pad, X.shape[1]))])),
+        Y=device(np.concatenate([Y, np.zeros((pad, Y.shape[1]))])),
+        mask=device(np.concatenate([np.ones(n), np.zeros(pad)])),
     )
 
 

@@ -7,6 +7,7 @@ runs the chunks with a progress bar between them (:func:`run_chunks`).
 """
 from __future__ import annotations
 
+from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -16,6 +17,7 @@ import optax
 from tqdm.auto import tqdm
 
 from pirem import policy, threads
+from pirem.arrays import device
 from pirem.types import PolicyParams
 
 
@@ -85,8 +87,10 @@ def run_chunks(chunk_fn, state, iters, chunk, desc, progress, *args):
     return state, np.concatenate(values, axis=-1)
 
 
+@partial(jax.jit, static_argnums=1)
 def fresh_states(params, lr) -> OptState:
-    """Adam's start for R stacked policies (leading axis R), no best value yet."""
+    """Adam's start for R stacked policies (leading axis R), no best value yet (one compiled
+    program, not one eager operation per leaf)."""
     n = jax.tree.leaves(params)[0].shape[0]
     return OptState(params, jax.vmap(adam(lr).init)(params), params, jnp.full(n, jnp.inf, dtype=jnp.float64))
 
@@ -101,7 +105,7 @@ def per_stage(value, n_stages: int, what: str) -> tuple:
 
 def select_restarts(params, idx):
     """The restarts idx (an index or indices) of stacked policy parameters."""
-    return jax.tree.map(lambda a: a[jnp.asarray(idx)], params)
+    return jax.tree.map(lambda a: device(np.asarray(a)[np.asarray(idx)]), params)
 
 
 # Restarts per compiled program of the pi^a search: fixed, so that the result does not depend
@@ -121,9 +125,11 @@ def on_cores(fn, stacked, workers: int | None, group: int = RESTARTS_PER_PROGRAM
     R = jax.tree.leaves(stacked)[0].shape[0]
     if R <= group:
         return fn(stacked)
-    parts = threads.map_on_cores(fn, [jax.tree.map(lambda a, i=i: a[i:i + group], stacked)
+    # split and joined on the host: eager slices and concatenations would each be a compiled program
+    host = jax.tree.map(np.asarray, stacked)
+    parts = threads.map_on_cores(fn, [jax.tree.map(lambda a, i=i: a[i:i + group], host)
                                       for i in range(0, R, group)], workers)
-    return jax.tree.map(lambda *a: jnp.concatenate(a), *parts)
+    return jax.tree.map(lambda *a: device(np.concatenate([np.asarray(x) for x in a])), *parts)
 
 
 def restart_values(params: PolicyParams, J_of_posterior):

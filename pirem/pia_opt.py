@@ -12,7 +12,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pirem import policy, profile
+from pirem import draws, policy, profile
+from pirem.arrays import device
 from pirem.config import WIDTH_SCHEDULE
 from pirem.cost import saturating_cost
 from pirem.optim import (
@@ -77,21 +78,23 @@ def pia_chunk(states, sim, task, x0s, horizon, n_steps, lr, noise=None, theta=No
     return adam_chunk_restarts(losses, lr, n_steps, states)
 
 
-def start_draws(k_x0, k_w, task: TaskArrays, n_starts: int, start_std, horizon: int, noise_std=None):
+def start_draws(key, task: TaskArrays, n_starts: int, start_std, horizon: int, noise_std=None):
     """``n_starts`` start states N(start, diag(start_std^2)) and, with ``noise_std`` (d,), a
-    measurement-noise draw per start and step (None without)."""
-    d = task.start.shape[0]
-    x0s = task.start[None, :] + start_std * jax.random.normal(k_x0, (n_starts, d))
+    measurement-noise draw per start and step (None without), drawn on the host from ``key``
+    (:mod:`pirem.draws`)."""
+    rng = draws.generator(key)
+    start = np.asarray(task.start, dtype=np.float64)
+    x0s = device(start + np.asarray(start_std) * rng.standard_normal((n_starts, start.shape[0])))
     if noise_std is None:
         return x0s, None
-    return x0s, jnp.asarray(noise_std)[None, None, :] * jax.random.normal(k_w, (n_starts, horizon, d))
+    return x0s, device(np.asarray(noise_std) * rng.standard_normal((n_starts, horizon, start.shape[0])))
 
 
 def simulated_draws(sim: Analytic, key, task: TaskArrays, n: int, start_std, horizon: int, noise_std=None):
     """n simulated rollouts' draws from one key: start states and measurement noise
     (:func:`start_draws`) and the model's uncertain coefficients (``sim.draw_coefs``, None for
     a model without)."""
-    x0s, noise = start_draws(*jax.random.split(key), task, n, start_std, horizon, noise_std)
+    x0s, noise = start_draws(key, task, n, start_std, horizon, noise_std)
     return x0s, noise, sim.draw_coefs(jax.random.fold_in(key, 2), n)
 
 
@@ -128,13 +131,12 @@ def find_initial_policy(sim: Analytic, task: TaskArrays, horizon: int, key, *, n
     cost (lowest first), and those returns."""
     n_stages = len(width_schedule)
     rs, its = per_stage(restarts, n_stages, "restarts"), per_stage(iters, n_stages, "iters")
-    k_init, k_x0 = jax.random.split(key)
-    keys = jax.random.split(k_init, rs[0])
-    params = jax.vmap(lambda k: policy.init_params(k, task.start, spread, n_basis, int(np.size(task.u_max))))(keys)
+    k_init, k_x0 = jax.random.fold_in(key, 0), jax.random.fold_in(key, 1)
+    params = policy.init_params(k_init, task.start, spread, n_basis, int(np.size(task.u_max)), n=rs[0])
     if init is not None:
-        params = jax.tree.map(lambda a, b: a.at[: b.shape[0]].set(b), params, init)
-    x0s, noise = start_draws(k_x0, jax.random.fold_in(k_x0, 1), task, n_starts, start_std, horizon, noise_std)
-    x0s = x0s.at[0].set(task.start)
+        params = jax.tree.map(lambda a, b: device(np.concatenate([b, np.asarray(a)[b.shape[0]:]])), params, init)
+    x0s, noise = start_draws(k_x0, task, n_starts, start_std, horizon, noise_std)
+    x0s = device(np.concatenate([np.asarray(task.start)[None], np.asarray(x0s)[1:]]))
     theta = sim.draw_coefs(jax.random.fold_in(k_x0, 2), n_starts)
     theta = theta if theta is None or coef_scale == 1.0 else coef_scale * theta
     for i, factor in enumerate(width_schedule):

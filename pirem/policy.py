@@ -16,7 +16,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pirem import gp
+from pirem import draws, gp
+from pirem.arrays import device
 from pirem.moments import gp_moments
 from pirem.types import GPPosterior, PolicyParams
 
@@ -45,9 +46,12 @@ def posterior_form(pi) -> GPPosterior:
 def controller(params: PolicyParams, u_max):
     """pi as a controller for MuJoCo loops: measured state (d,) -> controls (n_u,), one per
     actuator, compiled once."""
-    pi = as_posterior(params)
-    act = jax.jit(lambda x: action(pi, x, u_max))
-    return lambda x: np.asarray(act(jnp.asarray(x)))
+    pi, u_max = _as_posterior_jit(params), device(u_max, np.float64)
+    return lambda x: np.asarray(_action_jit(pi, np.asarray(x, dtype=np.float64), u_max))
+
+
+_as_posterior_jit = jax.jit(as_posterior)
+_action_jit = jax.jit(lambda pi, x, u_max: action(pi, x, u_max))
 
 
 def squash(a, u_max):
@@ -104,14 +108,17 @@ def action_moments(post: GPPosterior, m, S, u_max):
     return mean_u, cov_u, io_a @ gain.T
 
 
-def init_params(key, start, spread, n_basis: int, n_u: int = 1) -> PolicyParams:
+def init_params(key, start, spread, n_basis: int, n_u: int = 1, n: int | None = None) -> PolicyParams:
     """Random policy: centers ~ N(start, diag(spread^2)), small random targets (one column per
-    actuator), lengthscales equal to the spread. start, spread: (d,)."""
-    k1, k2 = jax.random.split(key)
-    d = start.shape[0]
-    centers = start[None, :] + spread[None, :] * jax.random.normal(k1, (n_basis, d))
-    targets = 0.1 * jax.random.normal(k2, (n_basis, n_u))
-    return PolicyParams(centers, jnp.log(spread), targets)
+    actuator), lengthscales equal to the spread. start, spread: (d,). ``n``: n such policies
+    stacked on axis 0. Drawn on the host from ``key`` (:mod:`pirem.draws`)."""
+    rng = draws.generator(key)
+    start, spread = np.asarray(start, dtype=np.float64), np.asarray(spread, dtype=np.float64)
+    lead = () if n is None else (int(n),)
+    centers = start + spread * rng.standard_normal(lead + (n_basis, start.shape[0]))
+    targets = 0.1 * rng.standard_normal(lead + (n_basis, n_u))
+    log_ls = np.broadcast_to(np.log(spread), lead + spread.shape)
+    return PolicyParams(device(centers), device(log_ls), device(targets))
 
 
 def perturbed(params: PolicyParams, key, k: int, spread: float) -> PolicyParams:
@@ -119,13 +126,14 @@ def perturbed(params: PolicyParams, key, k: int, spread: float) -> PolicyParams:
     start), stacked on axis 0: ``params`` itself first, then k - 1 perturbations of it, each
     RBF center moved by ``spread`` times the policy's lengthscale and each pseudo-target by
     ``spread`` (in the pre-squash units of eq. 9, where the squashing spans its range over about
-    pi/2), independent N(0, 1) draws from ``key``; the lengthscales are kept."""
+    pi/2), independent N(0, 1) draws from ``key`` (on the host, :mod:`pirem.draws`); the lengthscales
+    are kept."""
     if key is None:
         raise ValueError("perturbed: k > 1 need a PRNG key")
-    kc, kt = jax.random.split(key)
-    ls = jnp.exp(params.log_lengthscale)
-    moved = PolicyParams(
-        params.centers[None] + spread * ls[None, None, :] * jax.random.normal(kc, (k - 1,) + params.centers.shape),
-        jnp.broadcast_to(params.log_lengthscale, (k - 1,) + params.log_lengthscale.shape),
-        params.targets[None] + spread * jax.random.normal(kt, (k - 1,) + params.targets.shape))
-    return jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), params, moved)
+    rng = draws.generator(key)
+    centers, log_ls, targets = (np.asarray(a, dtype=np.float64) for a in params)
+    moved_centers = centers + spread * np.exp(log_ls) * rng.standard_normal((k - 1,) + centers.shape)
+    moved_targets = targets + spread * rng.standard_normal((k - 1,) + targets.shape)
+    return PolicyParams(device(np.concatenate([centers[None], moved_centers])),
+                        device(np.broadcast_to(log_ls, (k,) + log_ls.shape)),
+                        device(np.concatenate([targets[None], moved_targets])))

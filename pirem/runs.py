@@ -242,8 +242,7 @@ def load_rollout(path: str) -> dict:
 
 def load_policy_file(file: str):
     """Policy parameters written by RunDir.write_npz(**params._asdict()), checked."""
-    import jax.numpy as jnp
-
+    from pirem.arrays import device
     from pirem.types import PolicyParams
 
     z = load_npz(file, PolicyParams._fields)
@@ -254,7 +253,7 @@ def load_policy_file(file: str):
             np.issubdtype(a.dtype, np.floating) and np.all(np.isfinite(a)) for a in (c, ell, y)):
         raise UserError(f"{file}: its policy arrays (centers, log_lengthscale, targets) do not fit together; "
                         f"{DAMAGED}")
-    return PolicyParams(**{f: jnp.asarray(z[f]) for f in PolicyParams._fields})
+    return PolicyParams(**{f: device(z[f]) for f in PolicyParams._fields})
 
 
 def load_policy(path: str, n: int):

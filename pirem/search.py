@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from pirem import config, pia_opt, plant as plants, profile, runs, system
+from pirem.arrays import device
 from pirem.config import Config, Pia, Replan
 from pirem.optim import RESTARTS_PER_PROGRAM, select_restarts
 from pirem.predict import Nominal
@@ -32,19 +33,19 @@ from pirem.warm import from_policy_so_far, rescue_by_polish
 def task_arrays(plant: plants.Plant) -> TaskArrays:
     """The task as arrays for the optimisers."""
     t = plant.task
-    return TaskArrays(jnp.asarray(t.start), jnp.asarray(t.goal), jnp.asarray(t.cost_width), jnp.asarray(t.u_max))
+    return TaskArrays(*(device(a, np.float64) for a in (t.start, t.goal, t.cost_width, t.u_max)))
 
 
 def start_covariance(plant: plants.Plant):
     """The covariance of the prediction's start (Delta x_0 for PI-REM, x_0 for PILCO): one
     measurement's, diag(noise_std^2), plus 1e-8 so that it is positive definite without noise."""
-    return jnp.diag(jnp.asarray(plant.task.noise_std) ** 2 + 1e-8)
+    return device(np.diag(np.asarray(plant.task.noise_std, dtype=np.float64) ** 2 + 1e-8))
 
 
 def policy_spread(plant: plants.Plant, task: TaskArrays):
     """Initial RBF center spread: the start-goal distance (>= 1) in positions, >= 4 in velocities."""
-    spread = jnp.maximum(jnp.abs(task.goal - task.start), 1.0)
-    return jnp.where(jnp.array(plant.approx.is_velocity), jnp.maximum(spread, 4.0), spread)
+    spread = np.maximum(np.abs(np.asarray(task.goal) - np.asarray(task.start)), 1.0)
+    return device(np.where(np.array(plant.approx.is_velocity), np.maximum(spread, 4.0), spread))
 
 
 def approximate_task_miss(plant: plants.Plant, nominal: Nominal) -> str | None:
@@ -176,7 +177,7 @@ def initial_policy(plant: plants.Plant, cfg: Config, sim: system.Analytic, task:
     spread = policy_spread(plant, task)
     if plant.task.pia_bounds:     # pirem.pia_bounds: the search only, not the task's own cost
         bound = [plant.task.pia_bounds.get(s, np.inf) for s in plant.state_names]
-        task = task._replace(bound=jnp.asarray(bound, dtype=jnp.float64))
+        task = task._replace(bound=device(bound, np.float64))
     noise_std = np.asarray(plant.task.noise_std) if search.noise else None
     judged = search.success_draws > 0
 

@@ -37,6 +37,7 @@ import numpy as np
 
 from pirem import approx, plant as plants, policy
 from pirem.approx import rigid
+from pirem.arrays import device
 from pirem.errors import UserError
 from pirem.predict import Nominal
 from pirem.types import PolicyParams
@@ -85,10 +86,10 @@ class Analytic:
         return nominal.xa, nominal.ua
 
     def nominal(self, params: PolicyParams, x0, horizon: int, u_max) -> Nominal:
-        return jax.block_until_ready(_nominal(self, params, jnp.asarray(x0), horizon, jnp.asarray(u_max)))
+        return jax.block_until_ready(_nominal(self, params, device(x0), horizon, device(u_max)))
 
     def open_loop(self, x0, us):
-        return approx.open_loop(self.model, self.params, jnp.asarray(x0), jnp.asarray(us), self.ctrl_dt, self.n_sub)
+        return approx.open_loop(self.model, self.params, device(x0), device(us), self.ctrl_dt, self.n_sub)
 
     def linearized(self, nominal: Nominal) -> Nominal:
         """``nominal`` with the model's linearisation along it: lin_t = [A_t - I, B_t], A_t and B_t
@@ -106,7 +107,7 @@ class Analytic:
 
     def force_sensitivity(self, x, u) -> np.ndarray:
         """d x_{t+1} / d Q for a constant extra generalized force Q over the period, by autodiff."""
-        return np.asarray(_force_jacobian(self, jnp.asarray(x, jnp.float64), jnp.asarray(u, jnp.float64)))
+        return np.asarray(_force_jacobian(self, device(x, np.float64), device(u, np.float64)))
 
     def _key(self):
         # the force key too: one corrected model's name with other effect values is another model
@@ -214,7 +215,7 @@ class Simulated:
         if traj.status != "ok":
             raise UserError(f"{self.plant.path}: pi^a's run on the derived model {traj.status}; check the "
                             f"MJCF's timestep and what pirem.unmodeled leaves out")
-        return Nominal(jnp.asarray(traj.x_true), jnp.asarray(traj.u))
+        return Nominal(device(traj.x_true), device(traj.u))
 
     def open_loop(self, x0, us):
         us = np.asarray(us, np.float64).reshape(len(us), -1)

@@ -22,11 +22,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
-from pirem import approx, effects as fx
+from pirem import approx, draws, effects as fx
+from pirem.arrays import device
 from pirem.effects import effect_forces, from_params, params as effect_params
 from pirem.system import Analytic
 
@@ -49,8 +48,8 @@ class Uncertain(Analytic):
 
     def draw_coefs(self, key, n: int):
         """n draws of theta: (n, p)."""
-        z = jax.random.normal(key, (n, len(self.mean)), dtype=jnp.float64)
-        return jnp.asarray(self.mean)[None, :] + z @ jnp.asarray(self.scale).T
+        z = draws.normal(key, (n, len(self.mean)))
+        return device(np.asarray(self.mean)[None, :] + z @ np.asarray(self.scale).T)
 
     def step(self, x, u, theta=None):
         if theta is None:

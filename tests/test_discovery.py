@@ -123,8 +123,10 @@ FAST = ["--set", "pia_iters=60", "--set", "pia_restarts=4", "--set", "pia_starts
 @pytest.fixture(scope="module")
 def discovered_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("disc") / "run"
+    # seed 1: a run whose fast pi^a swings into the wall on rollout 1 (with these few steps some
+    # seeds' pi^a swing up clear of it, and then nothing is discovered)
     r = subprocess.run([sys.executable, "-m", "pirem.train", PENDULUM, "--max-rollouts", "2", "--out", str(out),
-                        *FAST], capture_output=True, text=True, timeout=600, cwd=ROOT)
+                        "--seed", "1", *FAST], capture_output=True, text=True, timeout=600, cwd=ROOT)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     return out, r.stdout
 

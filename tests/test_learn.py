@@ -20,8 +20,7 @@ def _search_problem(restarts: int, horizon: int = 20, n_starts: int = 3):
     sim = system.for_plant(p, 0.02)
     task = task_arrays(p)
     task = task._replace(width=4.0 * task.width)   # the search's first, widest stage: a live gradient
-    keys = jax.random.split(jax.random.PRNGKey(3), restarts)
-    params = jax.vmap(lambda k: policy.init_params(k, task.start, policy_spread(p, task), 10))(keys)
+    params = policy.init_params(jax.random.PRNGKey(3), task.start, policy_spread(p, task), 10, n=restarts)
     x0s = task.start[None] + 0.05 * jax.random.normal(jax.random.PRNGKey(4), (n_starts, 2))
     noise = 0.01 * jax.random.normal(jax.random.PRNGKey(5), (n_starts, horizon, 2))
     return sim, task, params, x0s, noise, horizon
@@ -44,18 +43,18 @@ def _assert_states_close(alone, together_r, rtol):
 
 def test_restarts_as_one_program_equal_each_restart_alone():
     """One step: values, gradients and the new parameters to 1e-10. Fifteen steps: the values
-    to 1e-10, the parameters to 1e-6 (the gradients agree to ~1e-12 relative, not bit for bit:
+    to 1e-9, the parameters to 1e-6 (the gradients agree to ~1e-12 relative, not bit for bit:
     the batched program sums in another order, and a closed-loop swing-up's gradient amplifies
     that difference over the steps)."""
     R, lr = 4, 0.05
     sim, task, params, x0s, noise, H = _search_problem(R)
     loss = lambda p: pia_opt.approx_return(p, sim, task, x0s, H, noise)  # noqa: E731
-    for steps, rtol in ((1, 1e-10), (15, 1e-6)):
+    for steps, rtol, v_rtol in ((1, 1e-10, 1e-10), (15, 1e-6, 1e-9)):
         together, values = pia_opt.pia_chunk(_fresh(params, lr, R), sim, task, x0s, H, steps, lr, noise)
         assert values.shape == (R, steps)
         for r in range(R):
             alone, v_r = _alone(loss, lr, steps, jax.tree.map(lambda a: a[r], params))
-            np.testing.assert_allclose(values[r], v_r, rtol=1e-10, atol=1e-10)
+            np.testing.assert_allclose(values[r], v_r, rtol=v_rtol, atol=v_rtol)
             _assert_states_close(alone, jax.tree.map(lambda x: x[r], together), rtol)
     # the search made progress: every restart's best value is below its first one
     assert np.all(np.asarray(together.best_value) < values[:, 0])
@@ -98,9 +97,7 @@ def test_the_restarts_that_go_on_are_chosen_on_fresh_starts():
     sim, task, params, x0s, noise, H = _search_problem(R)
     key = jax.random.PRNGKey(7)
     held = pia_opt.held_out_returns(params, sim, task, H, key, 6, 0.05, 0.01 * np.ones(2), workers=2)
-    k_x0, k_w = jax.random.split(jax.random.fold_in(key, 0x5E1EC7))
-    x6 = task.start[None] + 0.05 * jax.random.normal(k_x0, (6, 2))
-    w6 = 0.01 * jax.random.normal(k_w, (6, H, 2))
+    x6, w6 = pia_opt.start_draws(jax.random.fold_in(key, 0x5E1EC7), task, 6, 0.05, H, 0.01 * np.ones(2))
     for r in range(R):
         ref = pia_opt.approx_return(jax.tree.map(lambda a: a[r], params), sim, task, x6, H, w6)
         np.testing.assert_allclose(held[r], ref, rtol=1e-10)
@@ -114,7 +111,7 @@ def test_held_out_rollouts_equal_each_policy_rolled_out_alone():
     key = jax.random.PRNGKey(11)
     xs = pia_opt.held_out_rollouts(params, sim, task, H, key, n, 0.05, 0.01 * np.ones(2), workers=2)
     assert xs.shape == (R, n, H + 1, 2)
-    x0s, noise = pia_opt.start_draws(*jax.random.split(key), task, n, 0.05, H, 0.01 * np.ones(2))
+    x0s, noise = pia_opt.start_draws(key, task, n, 0.05, H, 0.01 * np.ones(2))
     for r in range(R):
         p_r = jax.tree.map(lambda a: a[r], params)
         for j in range(n):
@@ -194,8 +191,7 @@ def test_fallback_batch_runs_only_when_the_search_is_hopeless(monkeypatch, rate_
     def fake_search(model, task_, horizon, key, **kw):
         calls.append(model)
         last["model"] = model
-        keys = jax.random.split(key, 2)
-        params = jax.vmap(lambda k: policy.init_params(k, task.start, policy_spread(p, task), 5))(keys)
+        params = policy.init_params(key, task.start, policy_spread(p, task), 5, n=2)
         return params, np.array([1.0, 2.0])
 
     def fake_rates(plant, cfg, judge, task_, params, key, n):
@@ -219,7 +215,7 @@ def test_polish_lowers_the_return_on_its_own_draws_and_reports_it():
     key, noise_std = jax.random.PRNGKey(11), np.full(2, 0.01)
     polished, before, after = pia_opt.polish_policy(start, sim, task, horizon, key, iters=50, lr=0.03, n_starts=4,
                                                   start_std=0.05, noise_std=noise_std, progress=False)
-    x0s, noise = pia_opt.start_draws(*jax.random.split(key), task, 4, 0.05, horizon, noise_std)
+    x0s, noise = pia_opt.start_draws(key, task, 4, 0.05, horizon, noise_std)
     ret = lambda p: float(pia_opt.approx_return(p, sim, task, x0s, horizon, noise))  # noqa: E731
     np.testing.assert_allclose(before, ret(start), rtol=1e-10)
     np.testing.assert_allclose(after, ret(polished), rtol=1e-10)
@@ -239,8 +235,7 @@ def test_the_polished_policy_is_kept_only_if_it_succeeds_as_often_on_fresh_draws
 
     p = plants.load(MODEL)
     sim, task = system.for_plant(p, 0.02), task_arrays(p)
-    keys = jax.random.split(jax.random.PRNGKey(0), 2)
-    searched = jax.vmap(lambda k: policy.init_params(k, task.start, policy_spread(p, task), 5))(keys)
+    searched = policy.init_params(jax.random.PRNGKey(0), task.start, policy_spread(p, task), 5, n=2)
     marker = jax.tree.map(lambda a: a[0] + 1.0, searched)
     polishes, judged = [], []
 
@@ -312,8 +307,7 @@ def test_a_re_plan_tries_the_policy_so_far_first(monkeypatch, warm, warm_rate, e
             np.testing.assert_array_equal(init.targets[0], start.targets)          # the policy itself first
             assert all(not np.array_equal(init.targets[i], start.targets) for i in (1, 2, 3))
             return init, np.arange(4.0)
-        keys = jax.random.split(key, 2)
-        params = jax.vmap(lambda k: policy.init_params(k, task.start, policy_spread(p, task), 5))(keys)
+        params = policy.init_params(key, task.start, policy_spread(p, task), 5, n=2)
         return params, np.array([1.0, 2.0])
 
     def fake_rates(plant, cfg, judge, task_, params, key, n):
@@ -374,9 +368,7 @@ def test_a_re_plan_grows_the_new_effects_in_where_the_warm_start_falls_short(mon
         init = kw.get("init")
         if init is None:
             calls.append("probe" if kw["restarts"][0] == 8 else "full")
-            keys = jax.random.split(key, 2)
-            return jax.vmap(lambda k: policy.init_params(k, task.start, policy_spread(p, task), 5))(keys), \
-                np.array([1.0, 2.0])
+            return policy.init_params(key, task.start, policy_spread(p, task), 5, n=2), np.array([1.0, 2.0])
         scale = kw.get("coef_scale", 1.0)
         if kw["width_schedule"] == (cfg.width_schedule[-2],):
             calls.append("alpha")

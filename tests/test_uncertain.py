@@ -66,12 +66,11 @@ def test_search_rollouts_are_each_draws_corrected_model():
     p, _, _, unc = _models([SPRING, DAMPING])
     task = task_arrays(p)
     H, n = 25, 3
-    params = jax.vmap(lambda k: policy.init_params(k, task.start, policy_spread(p, task), 6))(
-        jax.random.split(jax.random.PRNGKey(2), 2))
+    params = policy.init_params(jax.random.PRNGKey(2), task.start, policy_spread(p, task), 6, n=2)
     key = jax.random.PRNGKey(7)
     noise_std = np.asarray(p.task.noise_std)
     xs = pia_opt.held_out_rollouts(params, unc, task, H, key, n, 0.05, noise_std, workers=1)
-    x0s, noise = pia_opt.start_draws(*jax.random.split(key), task, n, 0.05, H, noise_std)
+    x0s, noise = pia_opt.start_draws(key, task, n, 0.05, H, noise_std)
     theta = np.asarray(unc.draw_coefs(jax.random.fold_in(key, 2), n))
     assert np.ptp(theta[:, 0]) > 0.5       # the draws differ
     for j in range(n):

@@ -89,7 +89,7 @@ def mujoco_accelerations(mj, plant_map, x: np.ndarray, u: np.ndarray) -> np.ndar
 
 
 def model_accelerations(model, params, x: np.ndarray, u: np.ndarray, vel_idx) -> np.ndarray:
-    xdot = jax.vmap(model.dynamics, in_axes=(None, 0, 0))(params, x, u)
+    xdot = jax.jit(jax.vmap(model.dynamics, in_axes=(None, 0, 0)))(params, x, u)   # one program, not one per operation
     return np.asarray(xdot)[:, vel_idx]
 
 

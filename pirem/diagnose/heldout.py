@@ -59,7 +59,7 @@ def open_loop(prob: Problem, x0, us, dts, effs=(), add=None, u_hist0=None, act0=
         _, xs = jax.lax.scan(body, (x0, hist0), (jnp.swapaxes(us, 0, 1), dts.T))
         return jnp.swapaxes(xs, 0, 1)
 
-    return np.asarray(roll(jnp.asarray(x0), jnp.asarray(us), jnp.asarray(dts), jnp.asarray(u_hist0)))
+    return np.asarray(roll(*(np.asarray(a, dtype=np.float64) for a in (x0, us, dts, u_hist0))))
 
 
 def multistep_error(prob: Problem, recs, effs=(), add=None, horizon_s=HORIZON_S) -> float:

@@ -340,7 +340,7 @@ def param_sensitivity(prob: Problem, tr: "Transitions", name: str) -> np.ndarray
             return step_fn(prob, n_sub, changed)(x, u, zero, dt)
 
         S = np.asarray(jax.jit(jax.vmap(jax.jacfwd(after), in_axes=(None, 0, 0, 0)))(
-            jnp.zeros(len(names)), jnp.asarray(tr.x0), jnp.asarray(tr.u), jnp.asarray(tr.dt)))   # (n, d, k)
+            np.zeros(len(names)), tr.x0, tr.u, tr.dt))   # (n, d, k)
         for i, k in enumerate(names):
             prob.sensitivity_cache[(id(tr.x0), k)] = S[:, :, i]
     return prob.sensitivity_cache[key]
@@ -358,7 +358,7 @@ def predict(prob: Problem, x0, u, dt, effs=(), smooth=None, u_hist=None, act=Non
         return prob.steps.step(x0, u, dt, tuple(effs), smooth=smooth, u_hist=u_hist, act=act)
     Q = delay_forces(prob, effs, u, u_hist, np.asarray(dt, float))
     step = step_fn(prob, n_substeps(float(np.max(dt))), tuple(effs), smooth)
-    return np.asarray(jax.jit(jax.vmap(step))(jnp.asarray(x0), jnp.asarray(u), jnp.asarray(Q), jnp.asarray(dt)))
+    return np.asarray(jax.jit(jax.vmap(step))(*(np.asarray(a, dtype=np.float64) for a in (x0, u, Q, dt))))
 
 
 def predict_and_sensitivity(prob: Problem, x0, u, dt, act=None):
@@ -379,7 +379,7 @@ def predict_and_sensitivity(prob: Problem, x0, u, dt, act=None):
             return pred, G
         return jax.vmap(one)(x, u, dt)
 
-    pred, G = residual_and_sensitivity(jnp.asarray(x0), jnp.asarray(u), jnp.asarray(dt))
+    pred, G = residual_and_sensitivity(*(np.asarray(a, dtype=np.float64) for a in (x0, u, dt)))
     G = np.asarray(G)
     j = prob.joints.index(prob.model.actuated) if prob.model.actuated in prob.joints else 0
     return np.asarray(pred), G, G[:, :, j:j + 1]

@@ -12,6 +12,7 @@ from scipy.linalg import cho_factor, cho_solve
 from scipy.optimize import least_squares
 
 from pirem import effects as fx
+from pirem.arrays import device
 from pirem.diagnose.problem import Problem, Transitions, delay_forces, n_substeps, predict, step_fn
 from pirem.diagnose.selection import Design, Spec
 from pirem.effects import Effect
@@ -82,21 +83,21 @@ def refine(prob: Problem, tr: Transitions, effs: list[Effect], w: np.ndarray, st
     vec0 = vec0.copy()
     vec0[bounded] = np.maximum(vec0[bounded], lb[bounded] + 1e-6 * np.maximum(np.abs(lb[bounded]), 1e-9))
     n_sub = n_substeps(tr.dt.max())
-    x1 = jnp.asarray(2.0 * tr.xm - tr.x0)
+    x1 = device(2.0 * tr.xm - tr.x0)
     # smoothed: each step starts at x_k with its positions smoothed by the recorded velocities, so
     # that a position-dependent law sees a fraction of the position's noise (errors in variables:
     # :mod:`pirem.diagnose.kinematic`); the target x_{k+1} stays as measured.
     smoothed = smoothed and tr.x0_smooth is not None
     start = tr.x0_smooth if smoothed else tr.x0
-    u, dt = jnp.asarray(tr.u), jnp.asarray(tr.dt)
-    vel, wj = np.array(prob.vel_idx), jnp.asarray(w)
+    u, dt = device(tr.u), device(tr.dt)
+    vel, wj = np.array(prob.vel_idx), device(w, np.float64)
     # Stuck steps of a joint with Coulomb friction are left out: the smooth friction law, started
     # from a noisy velocity near 0, would give them a random sign (the linear fit handles them).
     keep = np.ones(len(tr.t))
     for e in effs:
         if fx.kind(e.kind).stiction and stuck is not None:
             keep[stuck[e.joint]] = 0.0
-    keep = jnp.asarray(keep)[:, None]
+    keep = device(keep[:, None])
 
     # the step's start carries noise: unilateral springs act through it (std: the smoothed
     # position's, or the measured one's sigma_q)
@@ -106,7 +107,7 @@ def refine(prob: Problem, tr: Transitions, effs: list[Effect], w: np.ndarray, st
         smooth = {j: np.sqrt(2.0) * s for j, s in (pos_noise or {}).items()}
 
     if prob.mj is None:   # the analytic model: the residual and its Jacobian through JAX
-        u_hist = jnp.asarray(tr.u_hist)
+        u_hist = device(tr.u_hist)
 
         def residual(vec, x0):
             fitted = tuple(_unpack(effs, vec))
@@ -116,8 +117,8 @@ def refine(prob: Problem, tr: Transitions, effs: list[Effect], w: np.ndarray, st
             return ((x1 - pred)[:, vel] * wj[None, :] * keep).ravel()
 
         f_jax, jac_jax = jax.jit(residual), jax.jit(jax.jacfwd(residual))
-        f = lambda vec, x0=jnp.asarray(start): np.asarray(f_jax(jnp.asarray(vec), x0))  # noqa: E731
-        jac = lambda vec, x0=jnp.asarray(start): np.asarray(jac_jax(jnp.asarray(vec), x0))  # noqa: E731
+        f = lambda vec, x0=device(start): np.asarray(f_jax(device(vec), x0))  # noqa: E731
+        jac = lambda vec, x0=device(start): np.asarray(jac_jax(device(vec), x0))  # noqa: E731
     else:                 # an MJCF model: MuJoCo's prediction, fitted by mujoco.sysid
         return _refine_sysid(prob, tr, start, effs, vec0, lb, x1, keep, w, smooth)
     scale = np.maximum(np.abs(vec0), 1e-6)
@@ -125,7 +126,7 @@ def refine(prob: Problem, tr: Transitions, effs: list[Effect], w: np.ndarray, st
                         bounds=(np.where(np.isfinite(lb), lb / scale, -np.inf), np.inf), method="trf",
                         x_scale=1.0, max_nfev=30)
     vec = res.x * scale
-    measured = jnp.asarray(tr.x0)
+    measured = device(tr.x0)
     r = f(vec, measured)
     J = jac(vec, measured)
     s2 = float(r @ r) / max(r.size - vec.size, 1)

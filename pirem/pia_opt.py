@@ -123,7 +123,7 @@ def find_initial_policy(sim: Analytic, task: TaskArrays, horizon: int, key, *, n
     ones (a re-plan's warm start: the policy so far and perturbations of it).
 
     ``coef_scale``: the simulated rollouts' draws of the model's uncertain coefficients
-    (``sim.draw_coefs``) times this, on a model that has them: every force effect's
+    (``sim.draw_coefs``, ``sim.scaled_coefs``) times this, on a model that has them: every force effect's
     coefficients are zero for no effect, so at 0 the model is the one before its effects were
     added, at 1 the corrected one (a re-plan's continuation: :func:`pirem.warm.continuation`).
 
@@ -138,7 +138,7 @@ def find_initial_policy(sim: Analytic, task: TaskArrays, horizon: int, key, *, n
     x0s, noise = start_draws(k_x0, task, n_starts, start_std, horizon, noise_std)
     x0s = device(np.concatenate([np.asarray(task.start)[None], np.asarray(x0s)[1:]]))
     theta = sim.draw_coefs(jax.random.fold_in(k_x0, 2), n_starts)
-    theta = theta if theta is None or coef_scale == 1.0 else coef_scale * theta
+    theta = theta if theta is None or coef_scale == 1.0 else sim.scaled_coefs(theta, coef_scale)
     for i, factor in enumerate(width_schedule):
         if rs[i] < jax.tree.leaves(params)[0].shape[0]:
             with profile.phase("successive halving"):

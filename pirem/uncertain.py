@@ -47,17 +47,34 @@ class Uncertain(Analytic):
     scale: tuple = ()
 
     def draw_coefs(self, key, n: int):
-        """n draws of theta: (n, p)."""
+        """n draws of theta: (n, p), then each effect's fixed shape parameter (``Effect.nl``: a
+        one-sided spring's position, a friction's level) as q more columns, the same in every
+        draw: (n, p + q). The fitted values reach the compiled programs as inputs, not as
+        constants, so one run's programs serve every other run's fit from the persistent cache
+        (``docs/timings.md``)."""
         z = draws.normal(key, (n, len(self.mean)))
-        return device(np.asarray(self.mean)[None, :] + z @ np.asarray(self.scale).T)
+        coefs = np.asarray(self.mean)[None, :] + z @ np.asarray(self.scale).T
+        shapes = np.array([float(e.nl) for e in self.effects if e.nl is not None], dtype=np.float64)
+        return device(np.concatenate([coefs, np.broadcast_to(shapes, (n, len(shapes)))], axis=1))
+
+    def scaled_coefs(self, theta, alpha: float):
+        """Draws of :meth:`draw_coefs` with their coefficients (not their shape parameters) times
+        alpha: at 0 every force effect is off (a re-plan's continuation)."""
+        p = len(self.mean)
+        return device(np.concatenate([alpha * np.asarray(theta)[:, :p], np.asarray(theta)[:, p:]], axis=1))
 
     def step(self, x, u, theta=None):
         if theta is None:
             return super().step(x, u)
-        effs, i = [], 0
+        # theta: (p,) coefficients, the shape parameters the fitted ones; or (p + q,) as drawn
+        with_shapes = theta.shape[-1] > len(self.mean)
+        effs, i, j = [], 0, len(self.mean)
         for e in self.effects:
             k = len(e.coef)
-            effs.append(e._replace(coef=theta[i:i + k]))
+            nl = e.nl
+            if nl is not None and with_shapes:
+                nl, j = theta[j], j + 1
+            effs.append(e._replace(coef=theta[i:i + k], nl=nl))
             i += k
         m = self.base
 

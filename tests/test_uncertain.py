@@ -167,4 +167,15 @@ def test_every_drawn_effect_is_nothing_at_zero_coefficients():
                                    rtol=1e-12, atol=1e-12, err_msg=kind)
         np.testing.assert_allclose(np.asarray(unc.step(x, u, jnp.asarray(unc.mean))), np.asarray(sim.step(x, u)),
                                    rtol=1e-12, atol=1e-12, err_msg=kind)
+        # as the search draws them: the shape parameters (nl) as inputs after the coefficients
+        drawn_theta = np.asarray(unc.draw_coefs(jax.random.PRNGKey(0), 3))
+        shapes = [e.nl for e in unc.effects if e.nl is not None]
+        assert drawn_theta.shape == (3, len(unc.mean) + len(shapes)), kind
+        np.testing.assert_array_equal(drawn_theta[:, len(unc.mean):], np.broadcast_to(shapes, (3, len(shapes))))
+        off = np.asarray(unc.scaled_coefs(drawn_theta, 0.0))[0]
+        np.testing.assert_allclose(np.asarray(unc.step(x, u, jnp.asarray(off))), np.asarray(before.step(x, u)),
+                                   rtol=1e-12, atol=1e-12, err_msg=kind)
+        fitted = np.concatenate([np.asarray(unc.mean), shapes])
+        np.testing.assert_allclose(np.asarray(unc.step(x, u, jnp.asarray(fitted))), np.asarray(sim.step(x, u)),
+                                   rtol=1e-12, atol=1e-12, err_msg=kind)
         assert not np.allclose(np.asarray(sim.step(x, u)), np.asarray(before.step(x, u))), kind

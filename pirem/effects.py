@@ -37,6 +37,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable, NamedTuple
 
+import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
@@ -114,12 +115,20 @@ class Kind:
 
 def _relu_expected(d, s, xp):
     """E[max(0, d + n)], n ~ N(0, s^2): the one-sided spring's penetration seen through a noisy
-    measurement of the position (s = 0: max(0, d))."""
-    if s is None or s <= 0:
+    measurement of the position (s = 0: max(0, d)). A traced s (an input of a compiled fit) is
+    taken to be positive: its caller leaves out the zeros."""
+    if s is None or (not isinstance(s, jax.core.Tracer) and s <= 0):
         return xp.maximum(d, 0.0)
     z = d / s
     cdf = scipy_ndtr(z) if xp is np else jax_ndtr(z)
     return d * cdf + s * xp.exp(-0.5 * z * z) / np.sqrt(2.0 * np.pi)
+
+
+def smooth_inputs(smooth) -> tuple:
+    """``smooth`` (joint -> a noisy start's std) as (joints, values), a compiled step's input;
+    joints without noise left out (the hard law, as for 0)."""
+    joints = tuple(j for j, v in (smooth or {}).items() if v is not None and v > 0)
+    return joints, np.array([smooth[j] for j in joints], dtype=float)
 
 
 def _unilateral(q, qd, u, nl, side, xp, smooth):

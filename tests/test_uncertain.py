@@ -179,3 +179,28 @@ def test_every_drawn_effect_is_nothing_at_zero_coefficients():
         np.testing.assert_allclose(np.asarray(unc.step(x, u, jnp.asarray(fitted))), np.asarray(sim.step(x, u)),
                                    rtol=1e-12, atol=1e-12, err_msg=kind)
         assert not np.allclose(np.asarray(sim.step(x, u)), np.asarray(before.step(x, u))), kind
+
+
+def test_two_fits_of_one_correction_lower_to_one_program():
+    """The search's programs on a corrected model take the fitted values as inputs (the drawn
+    coefficients and the shape parameters after them, Uncertain.draw_coefs), so two runs' fits
+    of one correction lower to the same program, which the persistent compilation cache then
+    holds for both: the success-rate rollouts' StableHLO is compared as text."""
+    p = plants.load("cartpole_spring_120")
+    task = task_arrays(p)
+
+    def lowered(stiffness, position, friction):
+        entries = [{"effect": "unilateral_spring", "joint": "slider",
+                    "params": {"stiffness": stiffness, "position": position, "side": "above"},
+                    "interval_95": {"stiffness": [0.9 * stiffness, 1.1 * stiffness]}},
+                   {"effect": "coulomb_friction", "joint": "hinge", "params": {"force": friction},
+                    "interval_95": {"force": [0.9 * friction, 1.1 * friction]}}]
+        _, _, _, unc = _models(entries)
+        assert isinstance(unc, uncertain.Uncertain)
+        key = jax.random.PRNGKey(0)
+        params = policy.init_params(key, task.start, policy_spread(p, task), 4, n=2)
+        x0s, noise, theta = pia_opt.simulated_draws(unc, key, task, 3, 0.05, 5, np.asarray(p.task.noise_std))
+        return pia_opt.restart_rollouts.lower(params, unc, task, x0s, 5, noise, theta).as_text()
+
+    a, b = lowered(400.0, 0.02, 0.3), lowered(650.0, -0.04, 0.1)
+    assert a == b

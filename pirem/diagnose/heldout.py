@@ -8,7 +8,17 @@ import numpy as np
 
 from pirem import gp, learn
 from pirem.diagnose.criteria import DELAY_HISTORY, HORIZON_S
-from pirem.diagnose.problem import Problem, Transitions, control_history, delay_forces, n_substeps, predict, step_fn
+from pirem.diagnose.problem import (
+    Problem,
+    Transitions,
+    control_history,
+    delay_forces,
+    effect_vector,
+    n_substeps,
+    predict,
+    step_fn,
+    with_effect_vector,
+)
 
 # --- held-out prediction ---------------------------------------------------------------------
 
@@ -45,13 +55,16 @@ def open_loop(prob: Problem, x0, us, dts, effs=(), add=None, u_hist0=None, act0=
             hist = np.concatenate([us[:, h:h + 1], hist[:, :-1]], axis=1)
             out.append(x)
         return np.stack(out, axis=1)
-    step = step_fn(prob, n_substeps(float(np.max(dts))), tuple(effs))
+    effs, n_sub = tuple(effs), n_substeps(float(np.max(dts)))
 
     @jax.jit
-    def roll(x0, us, dts, hist0):
+    def roll(x0, us, dts, hist0, vec):   # the fitted values as an input: one program for every fit
+        fitted = with_effect_vector(effs, vec)
+        step = step_fn(prob, n_sub, fitted)
+
         def body(carry, ud):
             x, hist = carry
-            Q = delay_forces(prob, effs, ud[0], hist, ud[1], xp=jnp)
+            Q = delay_forces(prob, fitted, ud[0], hist, ud[1], xp=jnp)
             xn = jax.vmap(step)(x, ud[0], Q, ud[1])
             if add is not None:
                 xn = xn + add(x, ud[0])
@@ -59,7 +72,7 @@ def open_loop(prob: Problem, x0, us, dts, effs=(), add=None, u_hist0=None, act0=
         _, xs = jax.lax.scan(body, (x0, hist0), (jnp.swapaxes(us, 0, 1), dts.T))
         return jnp.swapaxes(xs, 0, 1)
 
-    return np.asarray(roll(*(np.asarray(a, dtype=np.float64) for a in (x0, us, dts, u_hist0))))
+    return np.asarray(roll(*(np.asarray(a, dtype=np.float64) for a in (x0, us, dts, u_hist0)), effect_vector(effs)))
 
 
 def multistep_error(prob: Problem, recs, effs=(), add=None, horizon_s=HORIZON_S) -> float:

@@ -309,6 +309,26 @@ def delay_forces(prob: Problem, effs, u, u_hist, dt, xp=np):
     return xp.stack(Q, axis=1)
 
 
+def effect_vector(effs) -> np.ndarray:
+    """The effects' coefficients, then each one's shape parameter (``nl``): a compiled
+    prediction's input (:func:`with_effect_vector`), one program for every fit of the effects."""
+    return np.array([c for e in effs for c in e.coef] + [e.nl for e in effs if e.nl is not None], dtype=float)
+
+
+def with_effect_vector(effs, vec) -> list:
+    """The effects with the values of :func:`effect_vector`'s layout (traceable)."""
+    out, i = [], 0
+    for e in effs:
+        k = fx.n_coef(e.kind)
+        out.append(e._replace(coef=tuple(vec[i + m] for m in range(k))))
+        i += k
+    for n, e in enumerate(out):
+        if e.nl is not None:
+            out[n] = e._replace(nl=vec[i])
+            i += 1
+    return out
+
+
 def with_constants(params: dict, effs) -> dict:
     """An analytic model's constants with the ``parameter`` effects' changes (traceable)."""
     out = dict(params)
@@ -357,8 +377,13 @@ def predict(prob: Problem, x0, u, dt, effs=(), smooth=None, u_hist=None, act=Non
     if prob.mj is not None:
         return prob.steps.step(x0, u, dt, tuple(effs), smooth=smooth, u_hist=u_hist, act=act)
     Q = delay_forces(prob, effs, u, u_hist, np.asarray(dt, float))
-    step = step_fn(prob, n_substeps(float(np.max(dt))), tuple(effs), smooth)
-    return np.asarray(jax.jit(jax.vmap(step))(*(np.asarray(a, dtype=np.float64) for a in (x0, u, Q, dt))))
+    effs, n_sub = tuple(effs), n_substeps(float(np.max(dt)))
+    joints, sd = fx.smooth_inputs(smooth)
+
+    def one(x, u_, Q_, dt_, vec, sd_):   # the fitted values and noise levels as inputs, not constants
+        return step_fn(prob, n_sub, with_effect_vector(effs, vec), dict(zip(joints, sd_)))(x, u_, Q_, dt_)
+    return np.asarray(jax.jit(jax.vmap(one, in_axes=(0, 0, 0, 0, None, None)))(
+        *(np.asarray(a, dtype=np.float64) for a in (x0, u, Q, dt)), effect_vector(effs), sd))
 
 
 def predict_and_sensitivity(prob: Problem, x0, u, dt, act=None):

@@ -13,7 +13,15 @@ from scipy.optimize import least_squares
 
 from pirem import effects as fx
 from pirem.arrays import device
-from pirem.diagnose.problem import Problem, Transitions, delay_forces, n_substeps, predict, step_fn
+from pirem.diagnose.problem import (
+    Problem,
+    Transitions,
+    delay_forces,
+    n_substeps,
+    predict,
+    step_fn,
+    with_effect_vector,
+)
 from pirem.diagnose.selection import Design, Spec
 from pirem.effects import Effect
 
@@ -33,17 +41,7 @@ def _pack(effs):
     return np.array(vec, float), np.array(lb, float)
 
 
-def _unpack(effs, vec):
-    out, i = [], 0
-    for e in effs:
-        k = fx.n_coef(e.kind)
-        out.append(e._replace(coef=tuple(vec[i + m] for m in range(k))))
-        i += k
-    for n, e in enumerate(out):
-        if e.nl is not None:
-            out[n] = e._replace(nl=vec[i])
-            i += 1
-    return out
+_unpack = with_effect_vector
 
 
 def long_run_factor(res: np.ndarray, traj: np.ndarray, max_lag: int = 5) -> float:
@@ -107,18 +105,22 @@ def refine(prob: Problem, tr: Transitions, effs: list[Effect], w: np.ndarray, st
         smooth = {j: np.sqrt(2.0) * s for j, s in (pos_noise or {}).items()}
 
     if prob.mj is None:   # the analytic model: the residual and its Jacobian through JAX
-        u_hist = device(tr.u_hist)
+        # The recordings and the noise levels go in as inputs, not as constants: one program for
+        # every run's data of one shape and effect structure, which the persistent cache holds.
+        smoothed_joints, sd = fx.smooth_inputs(smooth)
+        data = (u, device(tr.u_hist), dt, x1, wj, keep, device(sd))
 
-        def residual(vec, x0):
+        def residual(vec, x0, data):
+            u_, u_hist_, dt_, x1_, wj_, keep_, sd = data
             fitted = tuple(_unpack(effs, vec))
-            step = step_fn(prob, n_sub, fitted, smooth)
-            Q = delay_forces(prob, fitted, u, u_hist, dt, xp=jnp)
-            pred = jax.vmap(step)(x0, u, Q, dt)
-            return ((x1 - pred)[:, vel] * wj[None, :] * keep).ravel()
+            step = step_fn(prob, n_sub, fitted, dict(zip(smoothed_joints, sd)))
+            Q = delay_forces(prob, fitted, u_, u_hist_, dt_, xp=jnp)
+            pred = jax.vmap(step)(x0, u_, Q, dt_)
+            return ((x1_ - pred)[:, vel] * wj_[None, :] * keep_).ravel()
 
         f_jax, jac_jax = jax.jit(residual), jax.jit(jax.jacfwd(residual))
-        f = lambda vec, x0=device(start): np.asarray(f_jax(device(vec), x0))  # noqa: E731
-        jac = lambda vec, x0=device(start): np.asarray(jac_jax(device(vec), x0))  # noqa: E731
+        f = lambda vec, x0=device(start): np.asarray(f_jax(device(vec), x0, data))  # noqa: E731
+        jac = lambda vec, x0=device(start): np.asarray(jac_jax(device(vec), x0, data))  # noqa: E731
     else:                 # an MJCF model: MuJoCo's prediction, fitted by mujoco.sysid
         return _refine_sysid(prob, tr, start, effs, vec0, lb, x1, keep, w, smooth)
     scale = np.maximum(np.abs(vec0), 1e-6)

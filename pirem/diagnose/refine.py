@@ -17,6 +17,7 @@ from pirem.diagnose.problem import (
     Problem,
     Transitions,
     delay_forces,
+    effect_vector,
     n_substeps,
     predict,
     step_fn,
@@ -28,20 +29,14 @@ from pirem.effects import Effect
 # --- exact refinement and the parameters' standard errors -------------------------------------
 
 def _pack(effs):
-    vec, lb = [], []
+    """The effects' values (:func:`effect_vector`) and their lower bounds."""
+    lb = []
     for e in effs:
-        vec += list(e.coef)
         # a constant stays positive (a mass at least 5 % of its nominal; an armature at least 0)
         lb += [-0.95 * e.nominal if e.nominal > 0 else -e.nominal] if fx.kind(e.kind).constant \
             else fx.lower_bounds(e.kind)
-    for e in effs:
-        if e.nl is not None:
-            vec.append(e.nl)
-            lb.append(fx.kind(e.kind).nl_lower)
-    return np.array(vec, float), np.array(lb, float)
-
-
-_unpack = with_effect_vector
+    lb += [fx.kind(e.kind).nl_lower for e in effs if e.nl is not None]
+    return effect_vector(effs), np.array(lb, float)
 
 
 def long_run_factor(res: np.ndarray, traj: np.ndarray, max_lag: int = 5) -> float:
@@ -112,7 +107,7 @@ def refine(prob: Problem, tr: Transitions, effs: list[Effect], w: np.ndarray, st
 
         def residual(vec, x0, data):
             u_, u_hist_, dt_, x1_, wj_, keep_, sd = data
-            fitted = tuple(_unpack(effs, vec))
+            fitted = tuple(with_effect_vector(effs, vec))
             step = step_fn(prob, n_sub, fitted, dict(zip(smoothed_joints, sd)))
             Q = delay_forces(prob, fitted, u_, u_hist_, dt_, xp=jnp)
             pred = jax.vmap(step)(x0, u_, Q, dt_)
@@ -137,7 +132,7 @@ def refine(prob: Problem, tr: Transitions, effs: list[Effect], w: np.ndarray, st
         cov = kappa * s2 * cho_solve(cho_factor(J.T @ J), np.eye(vec.size))
     except np.linalg.LinAlgError:
         cov = None
-    return _unpack(effs, [float(v) for v in vec]), cov, kappa
+    return with_effect_vector(effs, [float(v) for v in vec]), cov, kappa
 
 
 def _refine_sysid(prob: Problem, tr: Transitions, start, effs, vec0, lb, x1, keep, w, smooth):
@@ -152,7 +147,7 @@ def _refine_sysid(prob: Problem, tr: Transitions, start, effs, vec0, lb, x1, kee
     vel, w, x1, keep = np.array(prob.vel_idx), np.asarray(w), np.asarray(x1), np.asarray(keep)
 
     def one(vec, x0=start):
-        pred = predict(prob, x0, tr.u, tr.dt, _unpack(effs, vec), smooth, u_hist=tr.u_hist, act=tr.act)
+        pred = predict(prob, x0, tr.u, tr.dt, with_effect_vector(effs, vec), smooth, u_hist=tr.u_hist, act=tr.act)
         return ((x1 - pred)[:, vel] * w[None, :] * keep).ravel()
 
     def residual(x, _params, x0=start):   # sysid's residual_fn: x (p,) or (p, k) for a batch of differences
@@ -192,7 +187,7 @@ def _refine_sysid(prob: Problem, tr: Transitions, start, effs, vec0, lb, x1, kee
     J = (plus - minus) / (2.0 * h)[None, :]
     sigma, _ = sysid.calculate_intervals([r], J)
     cov = kappa * sigma if np.all(np.isfinite(sigma)) and np.all(np.diag(sigma) >= 0) else None
-    return _unpack(effs, [float(v) for v in vec]), cov, kappa
+    return with_effect_vector(effs, [float(v) for v in vec]), cov, kappa
 
 
 def standard_intervals(effs, cov, z: float = 1.96):
@@ -202,7 +197,7 @@ def standard_intervals(effs, cov, z: float = 1.96):
     vec, _ = _pack(effs)
 
     def phys(v):
-        return [fx.params(e) for e in _unpack(effs, list(v))]
+        return [fx.params(e) for e in with_effect_vector(effs, list(v))]
 
     base = phys(vec)
     out = []

@@ -31,7 +31,7 @@ from pirem.config import Config, with_overrides  # noqa: E402
 from pirem.discovery import corrected_plant  # noqa: E402
 from pirem.experience import real_cost  # noqa: E402
 from pirem.replan import replan  # noqa: E402
-from pirem.search import success_rates, task_arrays  # noqa: E402
+from pirem.search import find_pia, success_rates, task_arrays  # noqa: E402
 
 
 def _plant_of(run_dir: str) -> plants.Plant:
@@ -59,14 +59,18 @@ def main(argv=None) -> int:
         plant, conf = _plant_of(d)
         cfg = with_overrides(Config(seed=conf["config"]["seed"], progress=False), args.set)
         corrected = corrected_plant(plant, found["accepted"], 1)
-        sim, task = system.for_plant(corrected, cfg.approx_max_substep_s), task_arrays(plant)
+        sim, task = system.for_plant(corrected, cfg.approx_max_substep_s, cfg.derived), task_arrays(plant)
         key = jax.random.fold_in(jax.random.PRNGKey(cfg.seed), 1001)       # the loop's key after rollout 1
         t = time.perf_counter()
         if args.as_run:
             params = runs.load_pia(d, 1)
         else:
             start = runs.load_policy_file(os.path.join(d, runs.policy_name(1)))   # the loop's warm start
-            params = replan(plant, corrected, sim, found["accepted"], cfg, task, key, start=start).params
+            line1 = find_pia(plant, cfg, system.for_plant(plant, cfg.approx_max_substep_s, cfg.derived), task, d,
+                             None).restarts        # the loop's second continuation's starting points
+            t = time.perf_counter()
+            params = replan(plant, corrected, sim, found["accepted"], cfg, task, key, start=start,
+                            alternatives=line1).params
         seconds = time.perf_counter() - t
         draws = max(cfg.replan.success_draws, 1)
         model = float(success_rates(corrected, cfg, sim, task, jax.tree.map(lambda a: a[None], params),

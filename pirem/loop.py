@@ -87,10 +87,12 @@ def prepare(plant, cfg, method: Method, rundir: runs.RunDir, done, label: str,
     sim, task = system.for_plant(plant, cfg.approx_max_substep_s, cfg.derived), search.task_arrays(plant)
     noise_cov = search.start_covariance(plant)
     d = len(plant.state_names)
+    restarts = None
     if method.uses_pia:
         t = time.perf_counter()
         with profile.phase("pi^a"):
-            params = search.find_pia(plant, cfg, sim, task, rundir.path, run) if pia is None else pia
+            found = search.find_pia(plant, cfg, sim, task, rundir.path, run) if pia is None else search.Found(pia, None)
+        params, restarts = found.params, found.restarts
         nominal = with_prior_mean(cfg, method, sim, sim.nominal(params, task.start, plant.horizon, task.u_max))
         simulation_time = done[0].get("simulation_time_s", 0.0) if done else time.perf_counter() - t
         if not done and pia is None:
@@ -103,7 +105,7 @@ def prepare(plant, cfg, method: Method, rundir: runs.RunDir, done, label: str,
         first = random_policy(np.random.default_rng([cfg.seed, 1]), plant.task.u_max)
     start = Gaussian(jnp.zeros(d), noise_cov) if method.residual else Gaussian(task.start, noise_cov)
     setup = Setup(plant, cfg, method, rundir, sim, task, nominal, start, first, simulation_time, label,
-                  discovers(cfg, method), runner=run, real=real[0], real_spec=real[1])
+                  discovers(cfg, method), runner=run, real=real[0], real_spec=real[1], pia_restarts=restarts)
     return setup, params
 
 

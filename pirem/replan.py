@@ -69,9 +69,9 @@ def apply_finding(setup: Setup, state: LoopState, found: dict, n: int, replanned
     sim = system.for_plant(plant, setup.cfg.approx_max_substep_s, setup.cfg.derived)
     params, model_success = replanned, None
     if params is None and sim.differentiable:
-        params, model_success = replan(setup.plant, plant, sim, found["accepted"], setup.cfg, setup.task,
-                                       jax.random.fold_in(jax.random.PRNGKey(setup.cfg.seed), 1000 + n),
-                                       start=state.params)
+        params, model_success, _ = replan(setup.plant, plant, sim, found["accepted"], setup.cfg, setup.task,
+                                          jax.random.fold_in(jax.random.PRNGKey(setup.cfg.seed), 1000 + n),
+                                          start=state.params, alternatives=setup.pia_restarts)
     elif params is None:
         params = search.pilco_in_simulation(plant, setup.cfg, setup.rundir.path, setup.runner,
                                             runs.pia_search_name(n), start=state.params)
@@ -86,15 +86,18 @@ def apply_finding(setup: Setup, state: LoopState, found: dict, n: int, replanned
 
 
 def replan(before: plants.Plant, corrected: plants.Plant, sim, accepted: list[dict], cfg: Config,
-           task: TaskArrays, key, start: PolicyParams | None = None) -> search.Found:
+           task: TaskArrays, key, start: PolicyParams | None = None,
+           alternatives: PolicyParams | None = None) -> search.Found:
     """pi^a re-planned on ``sim``, the differentiable model of ``corrected`` (the plant ``before``
     plus the effects ``accepted``): :func:`pirem.search.initial_policy` with
     :func:`pirem.search.replan_search` on :func:`search_model`, from ``start`` (the policy so
-    far: the search's warm start) and random policies, and the point estimate ``sim`` as its
+    far: the search's warm start; ``alternatives``, line 1's final restarts: a second
+    continuation's starting points) and random policies, and the point estimate ``sim`` as its
     fallback where the two differ."""
     searched = search_model(before, sim, accepted, cfg)
     return search.initial_policy(corrected, cfg, searched, task, key, search.replan_search(cfg),
-                                 fallback=sim if searched is not sim else None, start=start)
+                                 fallback=sim if searched is not sim else None, start=start,
+                                 alternatives=alternatives)
 
 
 def search_model(before: plants.Plant, sim, accepted: list[dict], cfg: Config):

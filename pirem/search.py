@@ -143,11 +143,16 @@ def success_rates(plant: plants.Plant, cfg: Config, sim, task: TaskArrays, param
 
 
 class Found(NamedTuple):
-    """What :func:`initial_policy` returns: the policy, and (success_draws > 0) its success rate
-    on the approximate model over that many simulated rollouts (else None)."""
+    """What :func:`initial_policy` returns: the policy, (success_draws > 0) its success rate
+    on the approximate model over that many simulated rollouts (else None), and the final
+    restarts of the batch it came from, stacked, lowest return first (None where it came from
+    no batch of this search: a polish of another's policy, or a search that is not gradient
+    descent). Line 1's restarts are a re-plan's second set of starting points
+    (:func:`pirem.warm.continuation_init`)."""
 
     params: PolicyParams
     success_rate: float | None
+    restarts: PolicyParams | None = None
 
 
 PROBE_KEY = 0x9B0BE     # the probe batch's random policies: fold_in(key, PROBE_KEY)
@@ -157,7 +162,7 @@ POLISH_KEY = 0x9011     # the polish's simulated rollouts; POLISH_KEY + 1: the d
 
 def initial_policy(plant: plants.Plant, cfg: Config, sim: system.Analytic, task: TaskArrays, key,
                    search: Search | None = None, fallback: system.Analytic | None = None,
-                   start: PolicyParams | None = None) -> Found:
+                   start: PolicyParams | None = None, alternatives: PolicyParams | None = None) -> Found:
     """Algorithm 1, line 1, on a differentiable model: pi^a by gradient descent through it
     (:func:`pia_opt.find_initial_policy`; ``search`` default :func:`pia_search`). pi^a is meant to
     solve the approximate task: when the kept policy of a batch of restarts does not, a fresh
@@ -168,26 +173,29 @@ def initial_policy(plant: plants.Plant, cfg: Config, sim: system.Analytic, task:
     ``start`` (a re-plan: the policy so far; with ``search.warm`` and success_draws > 0): first
     :func:`pirem.warm.from_policy_so_far`; where that meets the success target, no random batch runs. Below
     it, a best policy within reach is polished before another batch (:func:`rescue_by_polish`).
+    ``alternatives``: the other final restarts of the search that planned ``start`` (line 1's:
+    :attr:`Found.restarts`), a second continuation's starting points.
 
     ``fallback`` (with success_draws > 0): a second model to search on, for one more full batch
     when every batch's best succeeds in under half the target on ``sim``, e.g. the point
     estimate of an :class:`pirem.uncertain.Uncertain` model whose draws the search cannot
     solve; its policies are judged on ``sim`` like the others."""
     search = search or pia_search(cfg)
-    spread = policy_spread(plant, task)
-    if plant.task.pia_bounds:     # pirem.pia_bounds: the search only, not the task's own cost
-        bound = [plant.task.pia_bounds.get(s, np.inf) for s in plant.state_names]
-        task = task._replace(bound=device(bound, np.float64))
+    spread, task = policy_spread(plant, task), bounded_task(plant, task)
     noise_std = np.asarray(plant.task.noise_std) if search.noise else None
     judged = search.success_draws > 0
+    batch_of = {}    # id of a policy a batch kept -> (it, that batch's final restarts): Found.restarts
 
     def judge(finals, values):
         if judged:
             rates = success_rates(plant, cfg, sim, task, finals, jax.random.fold_in(key, 0x5CCE55),
                                   search.success_draws)
             i = int(np.lexsort((values, -rates))[0])         # the highest rate, then the lowest return
-            return select_restarts(finals, i), (float(rates[i]), -float(values[i]))
-        return select_restarts(finals, 0), (0.0, -float(values[0]))
+            kept, score = select_restarts(finals, i), (float(rates[i]), -float(values[i]))
+        else:
+            kept, score = select_restarts(finals, 0), (0.0, -float(values[0]))
+        batch_of[id(kept)] = kept, finals
+        return kept, score
 
     def batch(model, k, restarts, warm=None, every=False):
         """A batch of random restarts through the width schedule, or (``warm``: (init, iters,
@@ -221,20 +229,37 @@ def initial_policy(plant: plants.Plant, cfg: Config, sim: system.Analytic, task:
     best, best_score = None, None
     if start is not None and search.warm > 0 and judged:
         best, best_score = from_policy_so_far(cfg, search, sim, task, plant.horizon, start, key, batch, solved,
-                                              rescue, spread, noise_std)
+                                              rescue, spread, noise_std, alternatives)
     if best is None or not solved(best, best_score):
         best, best_score = random_batches(search, key, lambda k, r: batch(sim, k, r), solved, best, best_score,
                                           rescue)
-    if fallback is not None and judged and best_score[0] < search.success_target / 2:
-        print(f"pi^a: the best policy succeeds in {100 * best_score[0]:.0f} % of the simulated rollouts; one "
-              f"batch of {search.restarts[0]} restarts searched on the point estimate", flush=True)
-        params, score = batch(fallback, jax.random.fold_in(key, FALLBACK_KEY), search.restarts)
-        if score > best_score:
-            best, best_score = params, score
+    best, best_score = fallback_batch(search, fallback, key, batch, best, best_score)
     if search.polish_iters > 0 and judged and best_score[0] < 1.0 and not any(best is f.params for f in polished):
         with profile.phase("polish"):
             return polish(plant, cfg, sim, task, key, search, best, noise_std)
-    return Found(best, best_score[0] if judged else None)
+    kept, finals = batch_of.get(id(best), (None, None))
+    return Found(best, best_score[0] if judged else None, finals if kept is best else None)
+
+
+def bounded_task(plant: plants.Plant, task: TaskArrays) -> TaskArrays:
+    """The task as the search optimises it: with the plant's ``pirem.pia_bounds`` on the states
+    (the search only, not the task's own cost), where it has them."""
+    if not plant.task.pia_bounds:
+        return task
+    bound = [plant.task.pia_bounds.get(s, np.inf) for s in plant.state_names]
+    return task._replace(bound=device(bound, np.float64))
+
+
+def fallback_batch(search: Search, fallback, key, batch, best, best_score):
+    """One more full batch of restarts on ``fallback`` (``batch(model, key, restarts)``: of
+    :func:`initial_policy`) where the best policy so far succeeds in under half the success
+    target; the better of the two kept: (best, its score)."""
+    if fallback is None or search.success_draws <= 0 or best_score[0] >= search.success_target / 2:
+        return best, best_score
+    print(f"pi^a: the best policy succeeds in {100 * best_score[0]:.0f} % of the simulated rollouts; one "
+          f"batch of {search.restarts[0]} restarts searched on the point estimate", flush=True)
+    params, score = batch(fallback, jax.random.fold_in(key, FALLBACK_KEY), search.restarts)
+    return (params, score) if score > best_score else (best, best_score)
 
 
 def random_batches(search: Search, key, batch, solved, best=None, best_score=None, rescue=None):
@@ -250,14 +275,16 @@ def random_batches(search: Search, key, batch, solved, best=None, best_score=Non
             best, best_score = params, score
         if not solved(best, best_score) and rescue is not None and b + 1 < len(batches):
             best, best_score = rescue(best, best_score)
-        if solved(best, best_score):
-            break
-        if b + 1 < len(batches):
+        done = solved(best, best_score)
+        if search.success_draws > 0 or (not done and b + 1 < len(batches)):
             what = (f"succeeds in {100 * best_score[0]:.0f} % of {search.success_draws} simulated rollouts "
                     f"(target {100 * search.success_target:.0f} %)" if search.success_draws > 0
                     else "does not solve the approximate task")
-            print(f"pi^a batch {b + 1}: the best policy {what}; trying {batches[b + 1][1][0]} more "
-                  f"restarts", flush=True)
+            more = "" if done or b + 1 == len(batches) else f"; trying {batches[b + 1][1][0]} more restarts"
+            print(f"pi^a batch {b + 1} ({restarts[0]} random restarts): the best policy so far {what}{more}",
+                  flush=True)
+        if done:
+            break
     return best, best_score
 
 
@@ -326,14 +353,14 @@ def pilco_in_simulation(plant: plants.Plant, cfg: Config, run_path: str, runner:
     return runs.load_policy_file(os.path.join(out, runs.FINAL_POLICY))
 
 
-def find_pia(plant: plants.Plant, cfg: Config, sim, task: TaskArrays, run_path: str, runner: Callable):
+def find_pia(plant: plants.Plant, cfg: Config, sim, task: TaskArrays, run_path: str, runner: Callable) -> Found:
     """Algorithm 1, line 1: gradient descent through a differentiable approximate model,
     else PILCO in simulation on it. ``cfg.pia.robust`` (an ablation) uses the re-planning
     search (:func:`replan_search`, with the plant's noise when ``replan.noise``) for it."""
     if sim.differentiable:
         search = replan_search(cfg) if cfg.pia.robust else pia_search(cfg)
-        return initial_policy(plant, cfg, sim, task, jax.random.PRNGKey(cfg.seed), search).params
-    return pilco_in_simulation(plant, cfg, run_path, runner)
+        return initial_policy(plant, cfg, sim, task, jax.random.PRNGKey(cfg.seed), search)
+    return Found(pilco_in_simulation(plant, cfg, run_path, runner), None)
 
 
 

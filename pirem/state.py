@@ -49,6 +49,7 @@ class Setup(NamedTuple):
     runner: Callable | None = None   # pirem.loop.run: how a derived model's search runs PILCO in simulation
     real: object = None          # the real system rollouts run on (pirem.episode.System)
     real_spec: str = "mjcf"      # ... as --real names it (pirem.real)
+    pia_restarts: object = None  # line 1's final restarts, stacked (a re-plan's second continuation starts there)
 
 
 class LoopState(NamedTuple):

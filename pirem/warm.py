@@ -7,8 +7,10 @@ is always a :class:`pirem.search.Search`."""
 from __future__ import annotations
 
 import jax
+import numpy as np
 
 from pirem import pia_opt, policy, profile
+from pirem.arrays import device
 from pirem.config import Config
 from pirem.types import PolicyParams, TaskArrays
 
@@ -26,13 +28,14 @@ def rescue_by_polish(search, polish_one, solved, params, score):
 
 
 def from_policy_so_far(cfg: Config, search, sim, task: TaskArrays, horizon: int, start: PolicyParams,
-                       key, batch, solved, rescue, spread, noise_std):
+                       key, batch, solved, rescue, spread, noise_std, alternatives: PolicyParams | None = None):
     """A re-plan's first tries, before any random policy (``batch(model, key, restarts, warm)``,
     ``solved`` and ``rescue`` of :func:`pirem.search.initial_policy`): the warm start (:func:`warm_start`),
     its best polished where within reach (:func:`rescue_by_polish`), and where that falls
     short on a model with uncertain coefficients, the continuation (:func:`continuation`), its
-    best rescued the same way, up to ``search.continuation_attempts`` times from other
-    perturbations while short. Returns the best policy of them and its score."""
+    best rescued the same way, up to ``search.continuation_attempts`` times while short, each
+    from other starting points (:func:`continuation_init`: the second from ``alternatives``,
+    line 1's other restarts, where given). Returns the best policy of them and its score."""
     can_continue = search.continuation > 0 and sim.draw_coefs(key, 1) is not None
     with profile.phase("warm start"):
         warm = warm_start(cfg, search, start, jax.random.fold_in(key, WARM_KEY + 1))
@@ -50,9 +53,11 @@ def from_policy_so_far(cfg: Config, search, sim, task: TaskArrays, horizon: int,
     for attempt in range(search.continuation_attempts):
         with profile.phase("continuation"):
             k = jax.random.fold_in(key, CONTINUATION_KEY + 2 * attempt)
+            init, what = continuation_init(search, start, jax.random.fold_in(k, 1),
+                                           alternatives if attempt == 1 else None)
             params, score = batch(sim, k, (search.warm,),
-                                  continuation(cfg, search, sim, task, horizon, start, k, spread, noise_std))
-        print(f"pi^a continuation {attempt + 1} from the policy so far (the new effects grown in "
+                                  continuation(cfg, search, sim, task, horizon, init, k, spread, noise_std))
+        print(f"pi^a continuation {attempt + 1} from {what} (the new effects grown in "
               f"{search.continuation} steps of {search.continuation_iters} Adam steps): the best succeeds in "
               f"{100 * score[0]:.0f} % of the simulated rollouts", flush=True)
         best, best_score = rescue(*((params, score) if score > best_score else (best, best_score)))
@@ -102,11 +107,37 @@ def warm_start(cfg: Config, search, start: PolicyParams, key) -> tuple:
     return init, (search.warm_iters,), (cfg.width_schedule[-1],)
 
 
-def continuation(cfg: Config, search, sim, task: TaskArrays, horizon: int, start: PolicyParams, key,
+def continuation_init(search, start: PolicyParams, key, alternatives: PolicyParams | None = None) -> tuple:
+    """The ``search.warm`` policies a continuation starts from, and what they are (for the log):
+    the policy so far and perturbations of it (:func:`pirem.policy.perturbed`, from ``key``); or,
+    given ``alternatives`` (stacked: the final restarts of the search that planned the policy
+    so far, lowest return first), those but the policy so far itself, up to ``search.warm``,
+    then perturbations of the policy so far in the places left.
+
+    Which policy follows the new effects in is a lottery: on the tethered cart-poles, often one
+    of the eight perturbations or none, and where none does, the other restarts of line 1's
+    search (other swing-ups) often do (2 of the 3 re-plans where two sets of perturbations
+    failed: docs/timings.md, the re-planning search)."""
+    pert = policy.perturbed(start, key, search.warm, search.warm_jitter)
+    if alternatives is None:
+        return pert, "the policy so far"
+    alt = [np.asarray(a) for a in alternatives]
+    same = np.all(alt[0] == np.asarray(start.centers)[None], axis=(1, 2)) & \
+        np.all(alt[2] == np.asarray(start.targets)[None], axis=(1, 2))
+    others = np.flatnonzero(~same)[: search.warm]
+    if others.size == 0:
+        return pert, "the policy so far"
+    n_pert = search.warm - others.size
+    init = type(start)(*(device(np.concatenate([a[others], np.asarray(p)[1:1 + n_pert]]))
+                         for a, p in zip(alt, pert)))
+    return init, f"line 1's {others.size} other restarts" + (f" and {n_pert} perturbations" if n_pert else "")
+
+
+def continuation(cfg: Config, search, sim, task: TaskArrays, horizon: int, init: PolicyParams, key,
                  spread, noise_std) -> tuple:
     """A re-plan's second try, where the warm start falls short, as a batch's ``warm`` argument:
-    the new effects grown in from nothing (continuation in the model). The policy so far and
-    ``search.warm`` - 1 perturbations of it are optimised ``search.continuation_iters`` Adam
+    the new effects grown in from nothing (continuation in the model). The ``search.warm``
+    stacked policies ``init`` (:func:`continuation_init`) are optimised ``search.continuation_iters`` Adam
     steps on the corrected model with its effects' coefficient draws scaled by
     alpha = 1/n, 2/n, ..., 1 (n = ``search.continuation``; every force effect is zero at zero
     coefficients, so alpha = 0 is the model the policy so far was planned on, but for an
@@ -117,7 +148,7 @@ def continuation(cfg: Config, search, sim, task: TaskArrays, horizon: int, start
     A large correction (the cart-pole's 50 N/m tether) moves the swing-up out of the policy's
     basin in one step, and random restarts rarely find the new one; growing it keeps the
     policy in a basin that moves with alpha (``docs/timings.md``, the re-planning search)."""
-    params = policy.perturbed(start, jax.random.fold_in(key, 1), search.warm, search.warm_jitter)
+    params = init
     width = cfg.width_schedule[-2] if len(cfg.width_schedule) > 1 else cfg.width_schedule[-1]
     n = search.continuation
     for j in range(1, n + 1):

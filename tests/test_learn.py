@@ -347,9 +347,10 @@ def test_a_re_plan_grows_the_new_effects_in_where_the_warm_start_falls_short(mon
     then the task's own width at alpha = 1, judged; at the target no random batch runs (the
     kept policy polished at the end, as always below a rate of 1); at half the target or more
     its best is polished before any random batch, and at the target then nothing else runs
-    (the polish not repeated); below half the target a second continuation from other
-    perturbations (continuation_attempts = 2), then the random batches."""
-    from pirem import search as srch
+    (the polish not repeated); below half the target a second continuation (continuation_attempts
+    = 2) from line 1's other restarts (``alternatives``, the policy so far left out, the place left
+    filled by a perturbation), then the random batches."""
+    from pirem import search as srch, warm
     from pirem.config import Config
     from pirem.discovery import corrected_plant
     from pirem.replan import search_model
@@ -362,6 +363,8 @@ def test_a_re_plan_grows_the_new_effects_in_where_the_warm_start_falls_short(mon
     sim, task = system.for_plant(corrected, 0.02), task_arrays(p)
     unc = search_model(p, sim, [spring], cfg)
     start = policy.init_params(jax.random.PRNGKey(5), task.start, policy_spread(p, task), 5)
+    others = policy.init_params(jax.random.PRNGKey(6), task.start, policy_spread(p, task), 5, n=3)
+    alternatives = jax.tree.map(lambda a, b: jnp.concatenate([a[:1], b[None], a[1:]]), others, start)
     calls, scales, inits = [], [], []
 
     def fake_search(model, task_, horizon, key, **kw):
@@ -394,11 +397,17 @@ def test_a_re_plan_grows_the_new_effects_in_where_the_warm_start_falls_short(mon
     monkeypatch.setattr(srch, "success_rates", fake_rates)
     search = srch.Search((32, 16, 8), (1, 1, 1), 1, False, 2, 8, 0.8, True, polish_iters=10, warm=4,
                          warm_iters=50, continuation=4, continuation_iters=7, continuation_attempts=2)
-    found = srch.initial_policy(p, cfg, unc, task, jax.random.PRNGKey(0), search, start=start)
+    found = srch.initial_policy(p, cfg, unc, task, jax.random.PRNGKey(0), search, start=start,
+                                alternatives=alternatives)
     assert calls == expect
     assert scales == [0.25, 0.5, 0.75, 1.0] * (2 if cont_rate < 0.4 else 1)
     np.testing.assert_array_equal(inits[0].targets[0], start.targets)          # from the policy so far
     np.testing.assert_array_equal(inits[1].targets, inits[0].targets + 1.0)     # each from the last
+    if cont_rate < 0.4:                 # the second: line 1's other restarts, then a perturbation
+        second = inits[4]
+        np.testing.assert_array_equal(second.targets[:3], others.targets)
+        k = jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(0), warm.CONTINUATION_KEY + 2), 1)
+        np.testing.assert_array_equal(second.targets[3], policy.perturbed(start, k, 4, search.warm_jitter).targets[1])
     assert found.success_rate == 0.85
 
 

@@ -100,6 +100,7 @@ class Replan:
     polish_iters: int = 300
     polish_starts: int = 64
     polish_lr: float = 0.01
+    polish_rounds: int = 2          # a polish that raised the rate, still short of the target, goes on (other draws)
     # the simulated rollouts draw the accepted effects' coefficients from their 95 % intervals,
     # the std this times (interval width / 3.92); 0: the point estimate only (pirem.uncertain)
     param_spread: float = 1.0
@@ -107,7 +108,7 @@ class Replan:
                                     # against the new nominal); false: only those after it
 
     def __post_init__(self):
-        _at_least("replan", self, ("attempts", "starts", "polish_starts"), 1)
+        _at_least("replan", self, ("attempts", "starts", "polish_starts", "polish_rounds"), 1)
         _at_least("replan", self, ("warm", "warm_iters", "warm_check", "continuation"), 0)
         _at_least("replan", self, ("continuation_iters", "continuation_starts", "continuation_attempts"), 1)
         _within("replan", "warm_jitter", self.warm_jitter, 0.0, 10.0, "must be between 0 and 10")

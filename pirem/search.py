@@ -72,7 +72,7 @@ class Search(NamedTuple):
     ``success_target`` (0: the lowest return is kept, solved when its nominal succeeds); probe:
     the first batch has a quarter of the restarts in every stage, and the ``attempts`` full
     batches run only while the task is not solved (an easy corrected task costs a quarter);
-    polish_iters, polish_starts, polish_lr: :func:`polish`; warm, warm_iters, warm_jitter:
+    polish_iters, polish_starts, polish_lr, polish_rounds: :func:`polish`; warm, warm_iters, warm_jitter:
     :func:`pirem.warm.warm_start`; warm_check: :func:`pirem.warm.warm_start_judged`; continuation*:
     :func:`pirem.warm.continuation`."""
 
@@ -97,6 +97,7 @@ class Search(NamedTuple):
     continuation_iters: int = Replan.continuation_iters
     continuation_starts: int = Replan.continuation_starts
     continuation_attempts: int = Replan.continuation_attempts
+    polish_rounds: int = 1       # polishes in a row while each raises the rate short of the target
 
     def batches(self) -> list[tuple[int | None, tuple]]:
         """(attempt, restarts per stage) of each batch in the order tried: the probe first
@@ -127,7 +128,7 @@ def replan_search(cfg: Config) -> Search:
     return Search(r.restarts, r.iters, r.attempts, r.noise, r.starts, r.success_draws, r.success_target, r.probe,
                   r.polish_iters, r.polish_starts, r.polish_lr, r.lr, r.start_std, r.warm, r.warm_iters,
                   r.warm_jitter, r.warm_check, r.continuation, r.continuation_iters, r.continuation_starts,
-                  r.continuation_attempts)
+                  r.continuation_attempts, r.polish_rounds)
 
 
 def success_rates(plant: plants.Plant, cfg: Config, sim, task: TaskArrays, params, key, n_draws: int):
@@ -297,19 +298,31 @@ def polish(plant: plants.Plant, cfg: Config, sim: system.Analytic, task: TaskArr
     it; the polished and the unpolished policy are therefore judged on ``success_draws`` other
     draws, and the one that succeeds more often there is kept (the polished one on a tie), with
     that rate. On the 120 N/m cart-pole's re-planned policies the polish takes real success from
-    0.75-0.82 to 0.88-0.97 (docs/log/results-log.md, "the kept policy polished")."""
+    0.75-0.82 to 0.88-0.97 (docs/log/results-log.md, "the kept policy polished").
+
+    Up to ``search.polish_rounds`` polishes run in a row: one that raised the rate but left it
+    under ``search.success_target`` goes on from the polished policy, on other draws (round r:
+    ``POLISH_KEY + 2 r`` and ``+ 1``), which costs a fraction of the continuation or batch of
+    restarts that would follow."""
     width = task._replace(width=task.width * cfg.width_schedule[-1])
-    polished, before, after = pia_opt.polish_policy(
-        params, sim, width, plant.horizon, jax.random.fold_in(key, POLISH_KEY), iters=search.polish_iters,
-        lr=search.polish_lr, n_starts=search.polish_starts, start_std=search.start_std, noise_std=noise_std,
-        progress=cfg.progress)
-    both = jax.tree.map(lambda a, b: jnp.stack([a, b]), params, polished)
-    rates = success_rates(plant, cfg, sim, task, both, jax.random.fold_in(key, POLISH_KEY + 1), search.success_draws)
-    keep = int(rates[1] >= rates[0])
-    print(f"pi^a polished over {search.polish_starts} simulated rollouts (return {before:.2f} -> {after:.2f}): "
-          f"it succeeds in {100 * rates[1]:.0f} % of {search.success_draws} fresh ones, against "
-          f"{100 * rates[0]:.0f} % before; {'the polished one' if keep else 'the unpolished one'} kept", flush=True)
-    return Found(polished if keep else params, float(rates[keep]))
+    rate = None
+    for r in range(search.polish_rounds):
+        polished, before, after = pia_opt.polish_policy(
+            params, sim, width, plant.horizon, jax.random.fold_in(key, POLISH_KEY + 2 * r),
+            iters=search.polish_iters, lr=search.polish_lr, n_starts=search.polish_starts,
+            start_std=search.start_std, noise_std=noise_std, progress=cfg.progress)
+        both = jax.tree.map(lambda a, b: jnp.stack([a, b]), params, polished)
+        rates = success_rates(plant, cfg, sim, task, both, jax.random.fold_in(key, POLISH_KEY + 2 * r + 1),
+                              search.success_draws)
+        keep = int(rates[1] >= rates[0])
+        print(f"pi^a polished over {search.polish_starts} simulated rollouts (return {before:.2f} -> {after:.2f}): "
+              f"it succeeds in {100 * rates[1]:.0f} % of {search.success_draws} fresh ones, against "
+              f"{100 * rates[0]:.0f} % before; {'the polished one' if keep else 'the unpolished one'} kept",
+              flush=True)
+        params, rate = (polished if keep else params), float(rates[keep])
+        if not rates[1] > rates[0] or rate >= search.success_target:
+            break
+    return Found(params, rate)
 
 
 def simulated_plant(plant: plants.Plant, own_model: bool = False) -> plants.Plant:

@@ -439,3 +439,36 @@ def test_a_warm_start_is_judged_early(can_continue, first_rate, expect_iters):
         assert score[0] == 0.9
     else:
         assert score[0] == first_rate
+
+
+@pytest.mark.parametrize("rates, expect_rounds, expect_rate", [
+    ([(0.5, 0.7), (0.7, 0.9)], 2, 0.9),      # raised but short: a second round, from the polished one
+    ([(0.5, 0.85)], 1, 0.85),                 # at the target after one
+    ([(0.5, 0.4)], 1, 0.5),                   # no better: the unpolished one, no second round
+    ([(0.5, 0.6), (0.6, 0.7), (0.7, 0.75)], 3, 0.75)])   # polish_rounds = 3 at most
+def test_a_polish_that_raises_the_rate_short_of_the_target_goes_on(monkeypatch, rates, expect_rounds, expect_rate):
+    """search.polish with polish_rounds = 3: each round starts where the kept policy of the last
+    ended, on its own draws; it stops at the target, or where a round did not raise the rate."""
+    from pirem import search as srch
+    from pirem.config import Config
+    p = plants.load("cartpole_spring_50")
+    task = task_arrays(p)
+    start = policy.init_params(jax.random.PRNGKey(5), task.start, policy_spread(p, task), 5)
+    seen, keys = [], []
+
+    def fake_polish(params, sim_, task_, horizon, key, **kw):
+        seen.append(np.asarray(params.targets))
+        keys.append(np.asarray(jax.random.key_data(key) if hasattr(jax.random, "key_data") else key))
+        return jax.tree.map(lambda a: a + 1.0, params), 20.0, 18.0
+
+    monkeypatch.setattr(srch.pia_opt, "polish_policy", fake_polish)
+    monkeypatch.setattr(srch, "success_rates", lambda *a: np.array(rates[len(seen) - 1]))
+    search = srch.Search((8,), (1,), 1, False, 2, 8, 0.8, polish_iters=10, polish_rounds=3)
+    found = srch.polish(p, Config(progress=False), None, task, jax.random.PRNGKey(0), search, start, None)
+    assert len(seen) == expect_rounds and found.success_rate == expect_rate
+    for r in range(1, len(seen)):
+        np.testing.assert_array_equal(seen[r], seen[r - 1] + 1.0)                 # from the polished one
+        assert not np.array_equal(keys[r], keys[r - 1])                           # on other draws
+    kept = np.asarray(found.params.targets)
+    np.testing.assert_allclose(kept, np.asarray(start.targets) + (expect_rounds if rates[-1][1] > rates[-1][0]
+                                                                     else expect_rounds - 1), rtol=0, atol=1e-12)

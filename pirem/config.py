@@ -93,7 +93,7 @@ class Replan:
     continuation: int = 10          # 0: none
     continuation_iters: int = 100
     continuation_starts: int = 8    # the simulated rollouts its steps average over (the last: starts)
-    continuation_attempts: int = 2  # tries from other perturbations while it falls short
+    continuation_attempts: int = 2  # tries while it falls short; the second from line 1's other restarts
     # the kept policy, unless it already succeeds in every judged rollout, polished: this many
     # Adam steps at the task's width over polish_starts fresh simulated rollouts, then the
     # polished and the unpolished one judged on other fresh draws; 0: no polish

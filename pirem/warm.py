@@ -130,7 +130,8 @@ def continuation_init(search, start: PolicyParams, key, alternatives: PolicyPara
     n_pert = search.warm - others.size
     init = type(start)(*(device(np.concatenate([a[others], np.asarray(p)[1:1 + n_pert]]))
                          for a, p in zip(alt, pert)))
-    return init, f"line 1's {others.size} other restarts" + (f" and {n_pert} perturbations" if n_pert else "")
+    return init, (f"line 1's {others.size} other restart{'s' * (others.size > 1)}"
+                  + (f" and {n_pert} perturbation{'s' * (n_pert > 1)} of the policy so far" if n_pert else ""))
 
 
 def continuation(cfg: Config, search, sim, task: TaskArrays, horizon: int, init: PolicyParams, key,

@@ -121,15 +121,14 @@ def continuation_init(search, start: PolicyParams, key, alternatives: PolicyPara
     pert = policy.perturbed(start, key, search.warm, search.warm_jitter)
     if alternatives is None:
         return pert, "the policy so far"
-    alt = [np.asarray(a) for a in alternatives]
-    same = np.all(alt[0] == np.asarray(start.centers)[None], axis=(1, 2)) & \
-        np.all(alt[2] == np.asarray(start.targets)[None], axis=(1, 2))
+    same = np.all(np.asarray(alternatives.centers) == np.asarray(start.centers), axis=(1, 2)) & \
+        np.all(np.asarray(alternatives.targets) == np.asarray(start.targets), axis=(1, 2))
     others = np.flatnonzero(~same)[: search.warm]
     if others.size == 0:
         return pert, "the policy so far"
     n_pert = search.warm - others.size
-    init = type(start)(*(device(np.concatenate([a[others], np.asarray(p)[1:1 + n_pert]]))
-                         for a, p in zip(alt, pert)))
+    init = jax.tree.map(lambda a, p: device(np.concatenate([np.asarray(a)[others], np.asarray(p)[1:1 + n_pert]])),
+                        alternatives, pert)
     return init, (f"line 1's {others.size} other restart{'s' * (others.size > 1)}"
                   + (f" and {n_pert} perturbation{'s' * (n_pert > 1)} of the policy so far" if n_pert else ""))
 

@@ -10,12 +10,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from pirem import effects as fx, gp
-from pirem.diagnose import equivalent, residuals, screen
+from pirem.diagnose import equivalent, multistep, residuals, screen
 from pirem.diagnose.criteria import (
     BIC_MIN,
     EXCITED_CHI2,
     HELDOUT_GAIN_MIN,
     HORIZON_S,
+    MAX_EFFECTS,
     MIN_SAMPLES,
     PARAM_FLOORS,
     SHARE_MIN,
@@ -70,13 +71,14 @@ def entry_key(e: dict) -> tuple:
 
 
 def diagnose(prob: Problem, train, test, seed: int = 0, log=print, with_gp: bool = True,
-             exclude=frozenset(), rejected=(), started: float | None = None) -> Diagnosis:
+             exclude=frozenset(), rejected=(), started: float | None = None, forced=()) -> Diagnosis:
     """Steps 1-5 of the method (:mod:`pirem.diagnose`) on training and held-out recordings.
     ``exclude``: keys (:func:`entry_key`) of effects the selection found but that are to be left
     out of the refinement, the intervals and the report (a backward elimination refits without
     them: here, when the corrected model does not predict the held-out recordings better than
     the approximate one; in :func:`pirem.discovery.discover`, by its acceptance rules);
-    ``rejected``: why, for the report; ``started``: the perf_counter time the first pass began."""
+    ``rejected``: why, for the report; ``started``: the perf_counter time the first pass began;
+    ``forced``: (spec, evidence) pairs the multi-step evidence took (:mod:`pirem.diagnose.multistep`)."""
     t0 = time.perf_counter() if started is None else started
     if started is None:
         check_lengths(train, test)
@@ -92,10 +94,12 @@ def diagnose(prob: Problem, train, test, seed: int = 0, log=print, with_gp: bool
     for key, ex in excluded.items():
         log(f"  left out of the fit: {ex['transitions']} of {ex['of']} transitions at {key.replace(':', ' ')}")
     specs, tried, evidence, rss0 = select(design, log=log)
-    kept = [k for k, sp in enumerate(specs) if sp.key not in exclude]
-    specs, evidence = [specs[k] for k in kept], [evidence[k] for k in kept]
+    kept = [(sp, ev) for sp, ev in [*zip(specs, evidence), *forced] if sp.key not in exclude]
+    specs, evidence = [sp for sp, _ in kept], [ev for _, ev in kept]
     effs_linear = fitted(design, specs)
     effs, cov, kappa, start = refined(prob, tr, effs_linear, design, test)
+    weak = [k for k, ev in enumerate(evidence) if "multi_step" in ev]   # sized on the multi-step error
+    effs, weak_intervals = multistep.refit(prob, train, effs, weak)
     specs = [Spec.of(e) for e in effs]
     # Noise level: the corrected model's one-step residual (robust).
     resid_vel = one_step_residual(prob, tr, effs)[:, prob.vel_idx] if effs else tr.r[:, prob.vel_idx]
@@ -105,19 +109,18 @@ def diagnose(prob: Problem, train, test, seed: int = 0, log=print, with_gp: bool
     # 95 % intervals (:func:`_intervals`)
     boot = bootstrap(prob, tr, sigma0, [Spec.of(e) for e in effs_linear],
                      len(train), np.random.default_rng(seed))
-    intervals = _intervals(design, specs, effs_linear, effs, boot, standard_intervals(effs, cov), kappa)
+    std = [union_intervals(a, b, {}) for a, b in zip(standard_intervals(effs, cov), weak_intervals)]
+    intervals = _intervals(design, specs, effs_linear, effs, boot, std, kappa)
     effects_out = _entries(prob, design, specs, effs, intervals, evidence, len(train))
     t_fit = time.perf_counter() - t0
     fit = _heldout_fit(prob, tr, effs, test, False)
     resid = residuals.analysis(prob, tr, resid_vel, screen.saturated_after(prob, tr, effs))
     structured = residuals.unexplained(prob, resid)
-    out = _one_to_leave_out(prob, test, effs, effects_out, fit, {u["coordinate"] for u in structured})
-    if out is not None:
-        k, why = out
-        log(f"  left out: {specs[k].label} ({why['why']})")
-        return diagnose(prob, train, test, seed, log, with_gp, exclude | {entry_key(effects_out[k])},
-                        (*rejected, why), t0)
-    _add_alternatives(design, specs, effs, test, effects_out, log)
+    nxt = _next_pass(design, train, test, specs, effs, effects_out, fit, structured, leftover, resid_vel,
+                     (exclude, rejected, forced), log)
+    if nxt is not None:
+        exclude, rejected, forced = nxt
+        return diagnose(prob, train, test, seed, log, with_gp, exclude, rejected, t0, forced)
     if with_gp:
         fit = _heldout_fit(prob, tr, effs, test, with_gp)
     fit["improvement"] = fit["before"] / max(fit["after"], 1e-12)
@@ -149,6 +152,32 @@ def diagnose(prob: Problem, train, test, seed: int = 0, log=print, with_gp: bool
     return Diagnosis(report, tr, design, effs, sigma, resid_vel)
 
 
+def _next_pass(design: Design, train, test, specs, effs, entries, fit, structured, leftover, resid_vel, state, log):
+    """What the next pass of :func:`diagnose` changes, as its (exclude, rejected, forced), or None
+    when this pass's effects stand: an effect to leave out (:func:`_one_to_leave_out`), else one to
+    take on multi-step evidence (:func:`pirem.diagnose.multistep.weak_candidate`) where structure
+    is left, else an alternative the held-out recordings prefer (:func:`_add_alternatives`, which
+    also lists the equivalent ones under each entry)."""
+    prob, tr = design.prob, design.tr
+    exclude, rejected, forced = state
+    out = _one_to_leave_out(prob, test, effs, entries, fit, {u["coordinate"] for u in structured})
+    if out is not None:
+        k, why = out
+        log(f"  left out: {specs[k].label} ({why['why']})")
+        return exclude | {entry_key(entries[k])}, (*rejected, why), forced
+    left = {u["coordinate"] for u in [*structured, *smooth_mismatch(prob, tr, resid_vel), *leftover]}
+    weak = None if len(specs) >= MAX_EFFECTS else multistep.weak_candidate(
+        design, specs, effs, train, test, left, {s.key for s in specs} | exclude, log)
+    if weak is not None:
+        return exclude, rejected, (*forced, weak)
+    swap = _add_alternatives(design, specs, effs, test, entries, exclude, log)
+    if swap is not None:
+        k, spec, why, ev = swap
+        log(f"  swapped: {specs[k].label} for {spec.label} ({why['why']})")
+        return exclude | {entry_key(entries[k])}, (*rejected, why), (*forced, (spec, ev))
+    return None
+
+
 def refined(prob: Problem, tr, effs_linear, design: Design, test) -> tuple:
     """:func:`refine` from the measured states and, where position-dependent laws are among the
     effects, from the velocity-smoothed positions too; the fit whose corrected model predicts the
@@ -169,17 +198,34 @@ def refined(prob: Problem, tr, effs_linear, design: Design, test) -> tuple:
     return (*plain, "measured")
 
 
-def _add_alternatives(design: Design, specs, effs, test, entries, log) -> None:
-    """Equivalent explanations (:mod:`pirem.diagnose.equivalent`) under each effect's entry."""
+def _add_alternatives(design: Design, specs, effs, test, entries, exclude=frozenset(), log=None):
+    """Equivalent explanations (:mod:`pirem.diagnose.equivalent`) under each effect's entry; the
+    first one that predicts the held-out recordings better beyond their noise (and was not left
+    out before), as (index of the effect it replaces, its spec, why, its evidence), or None."""
     if not effs:
-        return
+        return None
     after = segment_errors(design.prob, test, effs)
     best = equivalent.linear_best(design, specs)   # once: the same for every effect's replacements
     for k, entry in enumerate(entries):
         alts = equivalent.alternatives(design, best, effs, test, after, k)
-        if alts:
-            entry["alternatives"] = alts
-            log(f"  equivalent to {specs[k].label}: " + ", ".join(f"{a['effect']} on {a['joint']}" for a in alts))
+        if not alts:
+            continue
+        entry["alternatives"] = [a for a, _ in alts]
+        if log:
+            log(f"  equivalent to {specs[k].label}: " + ", ".join(f"{a['effect']} on {a['joint']}" for a, _ in alts))
+        better = sorted((a for a in alts if a[0]["heldout_better"] and a[1].key not in exclude),
+                        key=lambda a: a[0]["heldout_after"])
+        if better:
+            alt, spec = better[0]
+            why = {"effect": entry["effect"], "joint": entry["joint"],
+                   "why": f"{spec.label} explains the training data as well (BIC {alt['bic_gap']:.1f} apart) and "
+                          f"predicts the held-out recordings better beyond their noise ({alt['heldout_after']:.4g} "
+                          f"against {after.mean() ** 0.5:.4g})"}
+            ev = {"bic_gain": float(entry["evidence"]["bic_gain"] - alt["bic_gap"]),
+                  "share_explained": float(entry["evidence"]["share_explained"]),
+                  "replaces": {"effect": entry["effect"], "joint": entry["joint"]}}
+            return k, spec, why, ev
+    return None
 
 
 def _columns(train, test) -> dict:
@@ -259,7 +305,7 @@ def _one_to_leave_out(prob: Problem, test, effs, entries, fit, structured=frozen
                        "why": "its refined estimate is implausible (a delay under 5 % of a sample, or a dead "
                               "band's fraction outside 0.5-1.5)"}
     for k, en in enumerate(entries):   # refined to almost nothing: no recording tells it from its absence
-        if en["excited_trajectories"] == 0:
+        if en["excited_trajectories"] == 0 and "multi_step" not in en["evidence"]:
             return k, {"effect": en["effect"], "joint": en["joint"],
                        "why": f"its refined estimate improves no training recording's fit by more than "
                               f"chi^2 {EXCITED_CHI2:g}"}
@@ -271,7 +317,8 @@ def _one_to_leave_out(prob: Problem, test, effs, entries, fit, structured=frozen
                 return k, {"effect": en["effect"], "joint": en["joint"],
                            "why": f"{why}, and the held-out error without it is {without:.4g} against "
                                   f"{fit['after']:.4g}"}
-    drops = [e["evidence"]["bic_gain_drop_one"] for e in entries]
+    # (an effect taken on multi-step evidence has too little one-step evidence for these two rules)
+    drops = [np.inf if "multi_step" in e["evidence"] else e["evidence"]["bic_gain_drop_one"] for e in entries]
     if drops and min(drops) <= 0:
         k = int(np.argmin(drops))
         return k, {"effect": entries[k]["effect"], "joint": entries[k]["joint"],

@@ -18,6 +18,8 @@ DELAY_HISTORY = MAX_DELAY_SAMPLES + 1   # earlier controls the transitions carry
 SMOOTH_RATIO_MAX = 1.5  # von Neumann ratio below which a residual counts as structured (noise: >= 2)
 MIN_SAMPLES = 25        # per recording: the windows average 5, the spring search takes the 20 most extreme
 HELDOUT_GAIN_MIN = 0.2   # effects that improve the held-out error by less, with structure left, stand in
+MULTISTEP_GAIN_MIN = 0.2  # a candidate under BIC_MIN is taken if it cuts the training multi-step error by this ...
+MULTISTEP_CANDIDATES = 3  # ... (and the held-out one by HELDOUT_GAIN_MIN): the last round's best this many tried
 DELAY_MIN_SAMPLES = 0.05  # a delay shorter than this fraction of the sample period is not named
 UNDETERMINED_NEAR = 0.1  # an effect whose magnitude's interval reaches within this share of no effect, and
                          # without which the held-out error rises by less than this share, is left out

@@ -8,9 +8,11 @@ One whose held-out error differs from the corrected model's by less than the hel
 twice the standard error of the paired difference over segments, or 2 % -- is an equivalent
 explanation: the recordings cannot separate them, so the report names both instead of picking
 one by a small BIC margin. One that predicts the held-out data better by more than that is
-listed too (``heldout_better``): close on the training data, preferred by the data it was not
-fitted to (a closed-loop command carries the measurement noise of the state it was computed
-from, which can favour an actuator's gain over the joint's damping by a few BIC).
+the finding instead (``heldout_better``; :func:`pirem.diagnose.core.diagnose` swaps it in and
+lists the other): close on the training data, preferred by the data it was not fitted to (a
+closed-loop command carries the measurement noise of the state it was computed from, which can
+favour an actuator's gain over the joint's damping by a few BIC; one 4 s recording can favour
+a pole's damping over its dry friction).
 """
 from __future__ import annotations
 
@@ -48,9 +50,10 @@ def separate_by(a: Spec, b: Spec) -> str:
             f"sine sweep from 0.1 to 5 Hz at two amplitudes)")
 
 
-def alternatives(design: Design, specs: list[Spec], effs, test, after_segments: np.ndarray, k: int) -> list[dict]:
-    """The equivalent replacements of accepted effect k (:mod:`pirem.diagnose.equivalent`);
-    ``specs``: the accepted ones as :func:`linear_best` fits them."""
+def alternatives(design: Design, specs: list[Spec], effs, test, after_segments: np.ndarray,
+                 k: int) -> list[tuple[dict, Spec]]:
+    """The equivalent replacements of accepted effect k (:mod:`pirem.diagnose.equivalent`), each
+    as its report entry and its spec; ``specs``: the accepted ones as :func:`linear_best` fits them."""
     prob = design.prob
     others = specs[:k] + specs[k + 1:]
     _, rss = design.fit(specs)
@@ -81,11 +84,11 @@ def alternatives(design: Design, specs: list[Spec], effs, test, after_segments: 
         err, err_alt = float(np.sqrt(after_segments.mean())), float(np.sqrt(alt.mean()))
         noise = max(2.0 * REL_CLOSE * err ** 2, 2.0 * se)
         if abs(float(d.mean())) <= noise or float(d.mean()) < -noise:
-            out.append({"effect": cand.kind, "joint": cand.joint, "coordinate": prob.model.position_of(cand.joint),
-                        **({"actuator": cand.actuator} if fx.kind(cand.kind).actuator else {}),
-                        "params": fx.params(e), "bic_gap": float(gap), "heldout_after": err_alt,
-                        "heldout_better": bool(float(d.mean()) < -noise),
-                        "separate_by": separate_by(specs[k], cand)})
+            out.append(({"effect": cand.kind, "joint": cand.joint, "coordinate": prob.model.position_of(cand.joint),
+                         **({"actuator": cand.actuator} if fx.kind(cand.kind).actuator else {}),
+                         "params": fx.params(e), "bic_gap": float(gap), "heldout_after": err_alt,
+                         "heldout_better": bool(float(d.mean()) < -noise),
+                         "separate_by": separate_by(specs[k], cand)}, cand))
     return out
 
 

@@ -55,10 +55,16 @@ def open_loop(prob: Problem, x0, us, dts, effs=(), add=None, u_hist0=None, act0=
             hist = np.concatenate([us[:, h:h + 1], hist[:, :-1]], axis=1)
             out.append(x)
         return np.stack(out, axis=1)
-    effs, n_sub = tuple(effs), n_substeps(float(np.max(dts)))
+    roll = analytic_roll(prob, tuple(effs), n_substeps(float(np.max(dts))), add)
+    return np.asarray(roll(*(np.asarray(a, dtype=np.float64) for a in (x0, us, dts, u_hist0)), effect_vector(effs)))
 
+
+def analytic_roll(prob: Problem, effs: tuple, n_sub: int, add=None):
+    """The compiled open-loop rollout of the analytic model with the effects, ``roll(x0, us, dts,
+    hist0, vec)`` (:func:`open_loop`'s arrays, time second): the fitted values ``vec``
+    (:func:`effect_vector`) are an input, so one program serves every fit."""
     @jax.jit
-    def roll(x0, us, dts, hist0, vec):   # the fitted values as an input: one program for every fit
+    def roll(x0, us, dts, hist0, vec):
         fitted = with_effect_vector(effs, vec)
         step = step_fn(prob, n_sub, fitted)
 
@@ -71,8 +77,7 @@ def open_loop(prob: Problem, x0, us, dts, effs=(), add=None, u_hist0=None, act0=
             return (xn, jnp.concatenate([ud[0][:, None], hist[:, :-1]], axis=1)), xn
         _, xs = jax.lax.scan(body, (x0, hist0), (jnp.swapaxes(us, 0, 1), dts.T))
         return jnp.swapaxes(xs, 0, 1)
-
-    return np.asarray(roll(*(np.asarray(a, dtype=np.float64) for a in (x0, us, dts, u_hist0)), effect_vector(effs)))
+    return roll
 
 
 def multistep_error(prob: Problem, recs, effs=(), add=None, horizon_s=HORIZON_S) -> float:
@@ -84,6 +89,15 @@ def multistep_error(prob: Problem, recs, effs=(), add=None, horizon_s=HORIZON_S)
 def segment_errors(prob: Problem, recs, effs=(), add=None, horizon_s=HORIZON_S) -> np.ndarray:
     """(n_segments,) the mean squared normalized error of each held-out segment
     (:func:`multistep_error` is the root of their mean)."""
+    err = segment_residuals(prob, recs, effs, add, horizon_s)(effect_vector(effs))
+    return np.minimum(err ** 2, 1e6).reshape(len(err), -1).mean(axis=1)
+
+
+def segment_residuals(prob: Problem, recs, effs=(), add=None, horizon_s=HORIZON_S):
+    """``errors(vec) -> (n_segments, H, n_moving)``: the normalized open-loop errors of the model
+    with the effects at the values ``vec`` (:func:`effect_vector`) on the recordings' segments
+    (:func:`segments`; each coordinate over its spread in the recordings, joints that never move
+    left out, a diverged prediction 1e3). The analytic model's rollout is compiled once."""
     segs = segments(recs, horizon_s)
     H = min(h for _, _, h in segs)
     x0 = np.stack([recs[i].x[s] for i, s, _ in segs])
@@ -97,10 +111,21 @@ def segment_errors(prob: Problem, recs, effs=(), add=None, horizon_s=HORIZON_S) 
     meas = np.stack([recs[i].x[s + 1:s + H + 1] for i, s, _ in segs])
     std = np.maximum(np.concatenate([r.x for r in recs]).std(axis=0), 1e-9)
     idx = prob.moving_idx   # a joint that never moves has no spread to normalize by: left out
-    with np.errstate(over="ignore", invalid="ignore"):
-        err = ((open_loop(prob, x0, us, dts, effs, add, u_hist0, act0) - meas) / std)[..., idx]
-    err = np.where(np.isfinite(err), err, 1e3)
-    return np.minimum(err ** 2, 1e6).reshape(len(segs), -1).mean(axis=1)
+    if prob.mj is None:
+        roll = analytic_roll(prob, tuple(effs), n_substeps(float(np.max(dts))), add)
+        args = [np.asarray(a, dtype=np.float64) for a in (x0, us, dts, u_hist0)]
+
+        def predicted(vec):
+            return np.asarray(roll(*args, np.asarray(vec, dtype=np.float64)))
+    else:
+        def predicted(vec):
+            return open_loop(prob, x0, us, dts, with_effect_vector(tuple(effs), vec), add, u_hist0, act0)
+
+    def errors(vec):
+        with np.errstate(over="ignore", invalid="ignore"):
+            err = ((predicted(vec) - meas) / std)[..., idx]
+        return np.where(np.isfinite(err), err, 1e3)
+    return errors
 
 
 def residual_gp(tr: Transitions, max_points=128, steps=50):

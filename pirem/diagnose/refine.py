@@ -28,7 +28,7 @@ from pirem.effects import Effect
 
 # --- exact refinement and the parameters' standard errors -------------------------------------
 
-def _pack(effs):
+def packed(effs):
     """The effects' values (:func:`effect_vector`) and their lower bounds."""
     lb = []
     for e in effs:
@@ -70,7 +70,7 @@ def refine(prob: Problem, tr: Transitions, effs: list[Effect], w: np.ndarray, st
     of seed 4800's 71 parameters."""
     if not effs:
         return effs, None, 1.0
-    vec0, lb = _pack(effs)
+    vec0, lb = packed(effs)
     # the linear fit of a constant is unbounded (its refinement keeps it positive): start inside
     bounded = np.isfinite(lb)
     vec0 = vec0.copy()
@@ -194,7 +194,7 @@ def standard_intervals(effs, cov, z: float = 1.96):
     """95 % intervals of the physical parameters from the covariance (delta method)."""
     if cov is None:
         return [{} for _ in effs]
-    vec, _ = _pack(effs)
+    vec, _ = packed(effs)
 
     def phys(v):
         return [fx.params(e) for e in with_effect_vector(effs, list(v))]

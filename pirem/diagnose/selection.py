@@ -275,32 +275,14 @@ def candidates(prob: Problem) -> list[Spec]:
 def select(design: Design, log=None):
     """Greedy forward selection by BIC gain. Returns accepted specs (with nl), a table of every
     hypothesis tried, and the per-effect evidence."""
-    prob = design.prob
     chosen: list[Spec] = []
     rss0 = design.fit([])[1]
     rss_cur = rss0
     bic_cur = design.bic(rss0, 0)
     tried, evidence = [], []
     for rnd in range(MAX_EFFECTS):
-        results = []
-        taken = {s.key for s in chosen}
-        for cand in candidates(prob):
-            if cand.key in taken:
-                continue
-            if cand.nl is not None:
-                cand = cand._replace(nl=best_nl(design, chosen, cand))
-            coefs, rss = design.fit(chosen + [cand])
-            gain = bic_cur - design.bic(rss, n_params(chosen + [cand]))
-            share = (rss_cur - rss) / rss0
-            e = cand.effect(coefs[-1])
-            ok = plausible(cand, coefs[-1], float(np.median(design.tr.dt)))
-            if ok:
-                results.append((gain, share, cand, e, rss, (rss_cur - rss) / rss_cur))
-            tried.append({"round": rnd + 1, "hypothesis": cand.label, "effect": cand.kind, "joint": cand.joint,
-                          "coordinate": prob.model.position_of(cand.joint), "params": fx.params(e),
-                          "bic_gain": float(gain), "share_explained": float(share),
-                          **({} if ok else {"implausible": "a dead band's fraction outside 0.5-1.5, or a delay "
-                                                           "under 5 % of a sample"})})
+        results, table = one_round(design, chosen, rnd + 1, rss0)
+        tried += table
         if not results:
             break
         gain, share, cand, e, rss, of_left = max(results, key=lambda r: r[0])
@@ -318,6 +300,36 @@ def select(design: Design, log=None):
         if len(chosen) > 1:
             chosen, rss_cur, bic_cur, evidence = _swaps(design, chosen, evidence, bic_cur, rss_cur, rss0, log)
     return chosen, tried, evidence, rss0
+
+
+def one_round(design: Design, chosen: list[Spec], rnd: int, rss0: float, only=None):
+    """Every candidate not yet chosen (and, given ``only``, with ``only(spec)`` true) fitted beside
+    ``chosen``: (gain, share, spec, effect, rss, share of what ``chosen`` left) for each plausible
+    one, and the table of all of them for the report (round ``rnd``). The BIC gain is against
+    ``chosen`` alone; the shares are of the approximate model's residual sum of squares ``rss0``."""
+    prob = design.prob
+    rss_cur = design.fit(chosen)[1] if chosen else rss0
+    bic_cur = design.bic(rss_cur, n_params(chosen))
+    results, tried = [], []
+    taken = {s.key for s in chosen}
+    for cand in candidates(prob):
+        if cand.key in taken or (only is not None and not only(cand)):
+            continue
+        if cand.nl is not None:
+            cand = cand._replace(nl=best_nl(design, chosen, cand))
+        coefs, rss = design.fit(chosen + [cand])
+        gain = bic_cur - design.bic(rss, n_params(chosen + [cand]))
+        share = (rss_cur - rss) / rss0
+        e = cand.effect(coefs[-1])
+        ok = plausible(cand, coefs[-1], float(np.median(design.tr.dt)))
+        if ok:
+            results.append((gain, share, cand, e, rss, (rss_cur - rss) / rss_cur))
+        tried.append({"round": rnd, "hypothesis": cand.label, "effect": cand.kind, "joint": cand.joint,
+                      "coordinate": prob.model.position_of(cand.joint), "params": fx.params(e),
+                      "bic_gain": float(gain), "share_explained": float(share),
+                      **({} if ok else {"implausible": "a dead band's fraction outside 0.5-1.5, or a delay "
+                                                       "under 5 % of a sample"})})
+    return results, tried
 
 
 def _swaps(design: Design, chosen, evidence, bic_cur, rss_cur, rss0, log):

@@ -105,6 +105,21 @@ def test_blind_two_effects_at_once(tmp_path):
     assert s["ok"], (d, s["why"])
 
 
+def test_a_wall_spring_taken_first_has_its_position_renewed_beside_a_linear_spring(tmp_path):
+    """Seed 5200's draw 5 (its recordings, seed 5200005): a linear spring (2.42 N m/rad, rest
+    -0.325 rad) and a wall (72.7 beyond 0.933) on the pendulum. The wall, taken first, absorbs
+    part of the spring and sits at 0.879; renewed beside the spring it moves to the truth, and
+    no third effect (a constant torque and a second one-sided spring, equal on the data) follows."""
+    d = hidden.Draw("pendulum", (hidden.Hidden("spring", "hinge", {"stiffness": 2.42, "rest_position": -0.325}),
+                                 hidden.Hidden("unilateral_spring", "hinge",
+                                               {"stiffness": 72.7, "side": "above", "position": 0.933})))
+    rep, stdout, _, d = run_blind(d, tmp_path, 5200005, "--no-gp", "--no-plots")
+    assert "its position" in stdout and "beside the rest" in stdout
+    assert sorted(e["effect"] for e in rep["effects"]) == ["spring", "unilateral_spring"], rep["effects"]
+    s = hidden.score(d, rep)
+    assert s["ok"], s["why"]
+
+
 def test_barely_excited_effect_is_found_with_honest_uncertainty(tmp_path):
     d = hidden.draw(np.random.default_rng(8), barely=True)
     rep, _, _, d = run_blind(d, tmp_path, 8, "--no-gp", "--no-plots")

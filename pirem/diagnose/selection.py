@@ -299,7 +299,28 @@ def select(design: Design, log=None):
         # accepted effect by any other candidate while that lowers the criterion.
         if len(chosen) > 1:
             chosen, rss_cur, bic_cur, evidence = _swaps(design, chosen, evidence, bic_cur, rss_cur, rss0, log)
+            chosen, rss_cur = renewed_shapes(design, chosen, rss_cur, log)
+            bic_cur = design.bic(rss_cur, n_params(chosen))
     return chosen, tried, evidence, rss0
+
+
+def renewed_shapes(design: Design, chosen: list[Spec], rss_cur: float, log=None) -> tuple[list[Spec], float]:
+    """Each chosen effect's nonlinear parameter (:func:`best_nl`) fitted again beside the effects
+    chosen after it, kept where that lowers the residual: an effect chosen first absorbs part of
+    what a later one explains (a wall spring's position shifted by the linear spring beside it),
+    and a later round would otherwise fit what that stale value leaves."""
+    out = list(chosen)
+    for i, spec in enumerate(chosen):
+        if spec.nl is None:
+            continue
+        others = out[:i] + out[i + 1:]
+        trial = out[:i] + [spec._replace(nl=best_nl(design, others, spec))] + out[i + 1:]
+        rss = design.fit(trial)[1]
+        if rss < rss_cur:
+            if log:
+                log(f"  {spec.label}: its {fx.kind(spec.kind).nl} {spec.nl:.4g} -> {trial[i].nl:.4g} beside the rest")
+            out, rss_cur = trial, rss
+    return out, rss_cur
 
 
 def one_round(design: Design, chosen: list[Spec], rnd: int, rss0: float, only=None):

@@ -122,3 +122,14 @@ def test_a_periodic_disturbance_is_flagged_and_not_named_on_multi_step_evidence(
     rep = dg.report
     assert rep["effects"] == [], logs
     assert rep["unexplained"] or rep["mismatch"]
+
+
+def test_without_held_out_recordings_no_candidate_is_taken_on_multi_step_evidence(tmp_path):
+    """As after a training run's first rollout, the held-out recordings are the training ones:
+    the rule has nothing to confirm a candidate with and tries none (seed 0's friction stays
+    unnamed, under BIC_MIN)."""
+    _, prob, train, _, _ = _friction(tmp_path, 0)
+    logs = []
+    rep = diagnose.diagnose(prob, train, train, seed=0, log=logs.append, with_gp=False).report
+    assert not any("multi-step evidence" in line for line in logs), logs
+    assert all("multi_step" not in e["evidence"] for e in rep["effects"])

@@ -59,10 +59,30 @@ def open_loop(prob: Problem, x0, us, dts, effs=(), add=None, u_hist0=None, act0=
     return np.asarray(roll(*(np.asarray(a, dtype=np.float64) for a in (x0, us, dts, u_hist0)), effect_vector(effs)))
 
 
+_ROLLS: dict = {}   # (id(prob), the effects' structure, n_sub) -> (prob, roll): kept while prob is the same object
+
+
 def analytic_roll(prob: Problem, effs: tuple, n_sub: int, add=None):
     """The compiled open-loop rollout of the analytic model with the effects, ``roll(x0, us, dts,
     hist0, vec)`` (:func:`open_loop`'s arrays, time second): the fitted values ``vec``
-    (:func:`effect_vector`) are an input, so one program serves every fit."""
+    (:func:`effect_vector`) are an input, so one program serves every fit; without ``add`` it
+    is built once per problem and structure of effects (kinds, joints, sides, constants' names
+    and nominal values), so later calls reuse its traced programs."""
+    if add is None:
+        key = (id(prob), n_sub, tuple((e.kind, e.joint, e.side, e.actuator, e.param, e.nominal, e.nl is None)
+                                      for e in effs))
+        hit = _ROLLS.get(key)
+        if hit is not None and hit[0] is prob:
+            return hit[1]
+        if len(_ROLLS) >= 64:
+            _ROLLS.clear()
+        roll = _analytic_roll(prob, effs, n_sub, None)
+        _ROLLS[key] = (prob, roll)
+        return roll
+    return _analytic_roll(prob, effs, n_sub, add)
+
+
+def _analytic_roll(prob: Problem, effs: tuple, n_sub: int, add):
     @jax.jit
     def roll(x0, us, dts, hist0, vec):
         fitted = with_effect_vector(effs, vec)

@@ -52,10 +52,11 @@ def weak_candidate(design: Design, specs: list[Spec], effs, train, test, flagged
     """The candidate the multi-step evidence accepts beside ``specs`` (refined: ``effs``), with its
     evidence for the report, or None. The pool: the candidates on the ``flagged`` coordinates
     (structure left) but the ``taken`` keys (accepted, excluded), fitted one step beside
-    ``specs``, with a positive BIC gain, the best ``MULTISTEP_CANDIDATES`` of them."""
+    ``specs``, with a positive BIC gain, the best ``MULTISTEP_CANDIDATES`` of them. Where the
+    held-out recordings are the training ones there is no held-out evidence, and no candidate."""
     prob, tr = design.prob, design.tr
-    if not flagged:
-        return None
+    if not flagged or (len(test) == len(train) and all(a is b for a, b in zip(train, test))):
+        return None   # (no recordings held out, as after a training run's first rollout: nothing to confirm it)
     rss0 = design.fit([])[1]
     results, _ = one_round(design, specs, 0, rss0, only=lambda c: c.key not in taken
                            and prob.model.position_of(c.joint) in flagged)

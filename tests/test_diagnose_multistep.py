@@ -133,3 +133,14 @@ def test_without_held_out_recordings_no_candidate_is_taken_on_multi_step_evidenc
     rep = diagnose.diagnose(prob, train, train, seed=0, log=logs.append, with_gp=False).report
     assert not any("multi-step evidence" in line for line in logs), logs
     assert all("multi_step" not in e["evidence"] for e in rep["effects"])
+
+
+def test_what_separates_a_constant_torque_from_a_friction_names_no_state_for_the_constant():
+    """dm_control's cart-pole with a pole friction, one 4 s recording turning one way: a constant
+    torque and the friction explain it equally; the advice says the constant follows nothing."""
+    from pirem.diagnose.equivalent import separate_by, signal
+    from pirem.diagnose.selection import Spec
+    const, fric = Spec("constant_force", "hinge"), Spec("coulomb_friction", "hinge", 1.0)
+    assert signal(const) == "nothing (it is constant)" and signal(fric) == "velocity"
+    assert separate_by(const, fric).startswith("constant_force on hinge is constant, coulomb_friction on hinge "
+                                               "follows the velocity of hinge")

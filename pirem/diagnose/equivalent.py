@@ -31,10 +31,12 @@ _SIGNAL = {"q": "position", "qd": "velocity", "u": "command"}
 
 
 def signal(spec: Spec) -> str:
-    """What a hypothesis's force follows: the joint's position, velocity, the command, or (a
-    model constant) its acceleration and gravity load."""
+    """What a hypothesis's force follows: the joint's position, velocity, the command, nothing
+    (a constant force), or (a model constant) its acceleration and gravity load."""
     if fx.kind(spec.kind).constant:
         return "acceleration (inertia) and gravity load"
+    if spec.kind == "constant_force":
+        return "nothing (it is constant)"
     return _SIGNAL[fx.kind(spec.kind).variable]
 
 
@@ -45,7 +47,11 @@ def separate_by(a: Spec, b: Spec) -> str:
     if sa == sb:
         return (f"both follow the {sa} of {where}: a recording over a wider range of it (larger and smaller "
                 f"amplitudes, both signs) separates them")
-    return (f"{a.label} follows the {sa} of {a.joint}, {b.label} the {sb} of {b.joint}: excite {where} so that "
+
+    def follows(x: Spec, s: str) -> str:
+        return "is constant" if x.kind == "constant_force" else f"follows the {s} of {x.joint}"
+
+    return (f"{a.label} {follows(a, sa)}, {b.label} {follows(b, sb)}: excite {where} so that "
             f"those vary independently (steps of several sizes held to steady motion, and fast reversals; or a "
             f"sine sweep from 0.1 to 5 Hz at two amplitudes)")
 

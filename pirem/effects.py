@@ -93,6 +93,7 @@ class Kind:
     smoothed: bool = False           # the feature is the expectation given a noisy position
     in_approx: bool = True           # an approximate model without a control history can hold it
     variable: str = "qd"             # what its force is a function of, for plots: q, qd or u
+    uniform: bool = False            # the same force in every state (a constant torque): it follows nothing
     magnitude: tuple = ("", 0.0)     # (parameter, its value for "no effect") for discovery's interval rule
     location: str = ""               # the parameter that places the law on its joint (a spring's rest
     #                                  position), for discovery's placement rule
@@ -254,7 +255,7 @@ KINDS: dict[str, Kind] = {k.name: k for k in (
          units=lambda f, q, _: {"gain": "1"},
          mjcf=lambda e, p, ctx: _mjcf_gain(e, p, ctx.actuator),
          to_mjmodel=_mj_gain),
-    Kind("constant_force", lower=(-np.inf,), variable="q", magnitude=("force", 0.0),
+    Kind("constant_force", lower=(-np.inf,), variable="q", uniform=True, magnitude=("force", 0.0),
          features=lambda q, qd, u, nl, side, xp, smooth: xp.ones_like(q)[..., None],
          params=lambda e: {"force": float(e.coef[0])},
          build=lambda kind, j, p, a: _one(kind, j, p, a, "force"),

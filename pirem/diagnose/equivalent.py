@@ -35,7 +35,7 @@ def signal(spec: Spec) -> str:
     (a constant force), or (a model constant) its acceleration and gravity load."""
     if fx.kind(spec.kind).constant:
         return "acceleration (inertia) and gravity load"
-    if spec.kind == "constant_force":
+    if fx.kind(spec.kind).uniform:
         return "nothing (it is constant)"
     return _SIGNAL[fx.kind(spec.kind).variable]
 
@@ -49,7 +49,7 @@ def separate_by(a: Spec, b: Spec) -> str:
                 f"amplitudes, both signs) separates them")
 
     def follows(x: Spec, s: str) -> str:
-        return "is constant" if x.kind == "constant_force" else f"follows the {s} of {x.joint}"
+        return "is constant" if fx.kind(x.kind).uniform else f"follows the {s} of {x.joint}"
 
     return (f"{a.label} {follows(a, sa)}, {b.label} {follows(b, sb)}: excite {where} so that "
             f"those vary independently (steps of several sizes held to steady motion, and fast reversals; or a "

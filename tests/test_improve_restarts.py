@@ -25,6 +25,13 @@ def _pirem_problem(live: bool):
     return post, nominal, task, params, start
 
 
+# The whole improvement (20 or more Adam steps) from the batched program against each start run
+# alone: the same arithmetic up to the order of its reductions, which the CPU's vector width
+# decides; on one 2-core machine the two differed by 1.3e-10 in a policy weight of 0.099 after
+# 20 steps (within 1e-10 on another). The starts are perturbations of 0.1: a wrong kept one is far off.
+WHOLE_RUN_TOL = 1e-8
+
+
 def _close(a, b, tol):
     for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=tol, atol=tol)
@@ -64,7 +71,7 @@ def test_the_restarts_chunk_equals_each_start_alone(steps=10):
 @pytest.mark.parametrize("live", [True, False], ids=["at-the-task-width", "saturated-width-schedule"])
 def test_improve_policy_with_restarts_keeps_the_best_start_optimised_alone(live):
     """The whole improvement (chunks, best-keeping, the saturation rule) from R starts: the kept
-    policy is, to 1e-10, what the single-start improvement gives on the start whose result has
+    policy is, to WHOLE_RUN_TOL, what the single-start improvement gives on the start whose result has
     the lowest expected return at the task's width (each start run alone)."""
     post, nominal, task, params, start = _pirem_problem(live)
     key = jax.random.PRNGKey(1)
@@ -77,8 +84,8 @@ def test_improve_policy_with_restarts_keeps_the_best_start_optimised_alone(live)
              for r in range(R)]
     returns = [J(p) for p, _ in alone]
     best = int(np.argmin(returns))
-    _close(kept, alone[best][0], 1e-10)
-    np.testing.assert_allclose(hist, alone[best][1], rtol=1e-10, atol=1e-10)
+    _close(kept, alone[best][0], WHOLE_RUN_TOL)
+    np.testing.assert_allclose(hist, alone[best][1], rtol=WHOLE_RUN_TOL, atol=WHOLE_RUN_TOL)
     assert len(hist) == (20 if live else 10 + 2 * 20)     # saturated: the first chunk, then 2 stages
     assert J(kept) <= min(returns) + 1e-10
     assert len(set(np.round(returns, 12))) == R      # the starts did differ
@@ -100,7 +107,7 @@ def test_pilco_improvement_with_restarts_keeps_the_best_start_optimised_alone():
              for r in range(k)]
     J = jax.jit(lambda p: expected_return_state(p, post, x0, task.goal, task.width, task.u_max, 10))
     returns = [float(J(p)) for p in alone]
-    _close(kept, alone[int(np.argmin(returns))], 1e-10)
+    _close(kept, alone[int(np.argmin(returns))], WHOLE_RUN_TOL)
 
 
 def test_the_restarts_program_holds_no_batched_policy_cholesky():

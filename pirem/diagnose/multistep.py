@@ -109,7 +109,8 @@ def refit(prob, train, effs, ks: list[int]) -> tuple[list, list[dict]]:
     J = sol.jac.reshape(n_seg, -1, len(free))
     score = np.einsum("gnp,gn->gp", J, sol.fun.reshape(n_seg, -1))   # each segment's share of the gradient
     meat = score.T @ score
-    same = np.array([a[0] == b[0] for a, b in zip(segments(train, HORIZON_S)[:-1], segments(train, HORIZON_S)[1:])])
+    segs = segments(train, HORIZON_S)
+    same = np.array([a[0] == b[0] for a, b in zip(segs[:-1], segs[1:])], dtype=bool)
     pair = score[:-1][same].T @ score[1:][same]                     # each with its overlapping neighbour
     meat += pair + pair.T
     w, V = np.linalg.eigh(meat)

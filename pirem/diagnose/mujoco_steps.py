@@ -44,6 +44,12 @@ def _in_arrays(e) -> bool:
     return k.to_mjmodel is not None and not k.actuator and not k.constant
 
 
+def _step_force(e) -> bool:
+    """Whether a joint effect's force is evaluated at every physics step (:func:`batch_forces`)."""
+    k = fx.kind(e.kind)
+    return bool(k.force and not k.actuator)
+
+
 def batch_forces(prob, effs, x: np.ndarray, smooth=None) -> np.ndarray:
     """Q (n, n_joints) of the joint effects at states x (n, d), in NumPy. (The command-path
     effects, an actuator's, act on ctrl: :func:`pirem.diagnose.problem.commanded`.)"""
@@ -183,6 +189,17 @@ class MujocoSteps:
             m = self._model(int(key[0]), float(dt[rows[0]]))
             s = self._states(x0[rows], None if act is None else act[rows])
             h = float(dt[rows[0]]) / int(key[0])
+            if ctrl.ndim == 2 and not any(_step_force(e) for e in effs):
+                # the input and the applied force held over the sample: its physics steps in one call
+                qfrc = np.zeros((len(rows), self.mj.nv))
+                if Q is not None:
+                    qfrc[:, self.dofs] = Q[rows]
+                control = np.concatenate([ctrl[rows].reshape(len(rows), self.mj.nu), qfrc], axis=1)[:, None, :]
+                state, _ = _pool(len(self._data)).rollout(m, self._data, s, control, control_spec=_CONTROL,
+                                                          nstep=int(key[0]))
+                out[rows] = self._read(state[:, -1, :])
+                act_out[rows] = state[:, -1, self.act0:self.act0 + self.mj.na]
+                continue
             prev = None
             for i in range(int(key[0])):
                 x = self._read(s)

@@ -94,7 +94,6 @@ class Replan:
     continuation_iters: int = 100
     continuation_starts: int = 8    # the simulated rollouts its steps average over (the last: starts)
     continuation_attempts: int = 2  # tries while it falls short; the second from line 1's other restarts
-    continuation_mix: float = 0.0   # the share of the first try's places given to line 1's other restarts
     # the kept policy, unless it already succeeds in every judged rollout, polished: this many
     # Adam steps at the task's width over polish_starts fresh simulated rollouts, then the
     # polished and the unpolished one judged on other fresh draws; 0: no polish
@@ -113,7 +112,6 @@ class Replan:
         _at_least("replan", self, ("warm", "warm_iters", "warm_check", "continuation"), 0)
         _at_least("replan", self, ("continuation_iters", "continuation_starts", "continuation_attempts"), 1)
         _within("replan", "warm_jitter", self.warm_jitter, 0.0, 10.0, "must be between 0 and 10")
-        _within("replan", "continuation_mix", self.continuation_mix, 0.0, 1.0, "must be a share in [0, 1]")
         _within("replan", "success_draws", self.success_draws, 0, 4096,
                 "must be between 0 (choose by return) and 4096")
         _within("replan", "success_target", self.success_target, 0.0, 1.0, "must be a rate in [0, 1]")

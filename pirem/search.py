@@ -74,7 +74,7 @@ class Search(NamedTuple):
     batches run only while the task is not solved (an easy corrected task costs a quarter);
     polish_iters, polish_starts, polish_lr, polish_rounds: :func:`polish`; warm, warm_iters, warm_jitter:
     :func:`pirem.warm.warm_start`; warm_check: :func:`pirem.warm.warm_start_judged`; continuation*:
-    :func:`pirem.warm.continuation` (continuation_mix: :func:`pirem.warm.continuation_init`)."""
+    :func:`pirem.warm.continuation`."""
 
     restarts: tuple
     iters: tuple
@@ -98,7 +98,6 @@ class Search(NamedTuple):
     continuation_starts: int = Replan.continuation_starts
     continuation_attempts: int = Replan.continuation_attempts
     polish_rounds: int = 1       # polishes in a row while each raises the rate short of the target
-    continuation_mix: float = 0.0   # the first continuation's share of line 1's other restarts
 
     def batches(self) -> list[tuple[int | None, tuple]]:
         """(attempt, restarts per stage) of each batch in the order tried: the probe first
@@ -129,7 +128,7 @@ def replan_search(cfg: Config) -> Search:
     return Search(r.restarts, r.iters, r.attempts, r.noise, r.starts, r.success_draws, r.success_target, r.probe,
                   r.polish_iters, r.polish_starts, r.polish_lr, r.lr, r.start_std, r.warm, r.warm_iters,
                   r.warm_jitter, r.warm_check, r.continuation, r.continuation_iters, r.continuation_starts,
-                  r.continuation_attempts, r.polish_rounds, r.continuation_mix)
+                  r.continuation_attempts, r.polish_rounds)
 
 
 def success_rates(plant: plants.Plant, cfg: Config, sim, task: TaskArrays, params, key, n_draws: int):

@@ -53,7 +53,8 @@ def from_policy_so_far(cfg: Config, search, sim, task: TaskArrays, horizon: int,
     for attempt in range(search.continuation_attempts):
         with profile.phase("continuation"):
             k = jax.random.fold_in(key, CONTINUATION_KEY + 2 * attempt)
-            init, what = continuation_init(search, start, jax.random.fold_in(k, 1), alternatives, attempt)
+            init, what = continuation_init(search, start, jax.random.fold_in(k, 1),
+                                           alternatives if attempt == 1 else None)
             params, score = batch(sim, k, (search.warm,),
                                   continuation(cfg, search, sim, task, horizon, init, k, spread, noise_std))
         print(f"pi^a continuation {attempt + 1} from {what} (the new effects grown in "
@@ -106,44 +107,30 @@ def warm_start(cfg: Config, search, start: PolicyParams, key) -> tuple:
     return init, (search.warm_iters,), (cfg.width_schedule[-1],)
 
 
-def continuation_init(search, start: PolicyParams, key, alternatives: PolicyParams | None = None,
-                      attempt: int = 0) -> tuple:
-    """The ``search.warm`` policies continuation ``attempt`` starts from, and what they are (for
-    the log). Without ``alternatives`` (stacked: the final restarts of the search that planned
-    the policy so far, lowest return first): the policy so far and perturbations of it
-    (:func:`pirem.policy.perturbed`, from ``key``). With them, the first attempt takes the
-    policy so far, its perturbations and a share ``search.continuation_mix`` of its places
-    from line 1's other restarts (the first of them); the second takes the line 1's restarts
-    the first left, then perturbations in the places left; later ones perturbations only.
+def continuation_init(search, start: PolicyParams, key, alternatives: PolicyParams | None = None) -> tuple:
+    """The ``search.warm`` policies a continuation starts from, and what they are (for the log):
+    the policy so far and perturbations of it (:func:`pirem.policy.perturbed`, from ``key``); or,
+    given ``alternatives`` (stacked: the final restarts of the search that planned the policy
+    so far, lowest return first), those but the policy so far itself, up to ``search.warm``,
+    then perturbations of the policy so far in the places left.
 
     Which policy follows the new effects in is a lottery: on the tethered cart-poles, often one
     of the eight perturbations or none, and where none does, the other restarts of line 1's
     search (other swing-ups) often do (2 of the 3 re-plans where two sets of perturbations
     failed: docs/timings.md, the re-planning search)."""
     pert = policy.perturbed(start, key, search.warm, search.warm_jitter)
-    others = _other_restarts(start, alternatives)
-    n_first = min(others.size, int(round(search.continuation_mix * (search.warm - 1))))
-    take = others[:n_first] if attempt == 0 else others[n_first:n_first + search.warm] if attempt == 1 else others[:0]
-    if take.size == 0:
-        return pert, "the policy so far"
-    n_pert = search.warm - take.size
-    what = f"line 1's {take.size} other restart{'s' * (take.size > 1)}"
-    if attempt == 0:     # the policy so far and its first perturbations, then line 1's restarts
-        init = jax.tree.map(lambda p, a: device(np.concatenate([np.asarray(p)[:n_pert], np.asarray(a)[take]])),
-                            pert, alternatives)
-        return init, f"the policy so far, {n_pert - 1} perturbations of it and {what}"
-    init = jax.tree.map(lambda a, p: device(np.concatenate([np.asarray(a)[take], np.asarray(p)[1:1 + n_pert]])),
-                        alternatives, pert)
-    return init, what + (f" and {n_pert} perturbation{'s' * (n_pert > 1)} of the policy so far" if n_pert else "")
-
-
-def _other_restarts(start: PolicyParams, alternatives: PolicyParams | None) -> np.ndarray:
-    """The indices of the stacked ``alternatives`` that are not the policy so far ``start``."""
     if alternatives is None:
-        return np.zeros(0, dtype=int)
+        return pert, "the policy so far"
     same = np.all(np.asarray(alternatives.centers) == np.asarray(start.centers), axis=(1, 2)) & \
         np.all(np.asarray(alternatives.targets) == np.asarray(start.targets), axis=(1, 2))
-    return np.flatnonzero(~same)
+    others = np.flatnonzero(~same)[: search.warm]
+    if others.size == 0:
+        return pert, "the policy so far"
+    n_pert = search.warm - others.size
+    init = jax.tree.map(lambda a, p: device(np.concatenate([np.asarray(a)[others], np.asarray(p)[1:1 + n_pert]])),
+                        alternatives, pert)
+    return init, (f"line 1's {others.size} other restart{'s' * (others.size > 1)}"
+                  + (f" and {n_pert} perturbation{'s' * (n_pert > 1)} of the policy so far" if n_pert else ""))
 
 
 def continuation(cfg: Config, search, sim, task: TaskArrays, horizon: int, init: PolicyParams, key,

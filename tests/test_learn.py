@@ -472,31 +472,3 @@ def test_a_polish_that_raises_the_rate_short_of_the_target_goes_on(monkeypatch, 
     kept = np.asarray(found.params.targets)
     np.testing.assert_allclose(kept, np.asarray(start.targets) + (expect_rounds if rates[-1][1] > rates[-1][0]
                                                                      else expect_rounds - 1), rtol=0, atol=1e-12)
-
-
-@pytest.mark.parametrize("mix, first_others, second_others", [(0.0, 0, 5), (0.5, 2, 3), (1.0, 4, 1)])
-def test_a_continuation_mixes_line_1s_restarts_into_its_first_try(mix, first_others, second_others):
-    """warm.continuation_init with ``replan.continuation_mix``: the first try keeps the policy so far
-    and its first perturbations, and gives round(mix * (warm - 1)) places (at most those left) to
-    line 1's other restarts, the policy so far among them left out; the second try takes the
-    restarts the first left, then perturbations of the policy so far; a third, perturbations only."""
-    from pirem import search as srch, warm
-
-    p = plants.load("cartpole_spring_50")
-    task = task_arrays(p)
-    start = policy.init_params(jax.random.PRNGKey(5), task.start, policy_spread(p, task), 5)
-    others = policy.init_params(jax.random.PRNGKey(6), task.start, policy_spread(p, task), 5, n=5)
-    alternatives = jax.tree.map(lambda a, b: jnp.concatenate([a[:2], b[None], a[2:]]), others, start)
-    search = srch.Search((8,), (1,), 1, False, warm=5, continuation=2, continuation_mix=mix)
-    key = jax.random.PRNGKey(3)
-    pert = policy.perturbed(start, key, 5, search.warm_jitter)
-    first, _ = warm.continuation_init(search, start, key, alternatives, 0)
-    np.testing.assert_array_equal(first.targets[:5 - first_others], pert.targets[:5 - first_others])
-    np.testing.assert_array_equal(first.targets[5 - first_others:], others.targets[:first_others])
-    second, what = warm.continuation_init(search, start, key, alternatives, 1)
-    n = min(second_others, 5)
-    np.testing.assert_array_equal(second.targets[:n], others.targets[first_others:first_others + n])
-    np.testing.assert_array_equal(second.targets[n:], pert.targets[1:1 + 5 - n])
-    third, what = warm.continuation_init(search, start, key, alternatives, 2)
-    np.testing.assert_array_equal(third.targets, pert.targets)
-    assert what == "the policy so far"

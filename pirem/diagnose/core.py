@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from pirem import effects as fx, gp
-from pirem.diagnose import equivalent, multistep, residuals, screen
+from pirem.diagnose import equivalent, multistep, screen
 from pirem.diagnose.criteria import (
     BIC_MIN,
     EXCITED_CHI2,
@@ -45,7 +45,6 @@ from pirem.diagnose.uncertainty import (
     bootstrap,
     exact_evidence,
     mismatch_windows,
-    smooth_mismatch,
 )
 from pirem.errors import UserError
 
@@ -105,7 +104,6 @@ def diagnose(prob: Problem, train, test, seed: int = 0, log=print, with_gp: bool
     resid_vel = one_step_residual(prob, tr, effs)[:, prob.vel_idx] if effs else tr.r[:, prob.vel_idx]
     sigma = robust_sigma(resid_vel)
     windows = mismatch_windows(prob, tr, tr.r[:, prob.vel_idx], sigma, names)
-    leftover = mismatch_windows(prob, tr, resid_vel, sigma, names)
     # 95 % intervals (:func:`_intervals`)
     boot = bootstrap(prob, tr, sigma0, [Spec.of(e) for e in effs_linear],
                      len(train), np.random.default_rng(seed))
@@ -114,10 +112,8 @@ def diagnose(prob: Problem, train, test, seed: int = 0, log=print, with_gp: bool
     effects_out = _entries(prob, design, specs, effs, intervals, evidence, len(train))
     t_fit = time.perf_counter() - t0
     fit = _heldout_fit(prob, tr, effs, test, False)
-    resid = residuals.analysis(prob, tr, resid_vel, screen.saturated_after(prob, tr, effs))
-    structured = residuals.unexplained(prob, resid)
-    nxt = _next_pass(design, train, test, specs, effs, effects_out, fit, structured, leftover, resid_vel,
-                     (exclude, rejected, forced), log)
+    left = multistep.Structure.of(prob, tr, effs, resid_vel, names, sigma)    # what the effects leave
+    nxt = _next_pass(design, train, test, specs, effs, effects_out, fit, left, (exclude, rejected, forced), log)
     if nxt is not None:
         exclude, rejected, forced = nxt
         return diagnose(prob, train, test, seed, log, with_gp, exclude, rejected, t0, forced)
@@ -125,11 +121,11 @@ def diagnose(prob: Problem, train, test, seed: int = 0, log=print, with_gp: bool
         fit = _heldout_fit(prob, tr, effs, test, with_gp)
     fit["improvement"] = fit["before"] / max(fit["after"], 1e-12)
     unexplained = []
-    if leftover:
-        unexplained = [{"windows": leftover[:20], "n_windows": len(leftover),
+    if left.windows:
+        unexplained = [{"windows": left.windows[:20], "n_windows": len(left.windows),
                         "model": "residual GP (no named effect fits these)"}]
-    flagged = {u["coordinate"] for u in structured}
-    unexplained += structured + [u for u in smooth_mismatch(prob, tr, resid_vel) if u["coordinate"] not in flagged]
+    flagged = {u["coordinate"] for u in left.flagged}
+    unexplained += left.flagged + [u for u in left.smooth if u["coordinate"] not in flagged]
     report = {
         "approx": prob.model.name, "approx_source": prob.source, "approx_params": prob.params,
         "train": names, "test": [r.name for r in test], "n_transitions": int(len(tr.t)),
@@ -140,7 +136,7 @@ def diagnose(prob: Problem, train, test, seed: int = 0, log=print, with_gp: bool
         "still_joints": sorted(prob.still),
         "columns": _columns(train, test),
         "unexplained": unexplained,
-        "residual_analysis": resid,
+        "residual_analysis": left.analysis,
         "fit": fit,
         "rejected": list(rejected),
         "refinement_start": start,
@@ -152,22 +148,21 @@ def diagnose(prob: Problem, train, test, seed: int = 0, log=print, with_gp: bool
     return Diagnosis(report, tr, design, effs, sigma, resid_vel)
 
 
-def _next_pass(design: Design, train, test, specs, effs, entries, fit, structured, leftover, resid_vel, state, log):
+def _next_pass(design: Design, train, test, specs, effs, entries, fit, left: multistep.Structure, state, log):
     """What the next pass of :func:`diagnose` changes, as its (exclude, rejected, forced), or None
     when this pass's effects stand: an effect to leave out (:func:`_one_to_leave_out`), else one to
     take on multi-step evidence (:func:`pirem.diagnose.multistep.weak_candidate`) where structure
     is left, else an alternative the held-out recordings prefer (:func:`_add_alternatives`, which
     also lists the equivalent ones under each entry)."""
-    prob, tr = design.prob, design.tr
+    prob = design.prob
     exclude, rejected, forced = state
-    out = _one_to_leave_out(prob, test, effs, entries, fit, {u["coordinate"] for u in structured})
+    out = _one_to_leave_out(prob, test, effs, entries, fit, {u["coordinate"] for u in left.flagged})
     if out is not None:
         k, why = out
         log(f"  left out: {specs[k].label} ({why['why']})")
         return exclude | {entry_key(entries[k])}, (*rejected, why), forced
-    left = {u["coordinate"] for u in [*structured, *smooth_mismatch(prob, tr, resid_vel), *leftover]}
     weak = None if len(specs) >= MAX_EFFECTS else multistep.weak_candidate(
-        design, specs, effs, train, test, left, {s.key for s in specs} | exclude, log)
+        design, specs, effs, train, test, left.coordinates(), {s.key for s in specs} | exclude, log)
     if weak is not None:
         return exclude, rejected, (*forced, weak)
     swap = _add_alternatives(design, specs, effs, test, entries, exclude, log)

@@ -23,6 +23,8 @@ fit of an effect this weak is as uncertain as its evidence (a pole's friction of
 came out 0.0158 [0.0120, 0.0202] one-step, 0.023 on the multi-step error)."""
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from scipy.optimize import least_squares
 
@@ -36,15 +38,34 @@ from pirem.diagnose.selection import Design, Spec, fitted, one_round
 from pirem.diagnose.uncertainty import mismatch_windows, smooth_mismatch
 
 
+class Structure(NamedTuple):
+    """What the corrected one-step velocity residual ``resid_vel`` keeps: the residual analysis
+    (:func:`pirem.diagnose.residuals.analysis`) and what it flags, the coordinates whose residual
+    is smooth in time (:func:`pirem.diagnose.uncertainty.smooth_mismatch`), and the windows beyond
+    the noise (:func:`pirem.diagnose.uncertainty.mismatch_windows`)."""
+
+    analysis: dict
+    flagged: list
+    smooth: list
+    windows: list
+
+    @classmethod
+    def of(cls, prob, tr, effs, resid_vel, names, sigma=None) -> "Structure":
+        res = residuals.analysis(prob, tr, resid_vel, screen.saturated_after(prob, tr, effs))
+        sigma = robust_sigma(resid_vel) if sigma is None else sigma
+        return cls(res, residuals.unexplained(prob, res), smooth_mismatch(prob, tr, resid_vel),
+                   mismatch_windows(prob, tr, resid_vel, sigma, names))
+
+    def coordinates(self) -> set[str]:
+        """The position coordinates where any of the three finds structure or mismatch."""
+        return {u["coordinate"] for u in [*self.flagged, *self.smooth, *self.windows]}
+
+
 def structured_coordinates(prob, tr, effs, names) -> set[str]:
-    """The position coordinates where the corrected one-step velocity residual keeps structure or
-    mismatch: the residual analysis's tests (Ljung-Box in time, by position), the smooth-residual
-    test and the windows beyond the noise (``names``: the recordings')."""
+    """The position coordinates where the effects ``effs`` leave structure (:class:`Structure`;
+    ``names``: the recordings')."""
     resid_vel = one_step_residual(prob, tr, effs)[:, prob.vel_idx] if effs else tr.r[:, prob.vel_idx]
-    res = residuals.analysis(prob, tr, resid_vel, screen.saturated_after(prob, tr, effs))
-    windows = mismatch_windows(prob, tr, resid_vel, robust_sigma(resid_vel), names)
-    return {u["coordinate"] for u in [*residuals.unexplained(prob, res), *smooth_mismatch(prob, tr, resid_vel),
-                                      *windows]}
+    return Structure.of(prob, tr, effs, resid_vel, names).coordinates()
 
 
 def weak_candidate(design: Design, specs: list[Spec], effs, train, test, flagged, taken=frozenset(),
@@ -105,11 +126,11 @@ def refit(prob, train, effs, ks: list[int]) -> tuple[list, list[dict]]:
     sol = least_squares(lambda th: errors(full(th)).ravel(), x0, bounds=(lb[free], np.inf), x_scale="jac",
                         max_nfev=40 * len(free))
     out = with_effect_vector(effs, full(sol.x))
-    n_seg = errors(full(sol.x)).shape[0]
+    segs = segments(train, HORIZON_S)       # the segments' order and count, as segment_residuals has them
+    n_seg = len(segs)
     J = sol.jac.reshape(n_seg, -1, len(free))
     score = np.einsum("gnp,gn->gp", J, sol.fun.reshape(n_seg, -1))   # each segment's share of the gradient
     meat = score.T @ score
-    segs = segments(train, HORIZON_S)
     same = np.array([a[0] == b[0] for a, b in zip(segs[:-1], segs[1:])], dtype=bool)
     pair = score[:-1][same].T @ score[1:][same]                     # each with its overlapping neighbour
     meat += pair + pair.T

@@ -17,7 +17,9 @@ moment matching achieves (counting the issue's ~4 E^2 n^2 D H flops per J + grad
 what it measured: absolute times, no ratio against another implementation's figures (those
 come from another run, on another day; docs/results.md keeps the side-by-side measurement).
 Prints a table and writes ``runs/bench/bench.json`` and ``runs/bench/scaling.png``.
-``--quick``: fewer repeats, n = 160 only, no sweep.
+``--quick``: fewer repeats, n = 160 only, no sweep. ``--objective``: (a) and (b) only, the rows
+to run side by side with another commit (the policies are drawn by this script, the same at
+every commit since it was added).
 """
 from __future__ import annotations
 
@@ -30,11 +32,12 @@ import time
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 import pirem  # noqa: F401  (float64)
-from pirem import gp, learn, plant as plants, policy
+from pirem import gp, learn, plant as plants
 from pirem.predict import Nominal, expected_return, expected_return_state
-from pirem.types import Gaussian, GPPosterior
+from pirem.types import Gaussian, GPPosterior, PolicyParams
 
 
 def random_posterior(key, n: int, D: int, E: int) -> GPPosterior:
@@ -84,11 +87,21 @@ def peer_flops(n: int, H: int = 40, E: int = 3, D: int = 4) -> float:
     return 4.0 * E**2 * n**2 * D * H
 
 
+def fixed_policy(d: int, n_basis: int = 30, seed: int = 1234) -> PolicyParams:
+    """A policy drawn by this script itself, from a fixed numpy generator (centers ~ N(0, I),
+    targets ~ 0.1 N(0, 1), unit lengthscales): the same inputs at every commit, so that two
+    commits' timings compare on the same numbers (``policy.init_params`` draws differently since
+    395cdc0)."""
+    rng = np.random.default_rng(seed)
+    return PolicyParams(jnp.asarray(rng.standard_normal((n_basis, d))), jnp.zeros(d),
+                        jnp.asarray(0.1 * rng.standard_normal((n_basis, 1))))
+
+
 def bench_pilco(n: int, repeats: int, H: int = 40, d: int = 3, n_basis: int = 30, sparse: bool = False):
     key = jax.random.PRNGKey(n)
     post = sparse_random_posterior(key, n, d + 1, d)[0] if sparse else random_posterior(key, n, d + 1, d)
     x0 = Gaussian(jnp.zeros(d), 0.01 * jnp.eye(d))
-    params = policy.init_params(jax.random.fold_in(key, 1), jnp.zeros(d), jnp.ones(d), n_basis)
+    params = fixed_policy(d, n_basis)
     goal, width, u_max = jnp.ones(d), jnp.asarray(0.5), jnp.asarray(2.0)
     f = jax.jit(jax.value_and_grad(lambda p: expected_return_state(p, post, x0, goal, width, u_max, H)))
     return _time(lambda: f(params), repeats)
@@ -103,7 +116,7 @@ def bench_pirem(path: str, n: int, repeats: int):
     xa = jnp.zeros((H + 1, d))
     ua = jnp.zeros((H, 1))               # one actuator
     nominal = Nominal(xa, ua)
-    params = policy.init_params(jax.random.fold_in(key, 1), jnp.zeros(d), jnp.ones(d), 30)
+    params = fixed_policy(d, 30)
     dx0 = Gaussian(jnp.zeros(d), 1e-4 * jnp.eye(d))
     goal, width, u_max = jnp.asarray(p.task.goal), jnp.asarray(p.task.cost_width), jnp.asarray(p.task.u_max)
     f = jax.jit(jax.value_and_grad(lambda q: expected_return(q, post, nominal, dx0, goal, width, u_max)))
@@ -116,7 +129,7 @@ def bench_policy_opt(n: int, iters: int, repeats: int, H: int = 40, d: int = 3, 
     key = jax.random.PRNGKey(n)
     post = random_posterior(key, n, d + 1, d)
     x0 = Gaussian(jnp.zeros(d), 0.01 * jnp.eye(d))
-    params = policy.init_params(jax.random.fold_in(key, 1), jnp.zeros(d), jnp.ones(d), n_basis)
+    params = fixed_policy(d, n_basis)
     # the goal at the start state, so the expected return is not saturated and the optimisation
     # runs exactly ``iters`` steps (a saturated one adds train.py's 3 annealing stages)
     task = learn.TaskArrays(jnp.zeros(d), jnp.zeros(d), jnp.asarray(0.5), jnp.asarray(2.0))
@@ -199,6 +212,8 @@ def main(argv=None):
     p = argparse.ArgumentParser(prog="python benchmarks/bench.py", description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true")
     p.add_argument("--repeats", type=int, default=None)
+    p.add_argument("--objective", action="store_true",
+                   help="only the expected return + gradient rows ((a), (b)): to compare commits side by side")
     args = p.parse_args(argv)
     rep = args.repeats or (3 if args.quick else 7)
     out = {"device": str(jax.devices()[0]), "cpus": os.cpu_count(), "repeats": rep}
@@ -228,14 +243,14 @@ def main(argv=None):
                      "median_s": t, "compile_s": c})
         print(f"PI-REM J+grad {os.path.basename(path):26s} n={n} E={d} D={D} H={H}: {1e3 * t:8.1f} ms "
               f"(compile {c:.1f} s)")
-    for n in ((128,) if args.quick else (128, 256)):
+    for n in (() if args.objective else (128,) if args.quick else (128, 256)):
         for parallel in (False, True):
             t, c = bench_gp_fit(n, max(1, rep // 2), parallel=parallel)
             how = f"fit_parallel, {os.cpu_count()} threads" if parallel else "fit, one program"
             rows.append({"what": f"GP fit, 100 L-BFGS steps ({how})", "n": n, "E": 3, "D": 4, "median_s": t,
                          "compile_s": c})
             print(f"GP fit        n={n:4d} E=3 D=4, 100 steps, {how}: {t:8.2f} s   (compile {c:.1f} s)")
-    for iters in ((50,) if args.quick else (50, 300)):
+    for iters in (() if args.objective else (50,) if args.quick else (50, 300)):
         t, c = bench_policy_opt(160, iters, max(1, rep // 3))
         rows.append({"what": f"policy optimisation, {iters} Adam steps", "n": 160, "E": 3, "D": 4, "H": 40,
                      "median_s": t, "compile_s": c})
@@ -243,7 +258,7 @@ def main(argv=None):
               f"{c:.1f} s)")
     out["rows"] = rows
     os.makedirs(os.path.join("runs", "bench"), exist_ok=True)
-    if not args.quick:
+    if not (args.quick or args.objective):
         print("scaling sweep (J + gradient):")
         out["sweep"] = sweep(max(1, rep // 2))
         plot_sweep(out["sweep"], os.path.join("runs", "bench", "scaling.png"))

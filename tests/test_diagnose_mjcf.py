@@ -60,6 +60,27 @@ def test_mujoco_one_step_predictions_match_mj_step():
                                                                          lambda q: 0.0))) < 1e-10
 
 
+def test_a_sample_stepped_in_one_call_equals_one_call_per_physics_step():
+    """MujocoSteps.advance: a sample whose input and applied force are held (no effect whose force
+    is evaluated per physics step) runs its physics steps in one mujoco.rollout call; with an
+    effect of zero force among the candidates it takes one call per physics step. The two agree
+    (to 1e-12), with a constant extra force Q and without."""
+    from pirem.effects import from_params
+
+    p = plants.load(CARTPOLE)
+    mj = plants.without_unmodeled(p)
+    prob = diagnose.Problem(derived.state_model(mj, p.path), {}, p.path, mj)
+    rng = np.random.default_rng(2)
+    x0, u, dt = rng.normal(scale=0.3, size=(9, 4)), rng.uniform(-5, 5, 9), np.full(9, p.task.ctrl_dt)
+    zero = from_params("unilateral_spring", prob.model.joints[0], {"stiffness": 0.0, "position": 5.0, "side": "above"})
+    Q = np.zeros((9, 2))
+    Q[:, 1] = 0.3
+    for q in (None, Q):
+        one_call = prob.steps.step(x0, u, dt, Q=q)
+        per_step = prob.steps.step(x0, u, dt, [zero], Q=q)
+        assert np.max(np.abs(one_call - per_step)) < 1e-12
+
+
 def test_mujoco_force_sensitivity_matches_a_larger_difference():
     """d x_{k+1} / d Q by central differences (h = 1e-4) against a one-sided difference with
     h = 1e-2 of the same steps: the step is near linear in a small constant force (2 %)."""

@@ -112,7 +112,7 @@ def diagnose(prob: Problem, train, test, seed: int = 0, log=print, with_gp: bool
     effects_out = _entries(prob, design, specs, effs, intervals, evidence, len(train))
     t_fit = time.perf_counter() - t0
     fit = _heldout_fit(prob, tr, effs, test, False)
-    left = multistep.Structure.of(prob, tr, effs, resid_vel, names, sigma)    # what the effects leave
+    left = multistep.Structure.of(prob, tr, effs, resid_vel, names)    # what the effects leave
     nxt = _next_pass(design, train, test, specs, effs, effects_out, fit, left, (exclude, rejected, forced), log)
     if nxt is not None:
         exclude, rejected, forced = nxt

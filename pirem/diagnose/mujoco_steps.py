@@ -56,9 +56,9 @@ def batch_forces(prob, effs, x: np.ndarray, smooth=None) -> np.ndarray:
     model = prob.model
     Q = np.zeros((len(x), len(model.joints)))
     for e in effs:
-        kind = fx.kind(e.kind)
-        if not kind.force or kind.actuator:
+        if not _step_force(e):
             continue
+        kind = fx.kind(e.kind)
         j = model.joints.index(e.joint)
         q = x[:, model.state_names.index(model.position_of(e.joint))]
         qd = x[:, model.state_names.index(model.velocity_of(e.joint))]
@@ -189,19 +189,11 @@ class MujocoSteps:
             m = self._model(int(key[0]), float(dt[rows[0]]))
             s = self._states(x0[rows], None if act is None else act[rows])
             h = float(dt[rows[0]]) / int(key[0])
-            if ctrl.ndim == 2 and not any(_step_force(e) for e in effs):
-                # the input and the applied force held over the sample: its physics steps in one call
-                qfrc = np.zeros((len(rows), self.mj.nv))
-                if Q is not None:
-                    qfrc[:, self.dofs] = Q[rows]
-                control = np.concatenate([ctrl[rows].reshape(len(rows), self.mj.nu), qfrc], axis=1)[:, None, :]
-                state, _ = _pool(len(self._data)).rollout(m, self._data, s, control, control_spec=_CONTROL,
-                                                          nstep=int(key[0]))
-                out[rows] = self._read(state[:, -1, :])
-                act_out[rows] = state[:, -1, self.act0:self.act0 + self.mj.na]
-                continue
+            # the input and the applied force held over the sample (no effect's force evaluated per
+            # physics step): all its physics steps in one call; otherwise one call per physics step
+            per_call = int(key[0]) if ctrl.ndim == 2 and not any(_step_force(e) for e in effs) else 1
             prev = None
-            for i in range(int(key[0])):
+            for i in range(int(key[0]) // per_call):
                 x = self._read(s)
                 qfrc = np.zeros((len(rows), self.mj.nv))
                 forces = batch_forces(self.prob, effs, self._midpoint(x, prev, h), smooth)
@@ -212,8 +204,9 @@ class MujocoSteps:
                 c = ctrl[rows] if ctrl.ndim == 2 else ctrl[rows, min(i * ctrl.shape[1] // int(key[0]),
                                                                      ctrl.shape[1] - 1)]
                 control = np.concatenate([c.reshape(len(rows), self.mj.nu), qfrc], axis=1)[:, None, :]
-                state, _ = _pool(len(self._data)).rollout(m, self._data, s, control, control_spec=_CONTROL, nstep=1)
-                s = state[:, 0, :]
+                state, _ = _pool(len(self._data)).rollout(m, self._data, s, control, control_spec=_CONTROL,
+                                                          nstep=per_call)
+                s = state[:, -1, :]
             out[rows] = self._read(s)
             act_out[rows] = s[:, self.act0:self.act0 + self.mj.na]
         return (out, act_out) if return_act else out

@@ -50,11 +50,10 @@ class Structure(NamedTuple):
     windows: list
 
     @classmethod
-    def of(cls, prob, tr, effs, resid_vel, names, sigma=None) -> "Structure":
+    def of(cls, prob, tr, effs, resid_vel, names) -> "Structure":
         res = residuals.analysis(prob, tr, resid_vel, screen.saturated_after(prob, tr, effs))
-        sigma = robust_sigma(resid_vel) if sigma is None else sigma
         return cls(res, residuals.unexplained(prob, res), smooth_mismatch(prob, tr, resid_vel),
-                   mismatch_windows(prob, tr, resid_vel, sigma, names))
+                   mismatch_windows(prob, tr, resid_vel, robust_sigma(resid_vel), names))
 
     def coordinates(self) -> set[str]:
         """The position coordinates where any of the three finds structure or mismatch."""

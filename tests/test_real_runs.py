@@ -60,6 +60,13 @@ def test_a_driver_that_dies_mid_rollout_resumes_to_the_same_run(tmp_path, mjcf_r
         np.testing.assert_array_equal(x_true(out, n), x_true(mjcf_run, n))
 
 
+def _ctrl_c_as_at_a_terminal():
+    """In the child before it execs: SIGINT at its default, as at a terminal. A test run started
+    in the background (``nohup``, ``&`` without job control, some CI runners) passes SIGINT on as
+    ignored, and a Python started so keeps ignoring it: Ctrl-C would then not reach the run."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL])
 def test_ctrl_c_or_a_kill_during_a_paced_rollout_resumes(tmp_path, mjcf_run, sig):
     """Ctrl-C: the system is stopped, the partial rollout kept, one line, exit 130. SIGKILL: the
@@ -67,7 +74,8 @@ def test_ctrl_c_or_a_kill_during_a_paced_rollout_resumes(tmp_path, mjcf_run, sig
     out = tmp_path / "run"
     real = f"driver:{sys.executable} -m pirem.drivers.mjcf {PLANT} --pace 1"
     proc = subprocess.Popen([sys.executable, "-m", "pirem.train", PLANT, *FAST, "--out", str(out), "--real", real],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT, env=ENV)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT, env=ENV,
+                            preexec_fn=_ctrl_c_as_at_a_terminal)
     for line in proc.stdout:
         if "pi^a found" in line:
             break

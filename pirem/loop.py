@@ -96,7 +96,7 @@ def prepare(plant, cfg, method: Method, rundir: runs.RunDir, done, label: str,
         nominal = with_prior_mean(cfg, method, sim, sim.nominal(params, task.start, plant.horizon, task.u_max))
         simulation_time = done[0].get("simulation_time_s", 0.0) if done else time.perf_counter() - t
         if not done and pia is None:
-            print(search.pia_verdict(plant, nominal, simulation_time))
+            print(search.pia_verdict(plant, nominal, simulation_time), flush=True)
         first = policy.controller(params, plant.task.u_max)
     else:
         params = policy.init_params(jax.random.fold_in(jax.random.PRNGKey(cfg.seed), 1), task.start,

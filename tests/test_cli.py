@@ -18,6 +18,7 @@ def run_cli(*args, timeout=300):
                           timeout=timeout, cwd=ROOT)
 
 
+@pytest.mark.slow
 def test_smoke_run_writes_a_complete_run_directory(tmp_path):
     out = tmp_path / "smoke-run-video"
     r = run_cli("models/pendulum_wall.xml", "--max-rollouts", "2", "--out", str(out), "--video", *FAST)
@@ -114,6 +115,7 @@ def test_unknown_method_is_one_line_listing_the_valid_ones(tmp_path):
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["pilco", "pilco+pia"])
 def test_baseline_smoke_run(tmp_path, method):
     """The baselines go through the same loop: their first rollout is random controls

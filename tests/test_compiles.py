@@ -3,6 +3,7 @@ when full), so three successive rollouts' worth of data within one capacity reus
 GP fit, posterior and policy-optimisation chunk; the next doubling compiles once more."""
 
 import jax
+import pytest
 from support.problems import small_pirem_problem as _problem
 
 from pirem import gp, learn
@@ -12,6 +13,7 @@ def _sizes():
     return (gp.fit._cache_size(), gp.posterior._cache_size(), learn._improve_chunk._cache_size())
 
 
+@pytest.mark.slow
 def test_three_rollouts_of_data_compile_each_phase_once():
     X, Y, nominal, task, params, start = _problem(seed=0, n=200)
 
@@ -55,6 +57,7 @@ def test_past_the_cap_the_sparse_gp_keeps_the_policy_search_compiled():
     assert gp.sparse_posterior._cache_size() == sparse0 + 1
 
 
+@pytest.mark.slow
 def test_the_restarts_program_compiles_once_for_every_rollout_within_a_capacity():
     """The same for the policy improvement from several starts (Config.improve_restarts): new data of
     the same capacity reuses it; the next doubling compiles it once more."""

@@ -175,6 +175,7 @@ SMALL_ARM = """<mujoco model="tiny_arm">
 """
 
 
+@pytest.mark.slow
 def test_a_new_plant_trains_by_route_b_through_the_cli(tmp_path):
     """A plant no code names, written to a temporary directory, trained through the CLI:
     pi^a by PILCO on the derived model (2 simulated rollouts), then one PI-REM iteration on

@@ -71,6 +71,7 @@ def run_blind(draw, tmp_path, seed, *extra):
     return json.loads((out / "report.json").read_text()), r.stdout, out, draw
 
 
+@pytest.mark.slow
 def test_blind_unilateral_spring_is_named_located_and_fitted(tmp_path):
     """The issue's example: a one-sided wall spring on the pendulum, drawn at random."""
     d = hidden.draw(np.random.default_rng(11), base="pendulum", kind="unilateral_spring", joint="hinge")
@@ -91,6 +92,7 @@ def test_blind_unilateral_spring_is_named_located_and_fitted(tmp_path):
     assert "effect 1: unilateral_spring on theta" in stdout
 
 
+@pytest.mark.slow
 def test_blind_no_effect_reports_nothing(tmp_path):
     rep, stdout, _, _ = run_blind(hidden.Draw("cartpole", ()), tmp_path, 5, "--no-gp", "--no-plots")
     assert rep["effects"] == [], rep["effects"]
@@ -98,6 +100,7 @@ def test_blind_no_effect_reports_nothing(tmp_path):
     assert rep["fit"]["after"] == pytest.approx(rep["fit"]["before"])
 
 
+@pytest.mark.slow
 def test_blind_two_effects_at_once(tmp_path):
     d = hidden.draw(np.random.default_rng(3), base="cartpole", n_effects=2)
     rep, _, _, d = run_blind(d, tmp_path, 3, "--no-gp", "--no-plots")
@@ -105,6 +108,7 @@ def test_blind_two_effects_at_once(tmp_path):
     assert s["ok"], (d, s["why"])
 
 
+@pytest.mark.slow
 def test_a_wall_spring_taken_first_has_its_position_renewed_beside_a_linear_spring(tmp_path):
     """Seed 5200's draw 5 (its recordings, seed 5200005): a linear spring (2.42 N m/rad, rest
     -0.325 rad) and a wall (72.7 beyond 0.933) on the pendulum. The wall, taken first, absorbs
@@ -120,6 +124,7 @@ def test_a_wall_spring_taken_first_has_its_position_renewed_beside_a_linear_spri
     assert s["ok"], s["why"]
 
 
+@pytest.mark.slow
 def test_barely_excited_effect_is_found_with_honest_uncertainty(tmp_path):
     d = hidden.draw(np.random.default_rng(8), barely=True)
     rep, _, _, d = run_blind(d, tmp_path, 8, "--no-gp", "--no-plots")

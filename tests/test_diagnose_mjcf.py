@@ -168,6 +168,7 @@ def test_effects_put_into_the_mjmodel_act_as_the_fitted_forces():
 ARM2 = os.path.join(ROOT, "models", "robots", "arm2.xml")
 
 
+@pytest.mark.slow
 def test_two_joints_two_motors_a_plain_model_two_concealed_effects(tmp_path):
     """models/robots/arm2.xml (no pirem fields) as the approximate model; the "real" arm has 0.15
     N m of dry friction on the elbow and a shoulder motor at 0.8 of its gear. Recorded by
@@ -214,6 +215,7 @@ def test_mismatched_columns_and_free_joints_are_one_line_exit_2_nothing_written(
         assert not out.exists()
 
 
+@pytest.mark.slow
 def test_a_wrong_mass_is_found_as_a_parameter(tmp_path):
     """arm2's real forearm weighs 0.9 kg where the model says 0.6 (its inertia scaled with it):
     named as the constant fore.mass, within 1 % and inside its interval, from 2 x 8 s."""
@@ -269,6 +271,7 @@ def test_a_control_delay_is_found(tmp_path, samples):
     assert rep["fit"]["after"] < rep["fit"]["before"]
 
 
+@pytest.mark.slow
 def test_a_dead_band_is_found(tmp_path):
     """benchmarks/hidden_more's deadzone draw, seed 0 (a dead band on an analytic plant's motor):
     named deadzone, width within 5 % and inside its interval, fraction near 1."""

@@ -9,6 +9,7 @@ import sys
 
 import mujoco
 import numpy as np
+import pytest
 from support import hidden
 
 from pirem import diagnose, effects as fx, recordings
@@ -124,6 +125,7 @@ def test_a_periodic_disturbance_is_flagged_and_not_named_on_multi_step_evidence(
     assert rep["unexplained"] or rep["mismatch"]
 
 
+@pytest.mark.slow
 def test_without_held_out_recordings_no_candidate_is_taken_on_multi_step_evidence(tmp_path):
     """As after a training run's first rollout, the held-out recordings are the training ones:
     the rule has nothing to confirm a candidate with and tries none (seed 0's friction stays

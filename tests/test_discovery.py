@@ -87,6 +87,7 @@ def test_a_diagnosis_that_cannot_run_changes_nothing():
     assert found.accepted == [] and found.error and "\n" not in found.error
 
 
+@pytest.mark.slow
 def test_block_bootstrap_from_one_recording_covers_the_true_stiffness():
     """One 8 s recording of the analytic pendulum with a hidden spring of 2 N m/rad, measured with
     the plants' noise (0.01), 20 noise draws: the 95 % interval of the block bootstrap covers 2 in
@@ -131,6 +132,7 @@ def discovered_run(tmp_path_factory):
     return out, r.stdout
 
 
+@pytest.mark.slow
 def test_rollout_2_is_pi_a_replanned_on_the_corrected_model(discovered_run):
     out, stdout = discovered_run
     assert "discovery after rollout 1" in stdout and "re-planned" in stdout
@@ -149,6 +151,7 @@ def test_rollout_2_is_pi_a_replanned_on_the_corrected_model(discovered_run):
     assert rows[0]["model_effects"] == [] and rows[1]["model_effects"][0].startswith("unilateral_spring on theta")
 
 
+@pytest.mark.slow
 def test_earlier_data_is_re_expressed_against_the_new_nominal(discovered_run):
     """The loop's data after the model change is every rollout's residual against the new nominal."""
     from pirem import loop, state

@@ -43,6 +43,7 @@ def test_smoke_grid_runs_every_method_and_writes_tables_and_figures(smoke):
     assert {c["status"] for c in grid["cells"]} == {"done"}
 
 
+@pytest.mark.slow
 def test_a_finished_grid_is_never_redone(smoke):
     out, _ = smoke
     before = {p: p.stat().st_mtime for p in out.glob("cells/*/*/*/summary.json")}
@@ -52,6 +53,7 @@ def test_a_finished_grid_is_never_redone(smoke):
     assert {p: p.stat().st_mtime for p in out.glob("cells/*/*/*/summary.json")} == before
 
 
+@pytest.mark.slow
 def test_report_only_reads_missing_cells_from_also(smoke, tmp_path):
     """--also: a report over an empty --out that names the smoke grid as a further source has
     the smoke grid's own table, and nothing is run or copied."""

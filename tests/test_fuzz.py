@@ -210,6 +210,7 @@ def _num(s) -> bool:
         return False
 
 
+@pytest.mark.slow
 @fuzz(150, 20)
 @given(text=hostile_recording(), npz=st.booleans(), with_good=st.booleans())
 def test_fuzz_diagnose_with_hostile_recordings(tmp_path_factory, text, npz, with_good):

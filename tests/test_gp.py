@@ -100,6 +100,7 @@ def test_fit_never_returns_nan_on_degenerate_data(case):
         assert np.all(np.isfinite(np.asarray(a))), case
 
 
+@pytest.mark.slow
 def test_fit_on_two_threads_is_fit():
     """gp.fit_parallel (what train.py uses: one output per call over the CPU's threads) returns
     gp.fit's hyperparameters and evidence, on masked data, to 1e-10."""

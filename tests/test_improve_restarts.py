@@ -50,6 +50,7 @@ def test_restart_starts_are_the_policy_and_seeded_perturbations_of_it():
         policy.perturbed(params, None, 4, 0.1)
 
 
+@pytest.mark.slow
 def test_the_restarts_chunk_equals_each_start_alone(steps=10):
     """One compiled chunk of Adam steps, the restarts in groups on the cores' threads as
     improve_policy runs them: every restart's values, parameters and Adam state equal the
@@ -68,6 +69,7 @@ def test_the_restarts_chunk_equals_each_start_alone(steps=10):
         _close(alone, jax.tree.map(lambda a, r=r: a[r], together), 1e-10)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("live", [True, False], ids=["at-the-task-width", "saturated-width-schedule"])
 def test_improve_policy_with_restarts_keeps_the_best_start_optimised_alone(live):
     """The whole improvement (chunks, best-keeping, the saturation rule) from R starts: the kept
@@ -91,6 +93,7 @@ def test_improve_policy_with_restarts_keeps_the_best_start_optimised_alone(live)
     assert len(set(np.round(returns, 12))) == R      # the starts did differ
 
 
+@pytest.mark.slow
 def test_pilco_improvement_with_restarts_keeps_the_best_start_optimised_alone():
     X, Y, _, task, params, start = _problem(seed=2, n=60, H=10)
     d = 2

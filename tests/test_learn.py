@@ -41,6 +41,7 @@ def _assert_states_close(alone, together_r, rtol):
         np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=rtol, atol=rtol)
 
 
+@pytest.mark.slow
 def test_restarts_as_one_program_equal_each_restart_alone():
     """One step: values, gradients and the new parameters to 1e-10. Fifteen steps: the values
     to 1e-9, the parameters to 1e-6 (the gradients agree to ~1e-12 relative, not bit for bit:
@@ -71,6 +72,7 @@ def test_the_restart_program_holds_no_batched_lapack_call():
         assert f"tensor<{R}x" not in ln, ln
 
 
+@pytest.mark.slow
 def test_restarts_split_over_threads_equal_one_program():
     """optim.on_cores runs contiguous groups of restarts on threads: restart for restart the
     one-program result (one step: 1e-10), in the original order, with a last group shorter than
@@ -119,6 +121,7 @@ def test_held_out_rollouts_equal_each_policy_rolled_out_alone():
             np.testing.assert_allclose(xs[r, j], np.asarray(alone), rtol=1e-10, atol=1e-10)
 
 
+@pytest.mark.slow
 def test_successive_halving_keeps_the_restarts_with_the_lowest_held_out_returns(monkeypatch):
     """restarts (6, 3, 2): each narrower stage starts from the restarts with the lowest held-out
     returns at the task's width, and the result is the last stage's, sorted by return."""

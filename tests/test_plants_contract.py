@@ -7,6 +7,8 @@ import re
 import subprocess
 import sys
 
+import pytest
+
 from pirem import plant as plants
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -26,6 +28,7 @@ def test_the_documented_example_loads_with_its_task(tmp_path):
     assert p.approx_params["b"] == 0.01
 
 
+@pytest.mark.slow
 def test_the_documented_example_trains_through_the_cli(tmp_path):
     path = tmp_path / "my_pendulum.xml"
     path.write_text(example_xml())

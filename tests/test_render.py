@@ -62,6 +62,7 @@ def run_dir(tmp_path_factory):
     return path
 
 
+@pytest.mark.slow
 def test_video_has_the_frames_and_size_and_moves(run_dir, tmp_path):
     out = tmp_path / "r1.mp4"
     r = render_cli(run_dir, "--rollout", "1", "--out", out)
@@ -115,6 +116,7 @@ def test_rendered_pole_rotates_with_the_recorded_angle(run_dir, tmp_path):
     assert np.median(err) < 0.05 and err.max() < 0.1, (np.median(err), err.max())
 
 
+@pytest.mark.slow
 def test_ghost_is_drawn_and_all_rollouts_follow_each_other(run_dir, tmp_path):
     out = tmp_path / "all.mp4"
     r = render_cli(run_dir, "--rollout", "all", "--out", out, "--size", "320x240", "--fps", "10")

@@ -184,14 +184,15 @@ class MujocoSteps:
         act_out = np.zeros((len(x0), self.mj.na))
         base = self.mj.opt.timestep
         n_sub = np.maximum(1, np.ceil(dt / base - 1e-6)).astype(int)
+        # the input and the applied force held over the sample (no effect's force evaluated per
+        # physics step): all its physics steps in one call; otherwise one call per physics step
+        held = ctrl.ndim == 2 and not any(_step_force(e) for e in effs)
         for key in np.unique(np.stack([n_sub, np.round(dt * 1e9)], axis=1), axis=0):
             rows = np.flatnonzero((n_sub == key[0]) & (np.round(dt * 1e9) == key[1]))
             m = self._model(int(key[0]), float(dt[rows[0]]))
             s = self._states(x0[rows], None if act is None else act[rows])
             h = float(dt[rows[0]]) / int(key[0])
-            # the input and the applied force held over the sample (no effect's force evaluated per
-            # physics step): all its physics steps in one call; otherwise one call per physics step
-            per_call = int(key[0]) if ctrl.ndim == 2 and not any(_step_force(e) for e in effs) else 1
+            per_call = int(key[0]) if held else 1
             prev = None
             for i in range(int(key[0]) // per_call):
                 x = self._read(s)

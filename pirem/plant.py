@@ -332,12 +332,35 @@ def succeeded(plant: Plant, traj: Trajectory) -> bool:
     return traj.status == "ok" and goal_miss(plant, traj.t, traj.x_true) is None
 
 
+def success_window_s(plant: Plant) -> float:
+    """The success rule's window: the last 1 s of a rollout (0.5 s for horizons of 2 s or less)."""
+    return 0.5 if plant.task.horizon_s <= 2.0 + 1e-9 else 1.0
+
+
+def describe_task(plant: Plant) -> list[str]:
+    """The task as a run reads it, for the log's first line: every coordinate's start and goal,
+    in the state's order, and the success rule; then a note for each goal that contradicts the
+    rule (a velocity that would carry a held coordinate out of its band within the window:
+    most often a goal written in another order than the state's)."""
+    t, names, w = plant.task, plant.state_names, success_window_s(plant)
+    coords = ", ".join(f"{n} {t.start[i]:.4g} -> {t.goal[i]:.4g}" for i, n in enumerate(names))
+    held = " and ".join(f"{c} within {tol:g}" for c, tol in t.success_tol.items())
+    lines = [f"task: {coords}; success: {held} of the goal over the last {w:g} s of {t.horizon_s:g} s "
+             f"(control every {t.ctrl_dt:g} s)"]
+    for c, tol in t.success_tol.items():
+        vel = f"{c}_dot"
+        if vel in names and abs(t.goal[names.index(vel)]) * w > 2 * tol:
+            lines.append(f"note: the goal's {vel} is {t.goal[names.index(vel)]:.4g}, which would carry {c} out of its "
+                         f"band of {tol:g} within {w:g} s; is pirem.goal in the state's order ({', '.join(names)})?")
+    return lines
+
+
 def goal_miss(plant: Plant, t: np.ndarray, x: np.ndarray) -> str | None:
     """None when the states x (at times t) meet the success rule: over the last 1 s (0.5 s for
     horizons of 2 s or less) every coordinate named in pirem.success stays within its tolerance
     of the goal (angles compared modulo 2 pi, so theta_g = pi and -pi are the same); else how
     the first such coordinate misses."""
-    window = 0.5 if plant.task.horizon_s <= 2.0 + 1e-9 else 1.0
+    window = success_window_s(plant)
     last = t >= t[-1] - window - 1e-9
     for coord, tol in plant.task.success_tol.items():
         i = plant.state_names.index(coord)

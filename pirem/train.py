@@ -170,6 +170,7 @@ def main(argv=None):
         from pirem import render  # no MuJoCo GL context here: the video is made in a subprocess
 
         backend = render.find_gl_backend()
+    print("\n".join(plants.describe_task(plant)), flush=True)
     s = run(plant, cfg, args.out, plots=not args.no_plots, method=args.method, real=args.real)
     print(f"{'solved' if s['solved'] else 'NOT solved'} in {s['rollouts']} real rollouts "
           f"({s['real_experience_s']:.0f} s of experience); simulation {s['simulation_time_s']:.1f} s, "

@@ -1,5 +1,6 @@
 """The MJCF plants against the analytic approximate model, and the wall's effect."""
 import glob
+import re
 
 import jax.numpy as jnp
 import numpy as np
@@ -195,3 +196,27 @@ def test_pia_bounds_parse_and_penalise_only_outside(tmp_path):
     want = pia_opt.BOUND_WEIGHT * ((0.15 / 0.3) ** 2 + (0.3 / 0.3) ** 2)
     np.testing.assert_allclose(pia_opt.bound_penalty(xs, bound), want, rtol=1e-12)
     assert float(pia_opt.bound_penalty(xs[:1], bound)) == 0.0
+
+
+@pytest.mark.parametrize("path", MODELS)
+def test_the_task_line_names_every_coordinate_and_no_shipped_goal_contradicts_its_rule(path):
+    """The run's first line gives each coordinate's start and goal in the state's order and the
+    success rule; no shipped plant gets a note."""
+    p = plants.load(path)
+    lines = plants.describe_task(p)
+    assert len(lines) == 1, lines
+    assert all(f"{n} " in lines[0] for n in p.state_names) and "success:" in lines[0]
+
+
+def test_a_goal_written_in_another_order_gets_a_note(tmp_path):
+    """arm2_cable with its goal written as positions then velocities (1.6, 0.9, 0, 0 for
+    shoulder, elbow, ...): the state's order is shoulder, shoulder_dot, elbow, elbow_dot, so the
+    goal asks the held shoulder to turn at 0.9 rad/s, and the note says so and names the order."""
+    src = open("models/arm2_cable.xml").read()
+    goal = re.search(r'<numeric name="pirem.goal" data="([^"]*)"/>', src)
+    assert goal and np.allclose(np.array(goal.group(1).split(), float), [1.6, 0, 0.9, 0]), "the test's premise"
+    bad = tmp_path / "arm.xml"
+    bad.write_text(src.replace(goal.group(0), '<numeric name="pirem.goal" data="1.6 0.9 0 0"/>'))
+    lines = plants.describe_task(plants.load(str(bad)))
+    assert len(lines) == 2 and lines[1].startswith("note: the goal's shoulder_dot is 0.9")
+    assert "(shoulder, shoulder_dot, elbow, elbow_dot)" in lines[1]

@@ -195,12 +195,30 @@ def load(path: str) -> Plant:
     if derived_mj is None:   # an analytic model: its conventions and constants against the file's
         inert = derived_models.without(mj, derived_models.parse_marks(mj, custom.get("pirem.unmodeled", ""), path))
         approx_check.check(inert, (pos_idx, pos_adr, vel_idx, vel_adr), model, params, float(u_max[0]), path)
+    if derived_mj is not None:     # the copy has no joint limits: the search stays inside the file's ranges
+        pia_bounds = {**joint_range_bounds(mj, model), **pia_bounds}
     task = Task(name, vals["start"], vals["goal"], ctrl_dt, horizon_s,
                 vals["cost_width"].reshape(()) if vals["cost_width"].size == 1 else vals["cost_width"],
                 vals["noise_std"], success, u_max, pia_bounds, state_bounds)
     return Plant(path, os.path.splitext(os.path.basename(path))[0], mj, task, model, params,
                  np.array(pos_idx, int), np.array(pos_adr, int), np.array(vel_idx, int),
                  np.array(vel_adr, int), tuple(angle_idx), derived_mj, " ".join(map(str, marks)))
+
+
+def joint_range_bounds(mj: mujoco.MjModel, model) -> dict:
+    """{coordinate: bound} for the π^a search (``pirem.pia_bounds``'s form, |q| <= bound) from the
+    file's limited joints whose range holds 0: min(-lo, hi). A derived model's copy leaves joint
+    limits out, so a plan may run a cart past its rail's end, which the real cart then meets (the
+    tethered dm_control cart-pole with friction: planned to -2.2 m on a rail of +-1.8 m, 0 % of
+    50 real rollouts); with the bound the search keeps inside the range. A coordinate named in
+    ``pirem.pia_bounds`` keeps its own bound."""
+    out = {}
+    for name, (joint, kind) in zip(model.state_names, model.coords):
+        jid = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_JOINT, joint)
+        lo, hi = (float(v) for v in mj.jnt_range[jid])
+        if kind == "pos" and mj.jnt_limited[jid] and lo < 0.0 < hi:
+            out[name] = min(-lo, hi)
+    return out
 
 
 def _approx_model(mj, custom: dict, path: str):
@@ -345,8 +363,9 @@ def describe_task(plant: Plant) -> list[str]:
     t, names, w = plant.task, plant.state_names, success_window_s(plant)
     coords = ", ".join(f"{n} {t.start[i]:.4g} -> {t.goal[i]:.4g}" for i, n in enumerate(names))
     held = " and ".join(f"{c} within {tol:g}" for c, tol in t.success_tol.items())
+    bounds = "".join(f"; pi^a's search keeps {c} within +-{b:g}" for c, b in t.pia_bounds.items())
     lines = [f"task: {coords}; success: {held} of the goal over the last {w:g} s of {t.horizon_s:g} s "
-             f"(control every {t.ctrl_dt:g} s)"]
+             f"(control every {t.ctrl_dt:g} s){bounds}"]
     for c, tol in t.success_tol.items():
         vel = f"{c}_dot"
         if vel in names and abs(t.goal[names.index(vel)]) * w > 2 * tol:

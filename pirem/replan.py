@@ -42,7 +42,8 @@ def discover_after(setup: Setup, state: LoopState, traj: plants.Trajectory, n: i
     record["replan_model_success_rate"] = model_success
     setup.rundir.write_npz(runs.pia_name(n), **state.params._asdict())
     setup.rundir.write_json(runs.discovery_name(n), record)
-    drawn = setup.cfg.replan.param_spread > 0 and setup.sim.differentiable   # search_model's rule
+    drawn = setup.cfg.replan.param_spread > 0 and setup.sim.differentiable and any(   # search_model's rule
+        uncertain.drawn(e["effect"], joints_only=setup.plant.derived is not None) for e in record["accepted"])
     spread = ", the effects drawn from their intervals" if drawn else ""
     rate = "" if model_success is None else \
         f"; it succeeds in {100 * model_success:.0f} % of {setup.cfg.replan.success_draws} simulated rollouts{spread}"

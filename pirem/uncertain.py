@@ -112,8 +112,12 @@ def _interval_covariance(entry: dict, e, p_hat: dict, spread: float, rng) -> np.
 
 def drawn(kind: str, joints_only: bool = False) -> bool:
     """Whether an effect of this kind has its coefficients drawn: a force (not a constant, not a
-    delay), and with ``joints_only`` not an actuator's."""
-    return fx.kind(kind).force and not (joints_only and fx.kind(kind).actuator)
+    delay), and with ``joints_only`` (a derived model's copy) neither an actuator's nor a
+    friction that holds a stuck joint (``Kind.stiction``): on the copy that is the dof's own
+    friction loss, in the MjModel at its fit (:func:`pirem.approx.rigid._friction_forces`), not a
+    smoothed force added to it."""
+    k = fx.kind(kind)
+    return k.force and not (joints_only and (k.actuator or k.stiction))
 
 
 def coefficient_spread(accepted: list[dict], spread: float, seed: int = 0, joints_only: bool = False):

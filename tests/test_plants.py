@@ -220,3 +220,23 @@ def test_a_goal_written_in_another_order_gets_a_note(tmp_path):
     lines = plants.describe_task(plants.load(str(bad)))
     assert len(lines) == 2 and lines[1].startswith("note: the goal's shoulder_dot is 0.9")
     assert "(shoulder, shoulder_dot, elbow, elbow_dot)" in lines[1]
+
+
+def test_a_derived_plants_limited_joints_bound_the_pia_search(tmp_path):
+    """The derived copy has no joint limits, so a limited joint whose range holds 0 bounds the
+    search at min(-lo, hi) (the rail of -1.5 .. 2 m: 1.5), the task line says so, a bound the
+    file gives (pirem.pia_bounds) wins, and a range without 0 bounds nothing."""
+    src = open("models/cartpole_spring_mjcf.xml").read()
+    limited = src.replace('<joint name="slider" type="slide" axis="1 0 0" damping="0.1"/>',
+                          '<joint name="slider" type="slide" axis="1 0 0" damping="0.1" limited="true" range="-1.5 2"/>')
+    assert limited != src, "the test's premise"
+    assert plants.load("models/cartpole_spring_mjcf.xml").task.pia_bounds == {}
+    (tmp_path / "a.xml").write_text(limited)
+    p = plants.load(str(tmp_path / "a.xml"))
+    assert p.task.pia_bounds == {"slider": 1.5}
+    assert "pi^a's search keeps slider within +-1.5" in plants.describe_task(p)[0]
+    own = limited.replace("<custom>", '<custom>\n    <text name="pirem.pia_bounds" data="slider:1.0"/>')
+    (tmp_path / "b.xml").write_text(own)
+    assert plants.load(str(tmp_path / "b.xml")).task.pia_bounds == {"slider": 1.0}
+    (tmp_path / "c.xml").write_text(limited.replace('range="-1.5 2"', 'range="0.5 2"'))
+    assert plants.load(str(tmp_path / "c.xml")).task.pia_bounds == {}

@@ -12,7 +12,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from pirem import derived, plant, system
+from pirem import approx, derived, plant, system
 from pirem.approx import rigid, symbolic
 
 ROOT = os.path.join(os.path.dirname(__file__), "..", "models")
@@ -104,3 +104,49 @@ def test_a_derived_pendulum_steps_as_the_analytic_one(tmp_path):
     assert isinstance(system.for_plant(plant.load(str(tmp_path / "p.xml")), 0.02, "mujoco"), system.Simulated)
     for x, u in (([0.3, 0.1], 0.0), ([2.0, -1.0], 2.0), ([3.0, 2.0], -4.0)):
         np.testing.assert_allclose(b.step(jnp.array(x), u), a.step(jnp.array(x), u), atol=1e-12)
+
+
+FRICTION = """<mujoco><option timestep="0.001"/>
+  <worldbody><body name="cart"><joint name="slider" type="slide" axis="1 0 0" frictionloss="1.5"/>
+      <geom type="box" size=".1 .1 .1" mass="1"/>{pole}</body></worldbody>
+  <actuator><motor joint="slider" gear="10" ctrlrange="-1 1"/></actuator></mujoco>"""
+POLE = """<body name="pole"><joint name="hinge" type="hinge" axis="0 1 0" frictionloss="0.02"/>
+        <geom type="capsule" fromto="0 0 0 0 0 0.5" size="0.02" mass="0.1"/></body>"""
+
+
+def _against_mujoco(mj, x0, us, dt=0.1, n_sub=10):
+    """The copy's RK4 trajectory and MuJoCo's (mj_step at the file's 1 ms) under the controls us."""
+    model = rigid.copy(mj, derived.state_model(mj, "test"))
+    step = jax.jit(lambda x, u: approx.rk4_step(model.dynamics, {}, x, u, dt, n_sub))
+    data = mujoco.MjData(mj)
+    data.qpos[:], data.qvel[:] = x0[0::2], x0[1::2]
+    got, want = [jnp.asarray(x0, dtype=jnp.float64)], [np.asarray(x0, float)]
+    for u in us:
+        data.ctrl[0] = u
+        for _ in range(round(dt / mj.opt.timestep)):
+            mujoco.mj_step(mj, data)
+        want.append(np.ravel(np.column_stack([data.qpos, data.qvel])))
+        got.append(step(got[-1], jnp.array([u])))
+    return np.asarray(got), np.asarray(want)
+
+
+def test_friction_loss_holds_a_stuck_joint_and_slides_as_mujocos():
+    """A cart with 1.5 N of friction loss: pushed with 1 N for 1 s it stays where it is; with
+    2.5 N it slides at (2.5 - 1.5) / 1 m/s^2 (0.5 m in 1 s), as in MuJoCo, to 2 mm. A smoothed
+    Coulomb force (tanh over 0.05 m/s) lets the 1 N push creep at 0.05 atanh(1 / 1.5) = 4 cm/s."""
+    mj = mujoco.MjModel.from_xml_string(FRICTION.format(pole=""))
+    for push, moved in ((0.1, 0.0), (0.25, 0.5)):
+        got, want = _against_mujoco(mj, [0.0, 0.0], [push] * 10)
+        assert abs(want[-1, 0] - moved) <= 0.01, want[-1]
+        assert np.max(np.abs(got[:, 0] - want[:, 0])) <= 2e-3, (got[-1], want[-1])
+
+
+def test_friction_loss_on_a_cart_pole_follows_mujoco():
+    """Both joints with friction loss, the pole falling from 0.3 rad under pushes below and above
+    the cart's 1.5 N: open loop over 4 s the copy stays within 1 cm and 0.08 rad of MuJoCo (the
+    smoothed Coulomb force it replaced: 3.7 cm and 0.10 rad)."""
+    mj = mujoco.MjModel.from_xml_string(FRICTION.format(pole=POLE))
+    us = np.concatenate([np.full(10, 0.1), np.full(10, -0.12), np.random.default_rng(0).uniform(-0.4, 0.4, 20)])
+    got, want = _against_mujoco(mj, [0.0, 0.0, 0.3, 0.0], us)
+    err = np.max(np.abs(got - want), axis=0)
+    assert err[0] <= 0.01 and err[2] <= 0.08, err

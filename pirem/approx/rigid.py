@@ -17,8 +17,13 @@ differentiated by JAX. :func:`copy` builds it, or says why the file has what it 
 is checked against MuJoCo's ``mj_forward`` at load (``tests/test_rigid.py``: to 1e-9).
 
 Left out on purpose, and said in ``docs/plants.md``: joint limits (a constraint; the plans may
-cross a limit that the real rollouts then meet) and friction loss, which is a smoothed Coulomb
-force here (tanh over ``COULOMB_EPS``) where MuJoCo solves a constraint.
+cross a limit that the real rollouts then meet). A dof's friction loss F, which MuJoCo solves as
+a soft constraint, is here that constraint for the dof alone (:func:`_friction_forces`): the
+force that would bring the dof's velocity to rest within MuJoCo's time constant for it
+(``dof_solref[0]``, 0.02 s by default), clipped to [-F, F]. It holds a stuck joint against
+smaller forces and opposes a sliding one with F, as MuJoCo's does; a smoothed Coulomb force
+(tanh over ``COULOMB_EPS``) does neither at low speed, which decides a balance (measured:
+``docs/results.md``, "Third-party files").
 """
 from __future__ import annotations
 
@@ -31,7 +36,6 @@ import mujoco
 import numpy as np
 
 from pirem.approx import ApproxModel
-from pirem.effects import COULOMB_EPS
 
 _HINGE, _SLIDE = int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE)
 
@@ -184,6 +188,7 @@ def _read(mj: mujoco.MjModel, base: ApproxModel) -> SimpleNamespace:
     gravity = np.zeros(3) if off(D.mjDSBL_GRAVITY) else np.asarray(mj.opt.gravity, float)
     armature, damping = np.asarray(mj.dof_armature, float), damper_on * np.asarray(mj.dof_damping, float)
     friction = friction_on * np.asarray(mj.dof_frictionloss, float)
+    friction_tau = np.maximum(np.asarray(mj.dof_solref[:, 0], float), float(mj.opt.timestep))
     stiffness = spring_on * np.array([mj.jnt_stiffness[mj.dof_jntid[d]] for d in range(nv)])
     spring_ref = np.array([mj.qpos_spring[mj.jnt_qposadr[mj.dof_jntid[d]]] for d in range(nv)])
     wraps = lambda t: range(mj.tendon_adr[t], mj.tendon_adr[t] + mj.tendon_num[t])  # noqa: E731
@@ -198,7 +203,7 @@ def _read(mj: mujoco.MjModel, base: ApproxModel) -> SimpleNamespace:
              bool(mj.actuator_forcelimited[a]), np.asarray(mj.actuator_forcerange[a], float)) for a in range(mj.nu)]
     return SimpleNamespace(
         tree=tree, nv=nv, kinds=kinds, qadr=qadr, gravity=gravity, armature=armature, damping=damping,
-        friction=friction, stiffness=stiffness, spring_ref=spring_ref, tendons=tendons,
+        friction=friction, friction_tau=friction_tau, stiffness=stiffness, spring_ref=spring_ref, tendons=tendons,
         acts=[] if off(D.mjDSBL_ACTUATION) else acts, mass=np.asarray(mj.body_mass, float),
         dof_of=[int(np.flatnonzero(qadr == d)[0]) for d in range(nv)],   # the state joint of each dof
         chain=_chains(tree, mj.nbody))   # per body: the dofs that move it (its joints and its ancestors')
@@ -241,8 +246,7 @@ def _jacobians(A, qpos):
 def _generalized_force(A, qpos, qvel, u):
     """The joints' passive, tendon and actuator forces: a list of nv scalars (no scatter)."""
     tau = [_total((-A.damping[d] * qvel[d] if A.damping[d] else 0.0,
-                   -A.stiffness[d] * (qpos[d] - A.spring_ref[d]) if A.stiffness[d] else 0.0,
-                   -A.friction[d] * jnp.tanh(qvel[d] / COULOMB_EPS) if A.friction[d] else 0.0)) for d in range(A.nv)]
+                   -A.stiffness[d] * (qpos[d] - A.spring_ref[d]) if A.stiffness[d] else 0.0)) for d in range(A.nv)]
     for dofs, coef, k, d, (lo, hi) in A.tendons:
         L = sum(c * qpos[i] for c, i in zip(coef, dofs))
         Ld = sum(c * qvel[i] for c, i in zip(coef, dofs))
@@ -284,7 +288,24 @@ def _forced(A, x, u, Q, terms=None):
     tau = _generalized_force(A, qpos, qvel, u)
     M, bias = terms(qpos, qvel) if terms is not None else _numeric_terms(A, qpos, qvel)
     qacc = _spd_solve(M, [tau[d] + Q[A.dof_of[d]] + bias[d] for d in range(A.nv)])
+    qacc = qacc + _friction_forces(A, M, qvel, qacc)
     return jnp.stack([v for i in range(len(A.qadr)) for v in (x[2 * i + 1], qacc[A.qadr[i]])])
+
+
+def _friction_forces(A, M, qvel, qacc_free):
+    """The acceleration that the dofs' friction loss adds to ``qacc_free`` (every other force's):
+    per dof d with a friction loss F_d, the force f_d = clip(-(a_d + v_d / tau_d) / (M^-1)_dd,
+    -F_d, F_d), which would bring v_d to rest within tau_d (MuJoCo's time constant for the
+    dof's friction constraint) with the other dofs free; each dof's force on its own (one
+    Jacobi step where several have friction). Returns M^-1 f (nv,)."""
+    out = jnp.zeros(A.nv, dtype=qacc_free.dtype)
+    for d in range(A.nv):
+        if not A.friction[d]:
+            continue
+        col = _spd_solve(M, [1.0 if i == d else 0.0 for i in range(A.nv)])   # M^-1 e_d
+        hold = -(qacc_free[d] + qvel[d] / A.friction_tau[d]) / col[d]
+        out = out + jnp.clip(hold, -A.friction[d], A.friction[d]) * col
+    return out
 
 
 def copy(mj: mujoco.MjModel, base: ApproxModel, symbolic_form: bool = True) -> ApproxModel:

@@ -127,7 +127,8 @@ def coefficient_spread(accepted: list[dict], spread: float, seed: int = 0, joint
     imply (:func:`_interval_covariance`). (The exact fit's own covariance would be narrower,
     and is overconfident: on the 120 N/m cart-pole its stiffness std is 0.7-1.5 N/m against
     errors of up to 3.2 N/m; the intervals, the union with a bootstrap, covered 120 N/m on all
-    ten seeds.) ``joints_only``: the actuators' effects left out (held at their fits)."""
+    ten seeds.) ``joints_only``: the actuators' effects and stiction frictions left out (held at their fits:
+    :func:`drawn`)."""
     rng = np.random.default_rng(seed)
     effs, mean, blocks = [], [], []
     for entry in accepted:

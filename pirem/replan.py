@@ -42,8 +42,8 @@ def discover_after(setup: Setup, state: LoopState, traj: plants.Trajectory, n: i
     record["replan_model_success_rate"] = model_success
     setup.rundir.write_npz(runs.pia_name(n), **state.params._asdict())
     setup.rundir.write_json(runs.discovery_name(n), record)
-    drawn = setup.cfg.replan.param_spread > 0 and setup.sim.differentiable and any(   # search_model's rule
-        uncertain.drawn(e["effect"], joints_only=setup.plant.derived is not None) for e in record["accepted"])
+    drawn = setup.cfg.replan.param_spread > 0 and setup.sim.differentiable and \
+        bool(drawn_effects(record["accepted"], derived=setup.plant.derived is not None))
     spread = ", the effects drawn from their intervals" if drawn else ""
     rate = "" if model_success is None else \
         f"; it succeeds in {100 * model_success:.0f} % of {setup.cfg.replan.success_draws} simulated rollouts{spread}"
@@ -112,7 +112,7 @@ def search_model(before: plants.Plant, sim, accepted: list[dict], cfg: Config):
         return sim
     if before.derived is None:
         return uncertain.uncertain(sim, before.approx, accepted, cfg.replan.param_spread)
-    drawn = [e for e in accepted if uncertain.drawn(e["effect"], joints_only=True)]
+    drawn = drawn_effects(accepted, derived=True)
     if not drawn:
         return sim
     held = [a.effect for a in discovery.accepted_effects([e for e in accepted if e not in drawn], 0)]
@@ -122,3 +122,8 @@ def search_model(before: plants.Plant, sim, accepted: list[dict], cfg: Config):
         return sim
     return uncertain.uncertain(sim, base, accepted, cfg.replan.param_spread, joints_only=True)
 
+
+def drawn_effects(accepted: list[dict], derived: bool) -> list[dict]:
+    """The effects of ``accepted`` whose coefficients the re-planning search draws from their
+    intervals (:func:`pirem.uncertain.drawn`; ``derived``: on a derived model's copy)."""
+    return [e for e in accepted if uncertain.drawn(e["effect"], joints_only=derived)]

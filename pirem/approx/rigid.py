@@ -137,10 +137,10 @@ def _total(terms, start=0.0):
     return out
 
 
-def _spd_solve(M, b):
-    """M^-1 b for a small symmetric positive definite M (rows of scalars), by an LDL^T
-    factorization unrolled into scalar operations, structural zeros skipped (XLA fuses them; a
-    LAPACK call per step costs more on a CPU, and LDL^T needs no square root)."""
+def _ldl(M):
+    """The LDL^T factors (L, D) of a small symmetric positive definite M (rows of scalars),
+    unrolled into scalar operations, structural zeros skipped (XLA fuses them; a LAPACK call
+    per step costs more on a CPU, and LDL^T needs no square root)."""
     n = len(M)
     L, D = [[0.0] * n for _ in range(n)], [None] * n
     for j in range(n):
@@ -149,6 +149,12 @@ def _spd_solve(M, b):
             num = _total((-L[i][k] * L[j][k] * D[k] for k in range(j)
                           if not (_zero(L[i][k]) or _zero(L[j][k]))), M[i][j])
             L[i][j] = 0.0 if _zero(num) else num / D[j]
+    return L, D
+
+
+def _ldl_solve(L, D, b):
+    """M^-1 b from M's factors :func:`_ldl` (b: a row of scalars)."""
+    n = len(D)
     y = []
     for i in range(n):
         y.append(_total((-L[i][k] * y[k] for k in range(i) if not _zero(L[i][k])), b[i]))
@@ -287,22 +293,24 @@ def _forced(A, x, u, Q, terms=None):
     qvel = jnp.stack([x[2 * i + 1] for i in A.dof_of])
     tau = _generalized_force(A, qpos, qvel, u)
     M, bias = terms(qpos, qvel) if terms is not None else _numeric_terms(A, qpos, qvel)
-    qacc = _spd_solve(M, [tau[d] + Q[A.dof_of[d]] + bias[d] for d in range(A.nv)])
-    qacc = qacc + _friction_forces(A, M, qvel, qacc)
+    factors = _ldl(M)
+    qacc = _ldl_solve(*factors, [tau[d] + Q[A.dof_of[d]] + bias[d] for d in range(A.nv)])
+    if np.any(A.friction):
+        qacc = qacc + _friction_forces(A, factors, qvel, qacc)
     return jnp.stack([v for i in range(len(A.qadr)) for v in (x[2 * i + 1], qacc[A.qadr[i]])])
 
 
-def _friction_forces(A, M, qvel, qacc_free):
+def _friction_forces(A, factors, qvel, qacc_free):
     """The acceleration that the dofs' friction loss adds to ``qacc_free`` (every other force's):
     per dof d with a friction loss F_d, the force f_d = clip(-(a_d + v_d / tau_d) / (M^-1)_dd,
     -F_d, F_d), which would bring v_d to rest within tau_d (MuJoCo's time constant for the
     dof's friction constraint) with the other dofs free; each dof's force on its own (one
-    Jacobi step where several have friction). Returns M^-1 f (nv,)."""
+    Jacobi step where several have friction); ``factors``: M's (:func:`_ldl`). Returns M^-1 f (nv,)."""
     out = jnp.zeros(A.nv, dtype=qacc_free.dtype)
     for d in range(A.nv):
         if not A.friction[d]:
             continue
-        col = _spd_solve(M, [1.0 if i == d else 0.0 for i in range(A.nv)])   # M^-1 e_d
+        col = _ldl_solve(*factors, [1.0 if i == d else 0.0 for i in range(A.nv)])   # M^-1 e_d
         hold = -(qacc_free[d] + qvel[d] / A.friction_tau[d]) / col[d]
         out = out + jnp.clip(hold, -A.friction[d], A.friction[d]) * col
     return out
